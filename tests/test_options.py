@@ -1,0 +1,166 @@
+"""The option module (SPEC §4; Eq. 1, Algorithm 2, Eq. 3), with hand-computed numbers."""
+import copy
+
+import numpy as np
+import pytest
+import torch
+
+from a3c_ptf.networks import OptionNetwork
+from a3c_ptf.options import (
+    EpsilonSchedule,
+    adaptive_xi,
+    applicability_mask_continuous,
+    applicability_mask_discrete,
+    epsilon_greedy,
+    option_value_loss,
+    option_value_upon_arrival,
+    sample_termination,
+    termination_loss,
+)
+
+
+def test_upon_arrival_plain_and_double_max():
+    q_target = torch.tensor([[1.0, 3.0]], requires_grad=True)
+    beta = torch.tensor([[0.25, 0.5]], requires_grad=True)
+    # plain: max Q′ = 3; U_0 = 0.75·1 + 0.25·3 = 1.5; U_1 = 0.5·3 + 0.5·3 = 3
+    u = option_value_upon_arrival(q_target, beta)
+    torch.testing.assert_close(u, torch.tensor([[1.5, 3.0]]))
+    assert not u.requires_grad
+    # double: argmax of the online Q = option 0 → max term Q′(s′, 0) = 1
+    # U_0 = 0.75·1 + 0.25·1 = 1.0; U_1 = 0.5·3 + 0.5·1 = 2.0
+    u2 = option_value_upon_arrival(q_target, beta, torch.tensor([[2.0, 0.0]]), double_max=True)
+    torch.testing.assert_close(u2, torch.tensor([[1.0, 2.0]]))
+    with pytest.raises(ValueError):
+        option_value_upon_arrival(q_target, beta, double_max=True)
+
+
+def test_option_value_loss_by_hand_with_a_mask():
+    q = torch.tensor([[1.0, 2.0], [0.5, 0.0]], requires_grad=True)
+    rewards = torch.tensor([1.0, 0.0])
+    terminated = torch.tensor([False, True])
+    masks = torch.tensor([[1.0, 0.0], [1.0, 1.0]])
+    upon_arrival = torch.tensor([[2.0, 4.0], [3.0, 3.0]])
+    # y row 0 = 1 + 0.5·[2, 4] = [2, 3]; row 1 terminated: y = [0, 0]
+    # masked squared errors: (2−1)² + (0−0.5)² + (0−0)² = 1.25 ((3−2)² is masked out); / B = 0.625
+    loss = option_value_loss(q, rewards, terminated, masks, upon_arrival, gamma=0.5)
+    torch.testing.assert_close(loss, torch.tensor(0.625))
+    loss.backward()
+    # ∂/∂Q = −2·m·(y − Q)/B: [[−1, 0], [0.5, 0]]
+    torch.testing.assert_close(q.grad, torch.tensor([[-1.0, 0.0], [0.5, 0.0]]))
+
+
+def test_masked_out_option_gets_no_gradient_in_the_network():
+    torch.manual_seed(0)
+    net = OptionNetwork(3, 2, hidden=(4, 4))
+    q, _ = net(torch.randn(5, 3))
+    masks = torch.tensor([[1.0, 0.0]]).expand(5, 2)
+    loss = option_value_loss(q, torch.ones(5), torch.zeros(5), masks, torch.ones(5, 2), 0.9)
+    loss.backward()
+    assert float(net.q_head.weight.grad[1].abs().sum()) == 0.0
+    assert float(net.q_head.bias.grad[1]) == 0.0
+    assert float(net.q_head.bias.grad[0].abs()) > 0.0
+
+
+def test_termination_loss_by_hand():
+    q_next = torch.tensor([[1.0, 3.0], [2.0, 0.5]])
+    beta = torch.tensor([0.4, 0.7], requires_grad=True)
+    # A = [1 − 3, 2 − 2] = [−2, 0]; A + ξ = [−1.9, 0.1]; loss = (0.4·−1.9 + 0.7·0.1)/2 = −0.345
+    loss = termination_loss(beta, q_next, torch.tensor([0, 0]), 0.1)
+    torch.testing.assert_close(loss, torch.tensor(-0.345))
+    loss.backward()
+    torch.testing.assert_close(beta.grad, torch.tensor([-0.95, 0.05]))
+    empty = termination_loss(torch.zeros(0, requires_grad=True), torch.zeros(0, 2), torch.zeros(0, dtype=torch.long), 0.1)
+    assert float(empty.detach()) == 0.0
+
+
+def _beta_after_one_step(net: OptionNetwork, s_next: torch.Tensor, option: int, xi: float) -> tuple[float, float]:
+    net = copy.deepcopy(net)
+    q, beta = net(s_next)
+    before = float(beta[0, option].detach())
+    loss = termination_loss(beta[:, option], q.detach(), torch.tensor([option]), xi)
+    opt = torch.optim.SGD(net.parameters(), lr=0.5)
+    opt.zero_grad()
+    loss.backward()
+    opt.step()
+    return before, float(net(s_next)[1][0, option].detach())
+
+
+def test_termination_step_lowers_beta_of_the_best_option_and_raises_the_worse():
+    torch.manual_seed(0)
+    net = OptionNetwork(3, 2, hidden=(8, 8))
+    with torch.no_grad():  # Q(s′, ·) = [1, 0] everywhere: option 0 is best, option 1 worse by 1 > ξ
+        net.q_head.weight.zero_()
+        net.q_head.bias.copy_(torch.tensor([1.0, 0.0]))
+    s_next = torch.tensor([[0.5, -0.2, 0.8]])
+    before, after = _beta_after_one_step(net, s_next, option=0, xi=0.01)  # A = 0: step −α∂β·ξ
+    assert after < before
+    before, after = _beta_after_one_step(net, s_next, option=1, xi=0.01)  # A + ξ = −0.99 < 0
+    assert after > before
+    before, after = _beta_after_one_step(net, s_next, option=0, xi=0.0)  # A + ξ = 0: no step
+    assert after == before
+
+
+def test_adaptive_xi():
+    q = torch.tensor([[1.0, 3.0, 2.0], [5.0, 5.0, 0.0]])
+    torch.testing.assert_close(adaptive_xi(q), torch.tensor([0.8, 0.0]))  # 0.8·(3 − 2), 0.8·(5 − 5)
+    torch.testing.assert_close(adaptive_xi(q, scale=0.5), torch.tensor([0.5, 0.0]))
+    torch.testing.assert_close(adaptive_xi(torch.tensor([[4.0], [2.0]])), torch.tensor([0.0, 0.0]))
+
+
+def test_epsilon_schedule():
+    eps = EpsilonSchedule()
+    assert eps.value(0) == 1.0
+    assert eps.value(500) == pytest.approx(0.5)
+    assert eps.value(950) == pytest.approx(0.05)
+    assert eps.value(5000) == 0.05
+    assert EpsilonSchedule(0.5, 0.1, 0.01).value(10) == pytest.approx(0.4)
+
+
+def test_epsilon_greedy():
+    rng = np.random.default_rng(0)
+    assert {epsilon_greedy(np.array([0.1, 0.9, 0.3]), 0.0, rng) for _ in range(100)} == {1}
+    # ties between options 0 and 2: each ≈ 1000 of 2000 (binomial sd ≈ 22)
+    ties = np.bincount([epsilon_greedy(np.array([1.0, 0.0, 1.0]), 0.0, rng) for _ in range(2000)], minlength=3)
+    assert ties[1] == 0 and abs(ties[0] - 1000) < 100
+    # ε = 1: uniform over 4 options, each ≈ 500 (sd ≈ 19) despite option 2's large value
+    uniform = np.bincount([epsilon_greedy(np.array([0.0, 0.0, 10.0, 0.0]), 1.0, rng) for _ in range(2000)], minlength=4)
+    assert np.all(np.abs(uniform - 500) < 80)
+
+
+def test_applicability_mask_discrete():
+    source_probs = torch.tensor([
+        # row 0: a = 2, o = 1 → π_0 argmax 0 ✗, option 1 ✓, π_2 argmax 2 ✓
+        [[0.6, 0.3, 0.1], [0.2, 0.7, 0.1], [0.1, 0.1, 0.8]],
+        # row 1: a = 1, o = 2 → π_0 argmax 1 ✓, π_1 tie 0/1 → first (0) ✗, option 2 ✓
+        [[0.1, 0.8, 0.1], [0.45, 0.45, 0.1], [0.9, 0.05, 0.05]],
+    ])
+    mask = applicability_mask_discrete(source_probs, torch.tensor([2, 1]), torch.tensor([1, 2]))
+    torch.testing.assert_close(mask, torch.tensor([[0.0, 1.0, 1.0], [1.0, 0.0, 1.0]]))
+
+
+def test_applicability_mask_continuous():
+    actions = torch.tensor([[0.5, -0.2], [0.0, 0.0]])
+    mean = torch.tensor([
+        # row 0 (o = 2): |a − μ_0| = [0.1, 0.1] ≤ σ_0 ✓; |a − μ_1| = [0, 0.7] > 0.1 ✗; μ_2 far but active ✓
+        [[0.4, -0.1], [0.5, 0.5], [-0.9, 0.9]],
+        # row 1 (o = 0): μ_1 within [0.1, 0.1] ✓; μ_2: |0 − 0.3| > 0.2 ✗
+        [[0.9, 0.9], [0.05, -0.05], [0.0, 0.3]],
+    ])
+    std = torch.tensor([
+        [[0.2, 0.2], [0.1, 0.1], [0.1, 0.1]],
+        [[0.1, 0.1], [0.1, 0.1], [1.0, 0.2]],
+    ])
+    options = torch.tensor([2, 0])
+    mask = applicability_mask_continuous(mean, std, actions, options)
+    torch.testing.assert_close(mask, torch.tensor([[1.0, 0.0, 1.0], [1.0, 1.0, 0.0]]))
+    # k = 0.4: row 0's π_0 needs 0.1 ≤ 0.08 ✗; row 1's π_1 needs 0.05 ≤ 0.04 ✗
+    mask_k = applicability_mask_continuous(mean, std, actions, options, k=0.4)
+    torch.testing.assert_close(mask_k, torch.tensor([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0]]))
+
+
+def test_sample_termination():
+    rng = np.random.default_rng(0)
+    assert not any(sample_termination(0.0, rng) for _ in range(200))
+    assert all(sample_termination(1.0, rng) for _ in range(200))
+    # P = 0.3: ≈ 1500 of 5000 (sd ≈ 32)
+    assert abs(sum(sample_termination(0.3, rng) for _ in range(5000)) - 1500) < 130

@@ -1,0 +1,99 @@
+"""f(t), f(β, t) and the cross-entropies of the transfer term (SPEC §4; paper Eq. 6), by hand."""
+import math
+
+import numpy as np
+import pytest
+import torch
+from torch.distributions import Categorical, Normal
+
+from a3c_ptf.transfer import (
+    TRANSFER_WEIGHTS,
+    cross_entropy_categorical,
+    cross_entropy_gaussian,
+    f_time,
+    transfer_loss,
+    transfer_weight,
+)
+
+
+def test_f_time():
+    # (1 + tanh 3)/2 = (1 + 0.995055)/2 = 0.997527; (1 + tanh 0)/2 = 0.5; (1 + tanh(−3))/2 = 0.002473
+    assert f_time(0) == pytest.approx(0.997527, abs=1e-6)
+    assert f_time(3000) == 0.5
+    assert f_time(6000) == pytest.approx(0.002473, abs=1e-6)
+    assert f_time(3000, c=0.002) == pytest.approx(0.002473, abs=1e-6)
+    np.testing.assert_allclose(f_time(np.array([0, 3000, 6000])), [0.997527, 0.5, 0.002473], atol=1e-6)
+
+
+def test_transfer_weight_each_mode():
+    beta = torch.tensor([0.2, 0.6], requires_grad=True)
+    assert TRANSFER_WEIGHTS == ("ptf", "time", "constant", "none")
+    w = transfer_weight(beta, 3000, "ptf")
+    torch.testing.assert_close(w, torch.tensor([0.4, 0.2]))  # 0.5·(1 − β)
+    assert not w.requires_grad
+    torch.testing.assert_close(transfer_weight(beta, 3000, "time"), torch.tensor([0.5, 0.5]))
+    torch.testing.assert_close(transfer_weight(beta, 3000, "constant"), torch.tensor([1.0, 1.0]))
+    torch.testing.assert_close(transfer_weight(beta, 3000, "none"), torch.tensor([0.0, 0.0]))
+    with pytest.raises(ValueError, match="constant"):
+        transfer_weight(beta, 0, "kl")
+
+
+SOURCE_PROBS = torch.tensor([[0.5, 0.5, 0.0], [0.0, 1.0, 0.0]])
+LOGITS = torch.tensor([[math.log(0.25), math.log(0.25), math.log(0.5)], [0.0, 0.0, 0.0]])
+
+
+def test_cross_entropy_categorical():
+    # row 0: −2·0.5·ln 0.25 = ln 4 = 1.386294; row 1: −ln(1/3) = ln 3 = 1.098612
+    expected = torch.tensor([math.log(4.0), math.log(3.0)])
+    torch.testing.assert_close(cross_entropy_categorical(SOURCE_PROBS, LOGITS), expected)
+    # logits need not be normalised
+    torch.testing.assert_close(cross_entropy_categorical(SOURCE_PROBS, LOGITS + 5.0), expected)
+
+
+def test_cross_entropy_gaussian_by_hand():
+    # d0: N_o(0, 1) vs N(1, 2): ln 2 + ½ ln 2π + (1 + 1)/(2·4) = 0.693147 + 0.918939 + 0.25 = 1.862086
+    # d1: N_o(0.5, 0.5) vs N(0.5, 0.5): ln 0.5 + 0.918939 + 0.25/0.5 = 0.725792 (= the entropy)
+    h = cross_entropy_gaussian(torch.tensor([[0.0, 0.5]]), torch.tensor([[1.0, 0.5]]),
+                               torch.tensor([[1.0, 0.5]]), torch.tensor([[2.0, 0.5]]))
+    torch.testing.assert_close(h, torch.tensor([1.862086 + 0.725792]), atol=1e-5, rtol=0)
+
+
+def test_cross_entropy_gaussian_equals_entropy_for_equal_distributions():
+    mean, std = torch.tensor([[0.3, -0.2]]), torch.tensor([[0.7, 1.3]])
+    h = cross_entropy_gaussian(mean, std, mean, std)
+    torch.testing.assert_close(h, Normal(mean, std).entropy().sum(-1))
+
+
+def test_cross_entropy_gaussian_matches_monte_carlo():
+    g = torch.Generator().manual_seed(0)
+    src_mean, src_std = torch.tensor([0.2, -0.4]), torch.tensor([0.5, 0.3])
+    mean, std = torch.tensor([-0.1, 0.1]), torch.tensor([0.8, 0.6])
+    x = src_mean + src_std * torch.randn(200_000, 2, generator=g, dtype=torch.float64)
+    mc = -Normal(mean.double(), std.double()).log_prob(x).sum(-1).mean()
+    closed = cross_entropy_gaussian(src_mean[None], src_std[None], mean[None], std[None])[0]
+    assert abs(float(mc) - float(closed)) < 0.01
+
+
+def test_transfer_loss_categorical_value_and_gradient():
+    logits = LOGITS.clone().requires_grad_(True)
+    source = SOURCE_PROBS.clone().requires_grad_(True)
+    weights = torch.tensor([0.5, 1.0])
+    loss = transfer_loss(Categorical(logits=logits, validate_args=False), (source,), weights)
+    # (0.5·1.386294 + 1.0·1.098612)/2 = (0.693147 + 1.098612)/2 = 0.895880
+    torch.testing.assert_close(loss, torch.tensor(0.895880), atol=1e-6, rtol=0)
+    loss.backward()
+    # ∂H/∂logits = softmax − π_o; row 1: [1/3, −2/3, 1/3], times weight 1.0 / B = 2
+    torch.testing.assert_close(logits.grad[1], torch.tensor([1 / 6, -1 / 3, 1 / 6]))
+    assert source.grad is None  # the source is held fixed
+
+
+def test_transfer_loss_gaussian_value():
+    mean = torch.tensor([[1.0], [0.0]], requires_grad=True)
+    std = torch.tensor([[2.0], [1.0]])
+    src = (torch.tensor([[0.0], [0.0]]), torch.tensor([[1.0], [1.0]]))
+    loss = transfer_loss(Normal(mean, std, validate_args=False), src, torch.tensor([1.0, 0.0]))
+    # only row 0 counts: 1.862086 / 2 = 0.931043
+    torch.testing.assert_close(loss, torch.tensor(0.931043), atol=1e-6, rtol=0)
+    loss.backward()
+    # ∂/∂μ of (μ_o − μ)²/(2σ²) = (μ − μ_o)/σ² = 1/4, times 1/B = 1/8
+    torch.testing.assert_close(mean.grad, torch.tensor([[0.125], [0.0]]))
