@@ -1,0 +1,142 @@
+"""Hogwild building blocks on shared memory: SharedAdam, gradient hand-over, ParameterStore (SPEC §3, §4).
+
+Everything here must reach the child processes through ``torch.multiprocessing`` (its pickler
+sends shared-memory handles); a plain ``pickle`` would copy the tensors instead.
+"""
+from __future__ import annotations
+
+import time
+from collections.abc import Iterable
+from typing import Any
+
+import torch
+from torch import Tensor, nn
+
+
+class SharedAdam(torch.optim.Adam):
+    """Adam whose moments and step counts live in shared memory, the A3C paper's shared statistics (SPEC §3).
+
+    The state is created eagerly (``step`` a float32 scalar tensor, ``exp_avg`` / ``exp_avg_sq``
+    zeros) and ``share_memory_()``'d, so every worker that received this object updates the same
+    tensors in place, without locks. The parameters themselves must be shared by the caller
+    (``module.share_memory()``). ``foreach=False`` by default: the single-tensor path plainly
+    updates every state tensor in place, which is what shared memory needs. ``foreach=True`` is
+    in place too, bit-identical, and ~80 µs faster per step for the 53-dim actor + critic (~3 %
+    of a 32-step rollout). Concurrent workers may lose an increment of ``step`` (Hogwild).
+    """
+
+    def __init__(
+        self,
+        params: Iterable[nn.Parameter] | Iterable[dict[str, Any]],
+        lr: float = 3e-4,
+        betas: tuple[float, float] = (0.9, 0.999),
+        eps: float = 1e-8,
+        foreach: bool = False,
+    ) -> None:
+        super().__init__(params, lr=lr, betas=betas, eps=eps, foreach=foreach)
+        self._share_state()
+
+    def _share_state(self) -> None:
+        """Create any missing state and move every state tensor to shared memory."""
+        for group in self.param_groups:
+            for p in group["params"]:
+                state = self.state[p]
+                if "step" not in state:
+                    state["step"] = torch.zeros((), dtype=torch.float32)
+                elif not isinstance(state["step"], Tensor):  # checkpoints of old torch versions
+                    state["step"] = torch.tensor(float(state["step"]), dtype=torch.float32)
+                state.setdefault("exp_avg", torch.zeros_like(p, memory_format=torch.preserve_format))
+                state.setdefault("exp_avg_sq", torch.zeros_like(p, memory_format=torch.preserve_format))
+                for value in state.values():
+                    if isinstance(value, Tensor) and not value.is_shared():
+                        value.share_memory_()
+
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        """Load a checkpoint INTO the existing shared tensors, so already started workers see it too."""
+        previous = {p: dict(s) for p, s in self.state.items()}
+        super().load_state_dict(state_dict)
+        for p, state in self.state.items():
+            old = previous.get(p, {})
+            for key, value in list(state.items()):
+                if not isinstance(value, Tensor):
+                    if key != "step":
+                        continue
+                    value = torch.tensor(float(value), dtype=torch.float32)
+                target = old.get(key)
+                if isinstance(target, Tensor) and target.shape == value.shape and target.dtype == value.dtype:
+                    with torch.no_grad():
+                        target.copy_(value)
+                    state[key] = target
+                else:
+                    state[key] = value.clone()
+        self._share_state()
+
+
+def hand_over_gradients(local: nn.Module, shared: nn.Module) -> None:
+    """Make each shared parameter's ``.grad`` this update's local gradient (SPEC §3 Hogwild step).
+
+    The shared ``.grad`` is rebound to the local gradient tensor (no copy, no accumulation): the
+    classic "set only if None" aliasing piles gradients up across updates on torch ≥ 2.0, whose
+    ``zero_grad()`` sets gradients to None. A local gradient that is None makes the shared one None.
+    """
+    for local_p, shared_p in zip(local.parameters(), shared.parameters(), strict=True):
+        shared_p.grad = local_p.grad
+
+
+@torch.no_grad()
+def copy_parameters_(dst: nn.Module, src: nn.Module) -> None:
+    """In place ``dst ← src`` parameter by parameter (Algorithm 1 line 4: θ′ = θ); cheap in hot loops."""
+    for dst_p, src_p in zip(dst.parameters(), src.parameters(), strict=True):
+        dst_p.copy_(src_p)
+
+
+class ParameterStore:
+    """A versioned copy of a module's parameters in shared memory (SPEC §4: the option network).
+
+    One writer (the option learner) ``publish``es, many readers ``pull_into`` their local copy.
+    A seqlock keeps reads whole: the raw sequence number is odd while a publication is being
+    written; a reader retries if it saw an odd number or if the number changed during its copy.
+    ``version`` counts completed publications (0 = the values given at construction).
+    """
+
+    def __init__(self, module: nn.Module) -> None:
+        with torch.no_grad():
+            self._tensors = [p.detach().clone().share_memory_() for p in module.parameters()]
+        self._seq = torch.zeros(1, dtype=torch.int64).share_memory_()
+
+    @property
+    def version(self) -> int:
+        """Number of completed publications."""
+        return int(self._seq[0]) // 2
+
+    def _check(self, module: nn.Module) -> list[nn.Parameter]:
+        params = list(module.parameters())
+        if [p.shape for p in params] != [t.shape for t in self._tensors]:
+            raise ValueError("module's parameter shapes do not match this ParameterStore")
+        return params
+
+    @torch.no_grad()
+    def publish(self, module: nn.Module) -> int:
+        """Copy the module's parameters in and bump the version; returns the new version."""
+        params = self._check(module)
+        self._seq.add_(1)  # odd: a write is in progress
+        for dst, src in zip(self._tensors, params):
+            dst.copy_(src)
+        self._seq.add_(1)
+        return int(self._seq[0]) // 2
+
+    @torch.no_grad()
+    def pull_into(self, module: nn.Module, timeout_s: float = 10.0) -> int:
+        """Copy the latest complete publication into the module; returns the version read."""
+        params = self._check(module)
+        deadline = time.monotonic() + timeout_s
+        while True:
+            before = int(self._seq[0])
+            if before % 2 == 0:
+                for dst, src in zip(params, self._tensors):
+                    dst.copy_(src)
+                if int(self._seq[0]) == before:
+                    return before // 2
+            if time.monotonic() > deadline:
+                raise TimeoutError("ParameterStore: the writer has held the store for too long (did it die?)")
+            time.sleep(0)

@@ -1,0 +1,172 @@
+"""SharedAdam, gradient hand-over, parameter copy and ParameterStore (SPEC §3 Hogwild), across spawn'ed processes."""
+import copy
+import io
+
+import pytest
+import torch
+import torch.multiprocessing as mp
+from torch import nn
+
+from a3c_ptf.shared import ParameterStore, SharedAdam, copy_parameters_, hand_over_gradients
+
+
+def _linear(weight: list[float], bias: float) -> nn.Linear:
+    layer = nn.Linear(len(weight), 1)
+    with torch.no_grad():
+        layer.weight.copy_(torch.tensor([weight]))
+        layer.bias.fill_(bias)
+    return layer
+
+
+def test_shared_adam_state_is_eager_shared_and_tensor_valued():
+    model = _linear([1.0, 2.0], 0.5)
+    opt = SharedAdam(model.parameters(), lr=0.1)
+    for p in model.parameters():
+        state = opt.state[p]
+        assert torch.is_tensor(state["step"]) and state["step"].dtype == torch.float32 and state["step"].dim() == 0
+        assert float(state["step"]) == 0.0
+        assert all(state[k].is_shared() for k in ("step", "exp_avg", "exp_avg_sq"))
+        assert float(state["exp_avg"].abs().sum()) == 0.0
+
+
+@pytest.mark.parametrize("foreach", [False, True])
+def test_shared_adam_matches_torch_adam_exactly(foreach: bool):
+    torch.manual_seed(0)
+    a = nn.Sequential(nn.Linear(5, 8), nn.ReLU(), nn.Linear(8, 3))
+    b = copy.deepcopy(a)
+    opt_a = SharedAdam(a.parameters(), lr=1e-2, foreach=foreach)
+    opt_b = torch.optim.Adam(b.parameters(), lr=1e-2, foreach=False)
+    x = torch.randn(16, 5)
+    for _ in range(3):
+        for net, opt in ((a, opt_a), (b, opt_b)):
+            opt.zero_grad()
+            net(x).pow(2).mean().backward()
+            opt.step()
+    for pa, pb in zip(a.parameters(), b.parameters()):
+        assert torch.equal(pa, pb)
+    assert float(opt_a.state[a[0].weight]["step"]) == 3.0
+    assert all(t.is_shared() for st in opt_a.state.values() for t in st.values())  # updated in place
+
+
+def test_state_dict_round_trip_keeps_the_shared_tensors():
+    torch.manual_seed(0)
+    a = nn.Linear(3, 2)
+    opt_a = SharedAdam(a.parameters(), lr=1e-2)
+    a(torch.randn(4, 3)).sum().backward()
+    opt_a.step()
+    buffer = io.BytesIO()
+    torch.save(opt_a.state_dict(), buffer)
+    buffer.seek(0)
+    loaded = torch.load(buffer, weights_only=True)
+
+    b = copy.deepcopy(a)
+    opt_b = SharedAdam(b.parameters(), lr=1e-3)
+    before = {id(t) for p in b.parameters() for t in opt_b.state[p].values()}
+    opt_b.load_state_dict(loaded)
+    assert opt_b.param_groups[0]["lr"] == 1e-2
+    for pa, pb in zip(a.parameters(), b.parameters()):
+        for key in ("step", "exp_avg", "exp_avg_sq"):
+            assert torch.equal(opt_a.state[pa][key], opt_b.state[pb][key])
+            assert opt_b.state[pb][key].is_shared()
+            assert id(opt_b.state[pb][key]) in before  # loaded in place: running workers see it
+    assert float(opt_b.state[b.weight]["step"]) == 1.0
+
+
+def test_hand_over_gradients_do_not_pile_up():
+    # loss = (w·x)², w = 2, x = 3 → ∂loss/∂w = 2·w·x² = 36, the same at every update from w = 2
+    local = nn.Linear(1, 1, bias=False)
+    shared = nn.Linear(1, 1, bias=False)
+    with torch.no_grad():
+        local.weight.fill_(2.0)
+        shared.weight.fill_(2.0)
+    opt = SharedAdam(shared.parameters(), lr=0.1)
+    x = torch.tensor([[3.0]])
+    for _ in range(2):
+        local.zero_grad()
+        local(x).pow(2).sum().backward()
+        hand_over_gradients(local, shared)
+        assert float(shared.weight.grad) == 36.0  # not 72 the second time
+        opt.step()
+        opt.zero_grad()
+    local.zero_grad()
+    hand_over_gradients(local, shared)
+    assert shared.weight.grad is None
+
+
+def test_copy_parameters_in_place():
+    src, dst = _linear([1.0, 2.0], 0.5), _linear([0.0, 0.0], 0.0)
+    ptr = dst.weight.data_ptr()
+    copy_parameters_(dst, src)
+    assert torch.equal(dst.weight, src.weight) and float(dst.bias.detach()) == 0.5
+    assert dst.weight.data_ptr() == ptr and isinstance(dst.weight, nn.Parameter) and dst.weight.requires_grad
+
+
+def _adam_child(model: nn.Linear, opt: SharedAdam) -> None:
+    """Child process: one optimizer step with all-ones gradients on the shared model."""
+    torch.set_num_threads(1)
+    params = list(model.parameters())
+    assert all(p is q for p, q in zip(params, opt.param_groups[0]["params"]))
+    for p in params:
+        p.grad = torch.ones_like(p)
+    opt.step()
+
+
+def test_child_process_step_updates_parent_parameters_and_moments():
+    model = _linear([1.0, 2.0], 0.5)
+    model.share_memory()
+    opt = SharedAdam(model.parameters(), lr=0.1)
+    child = mp.get_context("spawn").Process(target=_adam_child, args=(model, opt))
+    child.start()
+    child.join(timeout=30)
+    assert child.exitcode == 0
+    # first Adam step with g = 1: m = 0.1, v = 0.001, m̂/(√v̂ + ε) = 1/(1 + 1e−8) → θ −= 0.1
+    torch.testing.assert_close(model.weight.detach(), torch.tensor([[0.9, 1.9]]))
+    torch.testing.assert_close(model.bias.detach(), torch.tensor([0.4]))
+    state = opt.state[model.weight]
+    assert float(state["step"]) == 1.0
+    torch.testing.assert_close(state["exp_avg"], torch.full((1, 2), 0.1))
+    torch.testing.assert_close(state["exp_avg_sq"], torch.full((1, 2), 0.001))
+
+
+def _store_child(store: ParameterStore) -> None:
+    """Child process: pull (expects version 1, all 7s), then publish all 3s as version 2."""
+    torch.set_num_threads(1)
+    local = _linear([0.0, 0.0], 0.0)
+    assert store.pull_into(local) == 1
+    assert float(local.weight.detach().sum()) == 14.0 and float(local.bias.detach()) == 7.0
+    with torch.no_grad():
+        for p in local.parameters():
+            p.fill_(3.0)
+    assert store.publish(local) == 2
+
+
+def test_parameter_store_across_processes():
+    model = _linear([1.0, 2.0], 0.5)
+    store = ParameterStore(model)
+    assert store.version == 0
+    with torch.no_grad():
+        for p in model.parameters():
+            p.fill_(7.0)
+    assert store.publish(model) == 1
+    child = mp.get_context("spawn").Process(target=_store_child, args=(store,))
+    child.start()
+    child.join(timeout=30)
+    assert child.exitcode == 0
+    assert store.version == 2
+    fresh = _linear([0.0, 0.0], 0.0)
+    assert store.pull_into(fresh) == 2
+    assert torch.equal(fresh.weight.detach(), torch.tensor([[3.0, 3.0]])) and float(fresh.bias.detach()) == 3.0
+
+
+def test_parameter_store_initial_values_seqlock_and_shape_check():
+    model = _linear([1.0, 2.0], 0.5)
+    store = ParameterStore(model)
+    fresh = _linear([0.0, 0.0], 0.0)
+    assert store.pull_into(fresh) == 0 and float(fresh.bias.detach()) == 0.5  # version 0 = construction values
+    store._seq.add_(1)  # a writer half-way through a publication
+    with pytest.raises(TimeoutError):
+        store.pull_into(fresh, timeout_s=0.05)
+    store._seq.add_(1)
+    assert store.version == 1
+    with pytest.raises(ValueError):
+        store.pull_into(nn.Linear(3, 1))
