@@ -1,0 +1,100 @@
+"""The worker's side of the option module: which source is active, and when it terminates.
+
+SPEC §4: an option is chosen ε-greedily on ``Q_o(s, ·)`` at episode start; after every step the
+active option terminates with probability ``β(s′, o)`` and a new one is chosen at ``s′`` (it may
+be the same). The agent always acts with its own policy π (PTF); Deep-CAPS instead executes the
+option. The option network here is the worker's read-only copy of the central learner's, pulled
+when the learner's published version moves.
+"""
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from a3c_ptf.networks import OptionNetwork
+from a3c_ptf.options import (EpsilonSchedule, applicability_mask_continuous,
+                             applicability_mask_discrete, epsilon_greedy)
+
+
+class CallAndReturn:
+    """Call-and-return execution of the ε-greedy policy over options (Algorithm 1, lines 6, 12)."""
+
+    def __init__(self, option_net: OptionNetwork, store, counters, epsilon: EpsilonSchedule,
+                 rng: np.random.Generator):
+        self.net = option_net
+        self.store = store
+        self.counters = counters
+        self.schedule = epsilon
+        self.rng = rng
+        self.n = option_net.n_options
+        self.version = -1
+        self.option = 0
+        self.episode_switches = 0
+        self.episode_option_steps = np.zeros(self.n, np.int64)
+        for p in self.net.parameters():
+            p.requires_grad_(False)
+
+    def refresh(self) -> None:
+        """Pull the learner's option network if it published a new version."""
+        if self.store.version != self.version:
+            self.version = self.store.pull_into(self.net)
+
+    @property
+    def epsilon(self) -> float:
+        """ε of SPEC §4: 1 until option learning starts, then falls per finished episode."""
+        start = self.counters.get("learning_start_episode")
+        if start < 0:
+            return self.schedule.start
+        return self.schedule.value(max(0, self.counters.get("episodes") - start))
+
+    @torch.no_grad()
+    def _q_beta(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        q, beta = self.net(torch.as_tensor(obs, dtype=torch.float32).unsqueeze(0))
+        return q[0].numpy(), beta[0].numpy()
+
+    def begin_episode(self, obs: np.ndarray) -> int:
+        q, _ = self._q_beta(obs)
+        self.option = epsilon_greedy(q, self.epsilon, self.rng)
+        self.episode_switches = 0
+        self.episode_option_steps[:] = 0
+        return self.option
+
+    def count_step(self) -> None:
+        self.episode_option_steps[self.option] += 1
+
+    def after_step(self, next_obs: np.ndarray) -> int:
+        """Sample termination from β(s′, o); choose again at s′ if it terminated."""
+        q, beta = self._q_beta(next_obs)
+        if self.rng.random() < beta[self.option]:
+            new = epsilon_greedy(q, self.epsilon, self.rng)
+            self.episode_switches += new != self.option
+            self.option = new
+        return self.option
+
+    @torch.no_grad()
+    def active_beta(self, obs: torch.Tensor, options: torch.Tensor) -> torch.Tensor:
+        """β(s_t, o_t) on a rollout batch, for the weight f(β_o, t) of Eq. 6."""
+        _, beta = self.net(obs)
+        return beta.gather(1, options.unsqueeze(1)).squeeze(1)
+
+
+@torch.no_grad()
+def evaluate_sources(sources, obs: torch.Tensor) -> tuple[torch.Tensor, ...]:
+    """Every source on the whole rollout batch at once: ``(probs[T,n,A],)`` or ``(μ, σ)[T,n,D]``."""
+    per_source = [s.dist_params(obs) for s in sources]
+    return tuple(torch.stack([p[i] for p in per_source], dim=1)
+                 for i in range(len(per_source[0])))
+
+
+def active_source_params(stacked: tuple[torch.Tensor, ...], options: torch.Tensor):
+    """The active option's source parameters at each step: ``(probs[T,A],)`` or ``(μ, σ)[T,D]``."""
+    idx = torch.arange(options.shape[0])
+    return tuple(p[idx, options] for p in stacked)
+
+
+def applicability_mask(stacked, actions: torch.Tensor, options: torch.Tensor,
+                       k: float) -> torch.Tensor:
+    """m of SPEC §4 for discrete or continuous sources."""
+    if len(stacked) == 1:
+        return applicability_mask_discrete(stacked[0], actions, options)
+    return applicability_mask_continuous(stacked[0], stacked[1], actions, options, k)

@@ -1,0 +1,169 @@
+"""The run configuration: one dataclass, the paper's defaults, one help line per field.
+
+``launch.py`` builds its command line from these fields (``--total-steps`` for ``total_steps``),
+so a new hyper-parameter is one new field here. Values the paper leaves open carry the SPEC's or
+our choice; ``docs/DESIGN.md`` says which is which.
+"""
+from __future__ import annotations
+
+import os
+from dataclasses import MISSING, asdict, dataclass, field, fields
+
+ALGOS = ("a3c", "ptf-a3c", "ppo", "ptf-ppo", "caps")
+TRANSFER_WEIGHTS = ("ptf", "time", "constant", "none")
+TRANSFER_CLOCKS = ("episodes", "updates")
+ACTIVATIONS = ("relu", "relu6", "tanh")
+
+
+def _f(default, help: str, group: str, **meta):
+    """A dataclass field with its help line and CLI group (``choices=...``, ``nargs=...`` pass on)."""
+    kw = {"default_factory": default} if callable(default) else {"default": default}
+    return field(**kw, metadata={"help": help, "group": group, **meta})
+
+
+@dataclass
+class Config:
+    """Everything a run needs; saved in every checkpoint and shown in TensorBoard as a table."""
+
+    # --- the run ---------------------------------------------------------------------------
+    algo: str = _f("ptf-a3c", "algorithm", "run", choices=ALGOS)
+    env: str | None = _f(None, "grid | pinball | reacher, or any Gymnasium id with Box/Discrete "
+                         "spaces (e.g. CartPole-v1); default: the task's domain, else pinball",
+                         "run")
+    task: str | None = _f(None, "a named task (SPEC §1.4); default: the domain's authors' target "
+                          "(grid-gprime, pinball-gprime, reacher-T)", "run")
+    goal: str | None = _f(None, "override the task's goal, e.g. 7,3 or 0.5,0.5", "run")
+    workers: int = _f(lambda: os.cpu_count() or 1, "actor worker processes (default: CPU cores)",
+                      "run")
+    total_steps: int = _f(2_000_000, "stop after this many env steps, all workers together", "run")
+    seed: int = _f(1, "seed of every RNG (worker k uses seed + 1000 k)", "run")
+    logdir: str = _f("runs", "parent folder of the run folders", "run")
+    run_name: str | None = _f(None, "run folder name; default {task}__{algo}__{seed}__{time}",
+                              "run")
+    checkpoint_every: float = _f(60.0, "seconds between checkpoints (a final one is always "
+                                 "written)", "run")
+    log_every: float = _f(2.0, "seconds between TensorBoard points and progress lines", "run")
+    policy_snapshot_every: int = _f(0, "also save the policy as a source file every N env "
+                                    "steps (0: only with each checkpoint)", "run")
+    sources: list[str] | None = _f(None, "source-policy files for ptf-*/caps; default: the "
+                                   "shipped sources of the task's domain", "run", nargs="+")
+
+    # --- A3C (SPEC §3; paper Table "A3C Hyperparameters") ---------------------------------
+    gamma: float = _f(0.99, "discount factor", "a3c")
+    lr: float = _f(3e-4, "Adam learning rate of the actor and critic", "a3c")
+    entropy_coef: float = _f(1e-4, "entropy bonus ρ", "a3c")
+    t_max: int = _f(32, "steps per rollout before an update (authors' code)", "a3c")
+    max_grad_norm: float = _f(10.0, "global gradient-norm clip (actor and critic together)",
+                              "a3c")
+    hidden: int = _f(64, "units in each of the 2 hidden layers of actor and critic", "a3c")
+    activation: str = _f("relu", "hidden activation (the authors used relu6)", "a3c",
+                         choices=ACTIVATIONS)
+
+    # --- PTF (SPEC §4; paper Table "PTF Hyperparameters") ---------------------------------
+    transfer_weight: str = _f("ptf", "ablation of Eq. 6: ptf = f(t)(1-β), time = f(t), "
+                              "constant = 1, none = no transfer", "ptf", choices=TRANSFER_WEIGHTS)
+    imitation_coef: float = _f(1.0, "λ on the transfer loss (paper 1; authors' code 0.01)", "ptf")
+    f_decay: float = _f(0.001, "c in f(t) = (1 + tanh(3 - c t)) / 2", "ptf")
+    transfer_clock: str = _f("episodes", "what t in f(t) counts: finished episodes (authors) "
+                             "or updates", "ptf", choices=TRANSFER_CLOCKS)
+    xi: str = _f("0.001", "ξ of Eq. 3: a number, or 'adaptive' (0.8 × gap of the two largest "
+                 "option values, the authors' code)", "ptf")
+    option_lr: float = _f(1e-3, "Adam learning rate of the option network", "ptf")
+    option_hidden: int = _f(32, "units in each of the 2 hidden layers of the option network",
+                            "ptf")
+    option_batch: int = _f(32, "option-value minibatch N (Algorithm 2)", "ptf")
+    replay_capacity: int = _f(1_000_000, "option replay buffer capacity", "ptf")
+    learning_starts: int = _f(1000, "transitions in the buffer before option learning starts "
+                              "(authors: 10000)", "ptf")
+    target_update: int = _f(1000, "option updates between target-network copies", "ptf")
+    double_max: bool = _f(False, "max term of Eq. 1 as Q'(s', argmax Q) (authors' code)", "ptf")
+    option_update_ratio: float = _f(1.0, "at most this many option-value updates per arriving "
+                                    "transition (Algorithm 1: one per step)", "ptf")
+    option_queue_size: int = _f(256, "rollout batches the learner's queue holds; a full queue "
+                                "drops the batch (never blocks a worker)", "ptf")
+    epsilon_start: float = _f(1.0, "ε of the policy over options at learning start", "ptf")
+    epsilon_end: float = _f(0.05, "final ε", "ptf")
+    epsilon_decay: float = _f(1e-3, "ε decrement per finished episode", "ptf")
+    mask_k: float = _f(1.0, "continuous sources: a is applicable iff |a - μ| ≤ k σ", "ptf")
+
+    # --- PPO (SPEC §5) --------------------------------------------------------------------
+    rollout_steps: int = _f(512, "PPO: steps per worker rollout", "ppo")
+    epochs: int = _f(4, "PPO: epochs over each rollout", "ppo")
+    minibatches: int = _f(4, "PPO: minibatches per epoch", "ppo")
+    clip: float = _f(0.2, "PPO clip ε", "ppo")
+    gae_lambda: float = _f(0.95, "PPO GAE λ", "ppo")
+    ppo_entropy_coef: float = _f(0.005, "PPO entropy coefficient", "ppo")
+
+    # --- Deep-CAPS (SPEC §6) --------------------------------------------------------------
+    caps_lr: float = _f(3e-4, "Deep-CAPS option-network learning rate", "caps")
+    caps_replay_capacity: int = _f(200_000, "Deep-CAPS replay capacity", "caps")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Config":
+        """Rebuild from a saved dict, ignoring keys this version does not know."""
+        known = {f.name for f in fields(cls)}
+        return cls(**{k: v for k, v in d.items() if k in known})
+
+    @property
+    def xi_value(self) -> float | None:
+        """ξ as a number, or None for the adaptive rule."""
+        return None if self.xi == "adaptive" else float(self.xi)
+
+    @property
+    def uses_options(self) -> bool:
+        return self.algo in ("ptf-a3c", "ptf-ppo", "caps")
+
+    def validate(self) -> None:
+        """Raise ValueError with one line saying what is wrong and what is allowed."""
+        if self.algo not in ALGOS:
+            raise ValueError(f"--algo {self.algo!r} is unknown; allowed: {', '.join(ALGOS)}")
+        if self.workers < 1:
+            raise ValueError(f"--workers must be at least 1 (got {self.workers})")
+        for name in ("total_steps", "t_max", "hidden", "option_hidden", "option_batch",
+                     "replay_capacity", "target_update", "rollout_steps", "epochs",
+                     "minibatches", "caps_replay_capacity"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"--{name.replace('_', '-')} must be a positive integer "
+                                 f"(got {getattr(self, name)})")
+        for name in ("lr", "option_lr", "caps_lr", "max_grad_norm", "checkpoint_every",
+                     "log_every"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"--{name.replace('_', '-')} must be > 0 "
+                                 f"(got {getattr(self, name)})")
+        for name in ("entropy_coef", "imitation_coef", "f_decay", "learning_starts",
+                     "option_update_ratio", "epsilon_decay", "mask_k", "ppo_entropy_coef",
+                     "policy_snapshot_every"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"--{name.replace('_', '-')} must be ≥ 0 "
+                                 f"(got {getattr(self, name)})")
+        for name in ("gamma", "gae_lambda"):
+            if not 0 <= getattr(self, name) <= 1:
+                raise ValueError(f"--{name.replace('_', '-')} must lie in [0, 1] "
+                                 f"(got {getattr(self, name)})")
+        if not 0 <= self.epsilon_end <= self.epsilon_start <= 1:
+            raise ValueError("need 0 ≤ --epsilon-end ≤ --epsilon-start ≤ 1 "
+                             f"(got {self.epsilon_end}, {self.epsilon_start})")
+        if not 0 < self.clip < 1:
+            raise ValueError(f"--clip must lie in (0, 1) (got {self.clip})")
+        if self.option_queue_size < 1:
+            raise ValueError(f"--option-queue-size must be ≥ 1 (got {self.option_queue_size})")
+        if self.xi != "adaptive":
+            try:
+                float(self.xi)
+            except ValueError:
+                raise ValueError(f"--xi must be a number or 'adaptive' (got {self.xi!r})") from None
+        for name, allowed in (("transfer_weight", TRANSFER_WEIGHTS),
+                              ("transfer_clock", TRANSFER_CLOCKS), ("activation", ACTIVATIONS)):
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"--{name.replace('_', '-')} {getattr(self, name)!r} is "
+                                 f"unknown; allowed: {', '.join(allowed)}")
+
+
+def config_fields():
+    """(name, default, type, metadata) of every field, for building the command line."""
+    for f in fields(Config):
+        default = f.default_factory() if f.default is MISSING else f.default
+        yield f.name, default, f.type, f.metadata

@@ -1,0 +1,97 @@
+#!/usr/bin/env python3
+"""Train A3C / PTF-A3C (and the paper's baselines) on the PTF domains, or evaluate a policy.
+
+  python launch.py --workers 2 --env pinball                 # PTF-A3C on pinball-gprime
+  python launch.py --algo a3c --task grid-G1 --total-steps 30000
+  python launch.py --resume runs/grid-G1__a3c__1__1765500000 # continue a run
+  python launch.py --evaluate default --task grid-G1 --episodes 100
+  tensorboard --logdir runs
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from dataclasses import fields
+
+from a3c_ptf.config import Config, config_fields
+
+GROUPS = {"run": "the run", "a3c": "A3C (SPEC §3)", "ptf": "PTF (SPEC §4)",
+          "ppo": "PPO (SPEC §5)", "caps": "Deep-CAPS (SPEC §6)"}
+
+
+def _bool(text: str) -> bool:
+    if text.lower() in ("1", "true", "yes", "on"):
+        return True
+    if text.lower() in ("0", "false", "no", "off"):
+        return False
+    raise argparse.ArgumentTypeError(f"expected true or false, got {text!r}")
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line and the way to help, not the whole usage block
+        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    groups = {k: p.add_argument_group(v) for k, v in GROUPS.items()}
+    for name, default, type_, meta in config_fields():
+        flag = "--" + name.replace("_", "-")
+        kw = {"help": f"{meta['help']} (default: {default})", "default": argparse.SUPPRESS}
+        if "choices" in meta:
+            kw["choices"] = meta["choices"]
+        if "nargs" in meta:
+            kw["nargs"] = meta["nargs"]
+            kw["metavar"] = "FILE"
+        if isinstance(default, bool):
+            kw.update(type=_bool, nargs="?", const=True, metavar="BOOL")
+        elif isinstance(default, int):
+            kw["type"] = int
+        elif isinstance(default, float):
+            kw["type"] = float
+        groups[meta["group"]].add_argument(flag, **kw)
+    g = p.add_argument_group("resume and evaluate")
+    g.add_argument("--resume", metavar="RUN_DIR", help="continue a run from its last complete "
+                   "checkpoint (its counters and TensorBoard curves go on)")
+    g.add_argument("--evaluate", metavar="PATH|default", help="run greedy episodes of a "
+                   "checkpoint, a source-policy file, or 'default' (the shipped source of --task)")
+    g.add_argument("--episodes", type=int, default=100, help="episodes for --evaluate "
+                   "(default: 100)")
+    g.add_argument("--sample", action="store_true", help="--evaluate with sampled instead of "
+                   "greedy actions")
+    return p
+
+
+def config_from_args(ns: argparse.Namespace, base: Config | None = None) -> Config:
+    """Explicitly given flags override ``base`` (a resumed run's config) or the defaults."""
+    given = {f.name: getattr(ns, f.name) for f in fields(Config) if hasattr(ns, f.name)}
+    if base is None:
+        return Config(**given)
+    return Config.from_dict({**base.to_dict(), **given})
+
+
+def main(argv: list[str] | None = None) -> int:
+    ns = build_parser().parse_args(argv)
+    try:
+        if ns.evaluate is not None:
+            from workers.evaluator import evaluate_command
+
+            return evaluate_command(ns.evaluate, config_from_args(ns), ns.episodes, ns.sample)
+        base = None
+        if ns.resume is not None:
+            from a3c_ptf.checkpoint import load_checkpoint
+
+            checkpoint, _ = load_checkpoint(ns.resume)
+            base = Config.from_dict(checkpoint["config"])
+        config = config_from_args(ns, base)
+        config.validate()
+        from workers.supervisor import train
+
+        return train(config, resume=ns.resume)
+    except ValueError as e:  # bad input: one line saying what is wrong and what is allowed
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

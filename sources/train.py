@@ -1,0 +1,144 @@
+#!/usr/bin/env python3
+"""Regenerate the shipped source policies (SPEC §7) with this project's own A3C.
+
+  python sources/train.py                      # all 11 source tasks + the imperfect grid ones
+  python sources/train.py grid-G1 pinball-G2   # just these
+
+Each task is trained by ``launch.py --algo a3c`` with the settings in RECIPES, then measured
+(grid: greedy from every free cell; pinball and reacher: sampled episodes from the task's
+start distribution) and copied to ``sources/<task>.pt`` only if it meets SPEC §7's bar. For the
+grid, policy snapshots taken during training give the "imperfect" sources of the paper's
+Figure 6: the earliest snapshot reaching its goal from 40–70 % of the free cells, copied to
+``sources/imperfect/<task>.pt``. The table of measured success rates goes to
+``docs/SOURCES.md``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+import torch  # noqa: E402
+
+import envs  # noqa: E402,F401
+from a3c_ptf.config import Config  # noqa: E402
+from a3c_ptf.sources import load_source  # noqa: E402
+from envs.gridworld import free_cells  # noqa: E402
+from envs.tasks import SOURCE_TASKS, get_task  # noqa: E402
+from workers.evaluator import evaluate  # noqa: E402
+from workers.supervisor import train  # noqa: E402
+
+#: SPEC §7's bar per domain, and how each source is trained (flags of launch.py).
+BAR = {"grid": 0.95, "pinball": 0.90, "reacher": 0.80}
+RECIPES = {
+    "grid": dict(total_steps=400_000, policy_snapshot_every=10_000),
+    "pinball": dict(total_steps=1_000_000),
+    "reacher": dict(total_steps=3_000_000),
+}
+EPISODES = {"pinball": 100, "reacher": 50}
+IMPERFECT = (0.40, 0.70)
+
+
+def measure(path: Path, task_name: str, seed: int = 12345) -> float:
+    """SPEC §7's success rate of a source file on its own task."""
+    task = get_task(task_name)
+    env = task.make()
+    policy = load_source(path, env)
+    if task.domain == "grid":
+        goal = tuple(task.kwargs["goal"])
+        cells = [c for c in free_cells(task.kwargs["layout"]) if c != goal]
+        # Reset options are not part of the env API, so each start gets its own env.
+        ok = 0
+        for cell in cells:
+            e = task.make(start=cell)
+            ok += evaluate(policy, e, 1, seed=seed)["success"]
+        return ok / len(cells)
+    return evaluate(policy, env, EPISODES[task.domain], greedy=False, seed=seed)["success"]
+
+
+def train_one(task_name: str, logdir: Path, seed: int, workers: int) -> dict:
+    domain = get_task(task_name).domain
+    recipe = RECIPES[domain]
+    config = Config(algo="a3c", task=task_name, workers=workers, seed=seed, logdir=str(logdir),
+                    run_name=task_name, checkpoint_every=1e9, log_every=30.0, **recipe)
+    flags = " ".join(f"--{k.replace('_', '-')} {v}" for k, v in recipe.items())
+    command = (f"python launch.py --algo a3c --task {task_name} --workers {workers} "
+               f"--seed {seed} {flags}")
+    run_dir = logdir / task_name
+    if run_dir.exists():
+        shutil.rmtree(run_dir)
+    t0 = time.time()
+    status = train(config)
+    if status != 0:
+        raise SystemExit(f"training {task_name} failed with status {status}")
+    row = {"task": task_name, "command": command, "wall_s": round(time.time() - t0),
+           "success": measure(run_dir / "policy.pt", task_name)}
+    if row["success"] >= BAR[domain]:
+        shutil.copy(run_dir / "policy.pt", ROOT / "sources" / f"{task_name}.pt")
+        row["shipped"] = True
+    if domain == "grid":
+        snaps = sorted((run_dir / "snapshots").glob("policy_*.pt"),
+                       key=lambda p: int(p.stem.split("_")[1]))
+        for snap in snaps:
+            rate = measure(snap, task_name)
+            if IMPERFECT[0] <= rate <= IMPERFECT[1]:
+                (ROOT / "sources" / "imperfect").mkdir(exist_ok=True)
+                shutil.copy(snap, ROOT / "sources" / "imperfect" / f"{task_name}.pt")
+                row["imperfect"] = {"steps": int(snap.stem.split("_")[1]), "success": rate}
+                break
+    return row
+
+
+def write_table(rows: list[dict]) -> None:
+    path = ROOT / "docs" / "SOURCES.md"
+    old = json.loads(path.read_text().split("<!--data:")[1].split("-->")[0]) \
+        if path.exists() and "<!--data:" in path.read_text() else {}
+    old.update({r["task"]: r for r in rows})
+    lines = ["# Source policies", "",
+             "Trained by this project's A3C (`python sources/train.py`); success is measured by "
+             "`sources/train.py` itself: grid = greedy from every free cell but the goal; pinball "
+             "and reacher = sampled episodes from the task's start (100 and 50). SPEC §7's bar: "
+             "grid ≥ 95 %, pinball ≥ 90 %, reacher ≥ 80 %.", "",
+             "| source | success | imperfect snapshot (steps, success) | wall time | command |",
+             "|---|---|---|---|---|"]
+    for name in [t for d in SOURCE_TASKS.values() for t in d]:
+        r = old.get(name)
+        if r is None:
+            lines.append(f"| {name} | not trained yet | | | |")
+            continue
+        imp = r.get("imperfect")
+        imp_s = f"{imp['steps']:,} steps, {imp['success']:.1%}" if imp else "—"
+        lines.append(f"| {name} | {r['success']:.1%}{'' if r.get('shipped') else ' (below the bar, not shipped)'} "
+                     f"| {imp_s} | {r['wall_s']} s | `{r['command']}` |")
+    lines += ["", f"<!--data:{json.dumps(old)}-->", ""]
+    path.write_text("\n".join(lines))
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("tasks", nargs="*", help="source tasks (default: all 11)")
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--logdir", default=str(ROOT / "runs" / "sources"))
+    ns = p.parse_args()
+    torch.set_num_threads(1)
+    names = ns.tasks or [t for d in SOURCE_TASKS.values() for t in d]
+    rows = []
+    for name in names:
+        get_task(name)
+        row = train_one(name, Path(ns.logdir), ns.seed, ns.workers)
+        print(f"{name}: success {row['success']:.1%} in {row['wall_s']} s"
+              f"{'' if row.get('shipped') else '  (below the bar: not shipped)'}", flush=True)
+        rows.append(row)
+        write_table(rows)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

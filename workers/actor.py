@@ -1,0 +1,236 @@
+"""An A3C / PTF-A3C actor worker process (the paper's Algorithm 1, one thread of it).
+
+Each rollout: copy the global actor and critic → act ``t_max`` steps with π (and, for PTF, run
+the options' call-and-return) → n-step returns → A3C loss (+ the f(β,t)-weighted transfer loss,
+sources evaluated once on the whole batch) → hand the gradients to the shared parameters and
+step the shared Adam without a lock (Hogwild) → push the rollout's transitions to the option
+learner → metrics to the supervisor.
+"""
+from __future__ import annotations
+
+import queue
+import time
+import traceback
+
+import numpy as np
+import torch
+
+from a3c_ptf.a3c import a3c_loss, clip_grad_norm
+from a3c_ptf.call_and_return import (CallAndReturn, active_source_params, applicability_mask,
+                                     evaluate_sources)
+from a3c_ptf.networks import OptionNetwork
+from a3c_ptf.options import EpsilonSchedule
+from a3c_ptf.returns import n_step_returns
+from a3c_ptf.shared import copy_parameters_, hand_over_gradients
+from a3c_ptf.sources import load_source
+from a3c_ptf.transfer import f_time, transfer_loss, transfer_weight
+from workers.common import RunContext, build_models, make_env, worker_seed
+
+#: Seconds between the loss summaries a worker sends to the supervisor.
+REPORT_EVERY = 1.0
+
+
+class EpisodeTracker:
+    """Per-episode statistics of SPEC §8: discounted and plain return, length, success."""
+
+    def __init__(self, gamma: float):
+        self.gamma = gamma
+        self.reset()
+
+    def reset(self) -> None:
+        self.discounted = 0.0
+        self.undiscounted = 0.0
+        self.length = 0
+        self._discount = 1.0
+
+    def step(self, reward: float) -> None:
+        self.discounted += self._discount * reward
+        self.undiscounted += reward
+        self._discount *= self.gamma
+        self.length += 1
+
+
+class LossAverager:
+    """Sums the scalars of several updates so a worker reports their means once a second."""
+
+    def __init__(self):
+        self.sums: dict[str, float] = {}
+        self.count = 0
+        self.last = time.monotonic()
+
+    def add(self, values: dict[str, float]) -> None:
+        for k, v in values.items():
+            self.sums[k] = self.sums.get(k, 0.0) + v
+        self.count += 1
+
+    def pop_due(self) -> dict[str, float] | None:
+        if self.count == 0 or time.monotonic() - self.last < REPORT_EVERY:
+            return None
+        out = {k: v / self.count for k, v in self.sums.items()}
+        self.sums, self.count, self.last = {}, 0, time.monotonic()
+        return out
+
+
+def run_actor(rank: int, ctx: RunContext, restart: int = 0) -> None:
+    """Process entry point: train until the global step budget is spent or ``stop`` is set."""
+    torch.set_num_threads(1)
+    torch.distributions.Distribution.set_default_validate_args(False)
+    try:
+        ActorWorker(rank, ctx, restart).run()
+    except KeyboardInterrupt:
+        pass
+    except Exception as e:  # a child's crash must reach the supervisor as one clear message
+        ctx.metrics.put({"kind": "error", "who": f"worker {rank}", "error": f"{type(e).__name__}: {e}",
+                         "traceback": traceback.format_exc()})
+        raise
+
+
+class ActorWorker:
+    def __init__(self, rank: int, ctx: RunContext, restart: int = 0):
+        self.rank, self.ctx, self.cfg = rank, ctx, ctx.config
+        seed = worker_seed(self.cfg, rank, restart)
+        torch.manual_seed(seed)
+        self.rng = np.random.default_rng(seed)
+        self.generator = torch.Generator().manual_seed(seed)
+        self.env = make_env(self.cfg)
+        self.env.action_space.seed(seed)
+        self.obs, _ = self.env.reset(seed=seed)
+        self.actor, self.critic = build_models(self.cfg, self.env.observation_space,
+                                               self.env.action_space)
+        self.discrete = self.actor.discrete
+        self.params = list(self.actor.parameters()) + list(self.critic.parameters())
+        self.episode = EpisodeTracker(self.cfg.gamma)
+        self.losses = LossAverager()
+        self.ptf = self.cfg.algo == "ptf-a3c"
+        if self.ptf:
+            self.sources = [load_source(p, self.env) for p in ctx.source_paths]
+            net = OptionNetwork(self.obs.shape[0], len(self.sources),
+                                hidden=(self.cfg.option_hidden,) * 2,
+                                activation=self.cfg.activation)
+            schedule = EpsilonSchedule(self.cfg.epsilon_start, self.cfg.epsilon_end,
+                                       self.cfg.epsilon_decay)
+            self.options = CallAndReturn(net, ctx.option_store, ctx.counters, schedule, self.rng)
+            self.options.refresh()
+            self.options.begin_episode(self.obs)
+
+    # ------------------------------------------------------------------------------------
+    def run(self) -> None:
+        ctx, cfg = self.ctx, self.cfg
+        while not ctx.stop.is_set():
+            if ctx.counters.get("env_steps") >= cfg.total_steps:
+                break
+            self.rollout_and_update()
+
+    def rollout_and_update(self) -> None:
+        ctx, cfg = self.ctx, self.cfg
+        copy_parameters_(self.actor, ctx.actor)
+        copy_parameters_(self.critic, ctx.critic)
+        if self.ptf:
+            self.options.refresh()
+        obs_buf, act_buf, rew_buf, next_buf, opt_buf = [], [], [], [], []
+        terminated = truncated = False
+        next_obs = self.obs
+        for _ in range(cfg.t_max):
+            action = self.actor.act(self.obs, self.generator)
+            env_action = action if self.discrete else np.clip(action, -1.0, 1.0)
+            next_obs, reward, terminated, truncated, info = self.env.step(env_action)
+            reward = float(reward)
+            obs_buf.append(self.obs)
+            act_buf.append(action)
+            rew_buf.append(reward)
+            next_buf.append(next_obs)
+            self.episode.step(reward)
+            if self.ptf:
+                opt_buf.append(self.options.option)
+                self.options.count_step()
+                if not (terminated or truncated):
+                    self.options.after_step(next_obs)
+            if terminated or truncated:
+                self._finish_episode(bool(info.get("is_success", terminated)))
+                break
+            self.obs = next_obs
+
+        steps = len(rew_buf)
+        obs_t = torch.as_tensor(np.asarray(obs_buf, dtype=np.float32))
+        act_t = torch.as_tensor(np.asarray(act_buf))
+        if terminated:
+            bootstrap = 0.0
+        else:  # t_max reached or truncated: bootstrap from V(s_T) (truncation is not an end)
+            with torch.no_grad():
+                bootstrap = float(self.critic(torch.as_tensor(
+                    np.asarray(next_obs, dtype=np.float32)).unsqueeze(0))[0])
+        returns = n_step_returns(torch.tensor(rew_buf, dtype=torch.float32), bootstrap, cfg.gamma)
+
+        dist = self.actor(obs_t)
+        values = self.critic(obs_t)
+        log_probs = self.actor.log_prob(dist, act_t)
+        entropies = self.actor.entropy(dist)
+        policy_loss, value_loss, entropy = a3c_loss(log_probs, entropies, values, returns,
+                                                    cfg.entropy_coef)
+        loss = policy_loss + value_loss
+        report = {"policy_loss": policy_loss.item(), "value_loss": value_loss.item(),
+                  "entropy": float(entropy)}
+        if self.ptf:
+            opt_t = torch.as_tensor(opt_buf, dtype=torch.long)
+            stacked = evaluate_sources(self.sources, obs_t)
+            t_clock = ctx.counters.get("episodes" if cfg.transfer_clock == "episodes"
+                                       else "updates")
+            beta = self.options.active_beta(obs_t, opt_t)
+            weights = transfer_weight(beta, t_clock, cfg.transfer_weight, cfg.f_decay)
+            l_transfer = transfer_loss(dist, active_source_params(stacked, opt_t), weights)
+            loss = loss + cfg.imitation_coef * l_transfer
+            report.update(transfer_loss=l_transfer.item(), f=float(f_time(t_clock, cfg.f_decay)),
+                          beta=float(beta.mean()), transfer_weight=float(weights.mean()),
+                          epsilon=self.options.epsilon)
+
+        if not torch.isfinite(loss):
+            bad = [k for k, v in report.items() if not np.isfinite(v)] or ["loss"]
+            ctx.metrics.put({"kind": "fatal", "who": f"worker {self.rank}",
+                             "error": f"non-finite {', '.join(bad)} at env step "
+                                      f"{ctx.counters.get('env_steps')}"})
+            ctx.stop.set()
+            return
+        for p in self.params:
+            p.grad = None
+        loss.backward()
+        report["grad_norm"] = clip_grad_norm(self.params, cfg.max_grad_norm)
+        hand_over_gradients(self.actor, ctx.actor)
+        hand_over_gradients(self.critic, ctx.critic)
+        ctx.optimizer.step()
+
+        finished = int(terminated or truncated)
+        ctx.counters.add(env_steps=steps, episodes=finished, updates=1)
+        if self.ptf:
+            self._push_transitions(obs_t, act_t, rew_buf, next_buf, terminated, opt_t, stacked)
+        self.losses.add(report)
+        due = self.losses.pop_due()
+        if due is not None:
+            ctx.metrics.put({"kind": "losses", "who": self.rank, **due})
+        if finished:
+            self.obs, _ = self.env.reset()
+            self.episode.reset()
+            if self.ptf:
+                self.options.begin_episode(self.obs)
+
+    def _finish_episode(self, success: bool) -> None:
+        msg = {"kind": "episode", "who": self.rank, "discounted_return": self.episode.discounted,
+               "return": self.episode.undiscounted, "length": self.episode.length,
+               "success": float(success)}
+        if self.ptf:
+            msg["switches"] = self.options.episode_switches
+            msg["option_steps"] = self.options.episode_option_steps.tolist()
+        self.ctx.metrics.put(msg)
+
+    def _push_transitions(self, obs_t, act_t, rewards, next_obs, terminated, opt_t, stacked):
+        """One rollout's ``(s, a, r, s′, terminated, o, m)`` as one queue message; never blocks."""
+        executed = act_t if self.discrete else act_t.clamp(-1.0, 1.0)
+        mask = applicability_mask(stacked, executed, opt_t, self.cfg.mask_k)
+        term = np.zeros(len(rewards), np.float32)
+        term[-1] = float(terminated)
+        batch = (obs_t.numpy(), executed.numpy(), np.asarray(rewards, np.float32),
+                 np.asarray(next_obs, np.float32), term, opt_t.numpy(), mask.numpy())
+        try:
+            self.ctx.transitions.put_nowait(batch)
+            self.ctx.counters.add(batches_pushed=1)
+        except queue.Full:  # the learner is behind: drop rather than wait
+            self.ctx.counters.add(batches_pushed=1, batches_dropped=1)

@@ -1,0 +1,168 @@
+"""What every child process is handed, and how it builds its env and models.
+
+The supervisor builds one :class:`RunContext` before any child starts; children receive it
+through ``torch.multiprocessing`` (spawn), so every tensor in it is the same shared memory in
+every process. Components talk only through these shared tensors and small queue messages.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+import envs  # noqa: F401  (registers the ptf/ ids)
+from a3c_ptf.config import Config
+from a3c_ptf.networks import Actor, Critic
+from envs.tasks import DEFAULT_TARGET, SOURCE_TASKS, get_task
+
+DOMAINS = tuple(DEFAULT_TARGET)
+
+
+def resolve_task(config: Config) -> tuple[str, str | None]:
+    """``(label, task name or None)``: the named task the run trains on, or a plain Gym id."""
+    if config.task is not None:
+        task = get_task(config.task)
+        if config.env is not None and config.env != task.domain:
+            raise ValueError(f"--task {config.task} belongs to --env {task.domain}, "
+                             f"not {config.env}")
+        return task.name, task.name
+    env = config.env or "pinball"
+    if env in DOMAINS:
+        return DEFAULT_TARGET[env], DEFAULT_TARGET[env]
+    return env, None
+
+
+def domain_of(config: Config) -> str | None:
+    """grid / pinball / reacher for a named task, None for a plain Gymnasium id."""
+    _, task = resolve_task(config)
+    return get_task(task).domain if task else None
+
+
+def _parse_goal(text: str) -> tuple:
+    parts = text.split(",")
+    try:
+        values = [float(p) for p in parts]
+    except ValueError:
+        values = []
+    if len(values) != 2:
+        raise ValueError(f"--goal must be two numbers 'x,y' (got {text!r})")
+    if all(v.is_integer() for v in values) and "." not in text:
+        return tuple(int(v) for v in values)
+    return tuple(values)
+
+
+def make_env(config: Config, render_mode: str | None = None) -> gym.Env:
+    """Build the run's env: a named task (with ``--goal`` override) or a Gymnasium id."""
+    _, task = resolve_task(config)
+    kwargs = {} if render_mode is None else {"render_mode": render_mode}
+    if task is not None:
+        if config.goal is not None:
+            kwargs["goal"] = _parse_goal(config.goal)
+        return get_task(task).make(**kwargs)
+    if config.goal is not None:
+        raise ValueError("--goal applies to the named tasks only")
+    try:
+        env = gym.make(config.env, **kwargs)
+    except gym.error.Error as e:
+        raise ValueError(f"--env {config.env!r} is neither a domain ({', '.join(DOMAINS)}) nor a "
+                         f"Gymnasium id ({type(e).__name__}: {e})") from None
+    check_spaces(env)
+    return env
+
+
+def check_spaces(env: gym.Env) -> None:
+    """Only flat Box observations and Box/Discrete actions are supported."""
+    obs, act = env.observation_space, env.action_space
+    if not isinstance(obs, gym.spaces.Box):
+        raise ValueError(f"the env's observation space must be a Box (got {type(obs).__name__})")
+    if not isinstance(act, (gym.spaces.Box, gym.spaces.Discrete)):
+        raise ValueError(f"the env's action space must be Box or Discrete "
+                         f"(got {type(act).__name__})")
+    if isinstance(act, gym.spaces.Box) and len(act.shape) != 1:
+        raise ValueError(f"a Box action space must be 1-d (got shape {act.shape})")
+
+
+def obs_dim(space: gym.Space) -> int:
+    return int(math.prod(space.shape))
+
+
+def build_models(config: Config, observation_space, action_space) -> tuple[Actor, Critic]:
+    """The actor and critic of SPEC §2 with the run's architecture."""
+    hidden = (config.hidden, config.hidden)
+    n = obs_dim(observation_space)
+    return (Actor(n, action_space, hidden=hidden, activation=config.activation),
+            Critic(n, hidden=hidden, activation=config.activation))
+
+
+def default_source_names(config: Config) -> list[str]:
+    domain = domain_of(config)
+    return list(SOURCE_TASKS.get(domain, []))
+
+
+class SharedCounters:
+    """Global counters in shared memory, each increment under one lock (once per rollout)."""
+
+    NAMES = ("env_steps", "episodes", "updates", "batches_pushed", "batches_dropped",
+             "learning_start_episode", "option_updates", "transitions_received")
+
+    def __init__(self, ctx):
+        self._array = ctx.Array("q", len(self.NAMES))  # int64, with its own lock
+        self._index = {n: i for i, n in enumerate(self.NAMES)}
+        self.set("learning_start_episode", -1)
+
+    def add(self, **amounts: int) -> tuple[int, ...]:
+        """Add to several counters atomically; returns the new values in NAMES order."""
+        with self._array.get_lock():
+            for name, amount in amounts.items():
+                self._array[self._index[name]] += amount
+            return tuple(self._array[:])
+
+    def get(self, name: str) -> int:
+        return self._array[self._index[name]]
+
+    def set(self, name: str, value: int) -> None:
+        with self._array.get_lock():
+            self._array[self._index[name]] = value
+
+    def snapshot(self) -> dict[str, int]:
+        with self._array.get_lock():
+            return dict(zip(self.NAMES, self._array[:]))
+
+    def load(self, values: dict[str, int]) -> None:
+        with self._array.get_lock():
+            for name, v in values.items():
+                if name in self._index:
+                    self._array[self._index[name]] = int(v)
+
+
+@dataclass
+class RunContext:
+    """Everything shared between the supervisor and its children."""
+
+    config: Config
+    actor: Actor
+    critic: Critic
+    optimizer: torch.optim.Optimizer
+    counters: SharedCounters
+    metrics: Any  # mp.Queue of small dicts, children → supervisor
+    stop: Any  # mp.Event: set by the supervisor (or a fatal child) to end the run
+    source_paths: list[str] = field(default_factory=list)
+    option_store: Any = None  # a3c_ptf.shared.ParameterStore of the option network
+    transitions: Any = None  # mp.Queue of rollout batches, workers → option learner
+
+    @property
+    def n_options(self) -> int:
+        return len(self.source_paths)
+
+
+def worker_seed(config: Config, rank: int, restart: int = 0) -> int:
+    """Distinct seeds per worker and per restart of that worker."""
+    return config.seed + 1000 * rank + 1_000_003 * restart
+
+
+def np_float(x) -> np.ndarray:
+    return np.asarray(x, dtype=np.float32)

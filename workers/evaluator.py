@@ -1,0 +1,86 @@
+"""Greedy (or sampled) evaluation episodes of a checkpoint or a source policy.
+
+``launch.py --evaluate PATH|default --task TASK --episodes N`` ends with the line
+``success=<fraction> discounted_return=<mean>``.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from a3c_ptf.checkpoint import LoadError, load_safe
+from a3c_ptf.config import Config
+from a3c_ptf.sources import SOURCES_DIR, load_source
+from workers.common import build_models, make_env, resolve_task
+
+
+def evaluate(policy, env, episodes: int, gamma: float = 0.99, greedy: bool = True,
+             seed: int = 0, starts=None) -> dict:
+    """Run episodes; ``policy`` has ``greedy(obs)`` and ``act(obs, generator)``.
+
+    ``starts`` (optional): a list of reset options per episode, e.g. every free grid cell.
+    """
+    generator = torch.Generator().manual_seed(seed)
+    discrete = hasattr(env.action_space, "n")
+    successes, returns, lengths = [], [], []
+    runs = starts if starts is not None else [None] * episodes
+    for i, start in enumerate(runs):
+        obs, _ = env.reset(seed=seed + i, options=start)
+        disc, discount, length = 0.0, 1.0, 0
+        while True:
+            with torch.no_grad():
+                a = policy.greedy(obs) if greedy else policy.act(obs, generator)
+            if not discrete:
+                a = np.clip(a, -1.0, 1.0)
+            obs, r, terminated, truncated, info = env.step(a)
+            disc += discount * float(r)
+            discount *= gamma
+            length += 1
+            if terminated or truncated:
+                break
+        successes.append(float(info.get("is_success", terminated)))
+        returns.append(disc)
+        lengths.append(length)
+    return {"success": float(np.mean(successes)), "discounted_return": float(np.mean(returns)),
+            "length": float(np.mean(lengths)), "episodes": len(runs)}
+
+
+def load_policy(path: str, config: Config, env):
+    """A policy object from a source-policy file or a run checkpoint (never running its code)."""
+    obj = load_safe(path)
+    if obj.get("format", "").startswith("a3c_ptf.source"):
+        return load_source(path, env)
+    if "actor" not in obj or "config" not in obj:
+        raise LoadError(f"{path}: neither a source-policy file nor a checkpoint of this project")
+    saved = Config.from_dict(obj["config"])
+    actor, _ = build_models(saved, env.observation_space, env.action_space)
+    try:
+        actor.load_state_dict(obj["actor"])
+    except RuntimeError as e:
+        raise LoadError(f"{path}: its actor does not fit this env "
+                        f"({str(e).splitlines()[0]})") from None
+    actor.eval()
+    return actor
+
+
+def evaluate_command(path: str, config: Config, episodes: int, sample: bool = False) -> int:
+    torch.set_num_threads(1)
+    if episodes < 1:
+        raise ValueError(f"--episodes must be at least 1 (got {episodes})")
+    label, task = resolve_task(config)
+    env = make_env(config)
+    if path == "default":
+        if task is None:
+            raise ValueError("--evaluate default needs a named --task (its shipped source)")
+        path = str(SOURCES_DIR / f"{task}.pt")
+        if not Path(path).exists():
+            raise ValueError(f"no shipped source policy for {task} (looked for {path})")
+    policy = load_policy(path, config, env)
+    result = evaluate(policy, env, episodes, gamma=config.gamma, greedy=not sample,
+                      seed=config.seed)
+    print(f"evaluated {path} on {label}: {result['episodes']} "
+          f"{'sampled' if sample else 'greedy'} episodes, mean length {result['length']:.1f}")
+    print(f"success={result['success']:.3f} discounted_return={result['discounted_return']:.4f}")
+    return 0

@@ -1,0 +1,221 @@
+"""The central option learner process (SPEC §4): replay buffer, option values, terminations.
+
+Workers push each rollout's ``(s, a, r, s′, terminated, o, m)`` as one batch into a bounded queue;
+this process owns the replay buffer (a preallocated numpy ring), the option network, its target
+copy and their Adam, and publishes the network into shared memory with a version counter. It
+never blocks a worker: a full queue makes the worker drop its batch (counted).
+
+Per arriving batch: the termination update of Eq. 3 on its non-terminal transitions. Then
+option-value updates of Algorithm 2 on uniform minibatches, at most ``option_update_ratio`` per
+transition received since learning started (Algorithm 1 does one per step).
+"""
+from __future__ import annotations
+
+import copy
+import queue
+import time
+import traceback
+
+import numpy as np
+import torch
+
+from a3c_ptf.networks import OptionNetwork
+from a3c_ptf.options import (adaptive_xi, option_value_loss, option_value_upon_arrival,
+                             termination_loss)
+from workers.common import RunContext
+
+REPORT_EVERY = 1.0
+#: Option-value updates between two looks at the queue, so arriving batches are never left long.
+UPDATES_PER_DRAIN = 16
+
+
+class ReplayBuffer:
+    """A preallocated ring of transitions with their applicability masks."""
+
+    def __init__(self, capacity: int, obs_dim: int, action_shape: tuple, n_options: int,
+                 action_dtype=np.float32):
+        self.capacity = capacity
+        self.obs = np.zeros((capacity, obs_dim), np.float32)
+        self.next_obs = np.zeros((capacity, obs_dim), np.float32)
+        self.actions = np.zeros((capacity, *action_shape), action_dtype)
+        self.rewards = np.zeros(capacity, np.float32)
+        self.terminated = np.zeros(capacity, np.float32)
+        self.options = np.zeros(capacity, np.int64)
+        self.masks = np.zeros((capacity, n_options), np.float32)
+        self.size = 0
+        self.cursor = 0
+
+    def add(self, obs, actions, rewards, next_obs, terminated, options, masks) -> None:
+        n = len(rewards)
+        idx = (self.cursor + np.arange(n)) % self.capacity
+        self.obs[idx] = obs
+        self.actions[idx] = actions
+        self.rewards[idx] = rewards
+        self.next_obs[idx] = next_obs
+        self.terminated[idx] = terminated
+        self.options[idx] = options
+        self.masks[idx] = masks
+        self.cursor = (self.cursor + n) % self.capacity
+        self.size = min(self.size + n, self.capacity)
+
+    def sample(self, batch: int, rng: np.random.Generator) -> dict[str, torch.Tensor]:
+        idx = rng.integers(0, self.size, batch)
+        return {k: torch.as_tensor(getattr(self, k)[idx]) for k in
+                ("obs", "rewards", "next_obs", "terminated", "options", "masks")}
+
+
+def run_option_learner(ctx: RunContext, restart: int = 0) -> None:
+    """Process entry point."""
+    torch.set_num_threads(1)
+    try:
+        OptionLearner(ctx, restart).run()
+    except KeyboardInterrupt:
+        pass
+    except Exception as e:
+        ctx.metrics.put({"kind": "error", "who": "option learner",
+                         "error": f"{type(e).__name__}: {e}", "traceback": traceback.format_exc()})
+        raise
+
+
+class OptionLearner:
+    def __init__(self, ctx: RunContext, restart: int = 0, obs_dim: int | None = None,
+                 action_shape: tuple | None = None, action_dtype=np.float32):
+        self.ctx, self.cfg = ctx, ctx.config
+        cfg = self.cfg
+        seed = cfg.seed + 7919 + 1_000_003 * restart
+        torch.manual_seed(seed)
+        self.rng = np.random.default_rng(seed)
+        if obs_dim is None:
+            from workers.common import make_env
+            env = make_env(cfg)
+            obs_dim = int(np.prod(env.observation_space.shape))
+            action_shape = env.action_space.shape
+            action_dtype = np.int64 if not action_shape else np.float32
+            env.close()
+        self.net = OptionNetwork(obs_dim, ctx.n_options, hidden=(cfg.option_hidden,) * 2,
+                                 activation=cfg.activation)
+        # A restart continues from the last published parameters (the replay is lost).
+        ctx.option_store.pull_into(self.net)
+        self.target = copy.deepcopy(self.net)
+        for p in self.target.parameters():
+            p.requires_grad_(False)
+        self.optimizer = torch.optim.Adam(self.net.parameters(), lr=cfg.option_lr)
+        self.buffer = ReplayBuffer(cfg.replay_capacity, obs_dim, tuple(action_shape),
+                                   ctx.n_options, action_dtype)
+        self.received = 0
+        self.received_at_start = None
+        self.updates = 0
+        self.stats = {"q_loss": 0.0, "termination_loss": 0.0, "n_q": 0, "n_term": 0}
+        self.last_report = time.monotonic()
+        self.updates_at_report = 0
+        self.received_at_report = 0
+
+    @property
+    def learning(self) -> bool:
+        return self.received_at_start is not None
+
+    def run(self) -> None:
+        while not self.ctx.stop.is_set():
+            got = self.drain(timeout=0.0 if self.learning else 0.05)
+            did = self.update_values(UPDATES_PER_DRAIN)
+            if got or did:
+                self.ctx.option_store.publish(self.net)
+            elif self.learning:
+                self.drain(timeout=0.01)  # caught up: wait for work instead of spinning
+            self.report_if_due()
+
+    def drain(self, timeout: float = 0.0) -> int:
+        """Move every waiting batch into the buffer (termination update on each); count them."""
+        got = 0
+        while True:
+            try:
+                batch = self.ctx.transitions.get(timeout=timeout) if timeout and not got else \
+                    self.ctx.transitions.get_nowait()
+            except queue.Empty:
+                return got
+            self.receive(*batch)
+            got += 1
+
+    def receive(self, obs, actions, rewards, next_obs, terminated, options, masks) -> None:
+        self.buffer.add(obs, actions, rewards, next_obs, terminated, options, masks)
+        n = len(rewards)
+        self.received += n
+        self.ctx.counters.add(transitions_received=n)
+        if not self.learning and self.buffer.size >= self.cfg.learning_starts:
+            self.received_at_start = self.received
+            if self.ctx.counters.get("learning_start_episode") < 0:  # not after a restart
+                self.ctx.counters.set("learning_start_episode", self.ctx.counters.get("episodes"))
+        if self.learning:
+            self.update_termination(next_obs, terminated, options)
+
+    def update_termination(self, next_obs, terminated, options) -> None:
+        """Eq. 3 on the arriving non-terminal transitions (one gradient step on the batch)."""
+        keep = terminated < 0.5
+        if not keep.any():
+            return
+        s_next = torch.as_tensor(next_obs[keep])
+        o = torch.as_tensor(options[keep])
+        q_next, beta_next = self.net(s_next)
+        q_next = q_next.detach()
+        xi = adaptive_xi(q_next) if self.cfg.xi_value is None else self.cfg.xi_value
+        loss = termination_loss(beta_next.gather(1, o.unsqueeze(1)).squeeze(1), q_next, o, xi)
+        self.optimizer.zero_grad()
+        loss.backward()
+        self.optimizer.step()
+        self.stats["termination_loss"] += float(loss)
+        self.stats["n_term"] += 1
+
+    def update_values(self, max_updates: int) -> int:
+        """Algorithm 2 on uniform minibatches, within the update budget; returns updates done."""
+        if not self.learning:
+            return 0
+        budget = self.cfg.option_update_ratio * (self.received - self.received_at_start + 1)
+        done = 0
+        cfg = self.cfg
+        while done < max_updates and self.updates < budget:
+            b = self.buffer.sample(cfg.option_batch, self.rng)
+            q, _ = self.net(b["obs"])
+            with torch.no_grad():
+                q_next_online, beta_next = self.net(b["next_obs"])
+                q_target_next, _ = self.target(b["next_obs"])
+                u = option_value_upon_arrival(q_target_next, beta_next, q_next_online,
+                                              cfg.double_max)
+            loss = option_value_loss(q, b["rewards"], b["terminated"], b["masks"], u, cfg.gamma)
+            self.optimizer.zero_grad()
+            loss.backward()
+            self.optimizer.step()
+            self.updates += 1
+            done += 1
+            self.stats["q_loss"] += float(loss)
+            self.stats["n_q"] += 1
+            if self.updates % cfg.target_update == 0:
+                self.target.load_state_dict(self.net.state_dict())
+        if done:
+            self.ctx.counters.add(option_updates=done)
+        return done
+
+    def report_if_due(self) -> None:
+        now = time.monotonic()
+        dt = now - self.last_report
+        if dt < REPORT_EVERY:
+            return
+        s = self.stats
+        d_updates = self.updates - self.updates_at_report
+        d_received = self.received - self.received_at_report
+        try:
+            backlog = self.ctx.transitions.qsize()
+        except NotImplementedError:  # macOS has no qsize
+            backlog = -1
+        self.ctx.metrics.put({
+            "kind": "option",
+            "q_loss": s["q_loss"] / s["n_q"] if s["n_q"] else None,
+            "termination_loss": s["termination_loss"] / s["n_term"] if s["n_term"] else None,
+            "updates_per_s": d_updates / dt,
+            "updates_per_transition": d_updates / d_received if d_received else 0.0,
+            "queue_backlog": backlog,
+            "buffer_size": self.buffer.size,
+            "version": self.ctx.option_store.version,
+        })
+        self.stats = {"q_loss": 0.0, "termination_loss": 0.0, "n_q": 0, "n_term": 0}
+        self.last_report, self.updates_at_report, self.received_at_report = now, self.updates, \
+            self.received
