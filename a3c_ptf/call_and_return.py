@@ -19,11 +19,10 @@ from a3c_ptf.options import (EpsilonSchedule, applicability_mask_continuous,
 class CallAndReturn:
     """Call-and-return execution of the ε-greedy policy over options (Algorithm 1, lines 6, 12)."""
 
-    def __init__(self, option_net: OptionNetwork, store, counters, epsilon: EpsilonSchedule,
+    def __init__(self, option_net: OptionNetwork, seams, epsilon: EpsilonSchedule,
                  rng: np.random.Generator):
         self.net = option_net
-        self.store = store
-        self.counters = counters
+        self.seams = seams  # workers.seams: option network versions and the global counters
         self.schedule = epsilon
         self.rng = rng
         self.n = option_net.n_options
@@ -36,16 +35,16 @@ class CallAndReturn:
 
     def refresh(self) -> None:
         """Pull the learner's option network if it published a new version."""
-        if self.store.version != self.version:
-            self.version = self.store.pull_into(self.net)
+        if self.seams.option_version() != self.version:
+            self.version = self.seams.pull_option_network(self.net)
 
     @property
     def epsilon(self) -> float:
         """ε of SPEC §4: 1 until option learning starts, then falls per finished episode."""
-        start = self.counters.get("learning_start_episode")
+        start = self.seams.counter("learning_start_episode")
         if start < 0:
             return self.schedule.start
-        return self.schedule.value(max(0, self.counters.get("episodes") - start))
+        return self.schedule.value(max(0, self.seams.counter("episodes") - start))
 
     @torch.no_grad()
     def _q_beta(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

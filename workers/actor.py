@@ -8,7 +8,7 @@ learner → metrics to the supervisor.
 """
 from __future__ import annotations
 
-import queue
+import signal
 import time
 import traceback
 
@@ -21,10 +21,10 @@ from a3c_ptf.call_and_return import (CallAndReturn, active_source_params, applic
 from a3c_ptf.networks import OptionNetwork
 from a3c_ptf.options import EpsilonSchedule
 from a3c_ptf.returns import n_step_returns
-from a3c_ptf.shared import copy_parameters_, hand_over_gradients
 from a3c_ptf.sources import load_source
 from a3c_ptf.transfer import f_time, transfer_loss, transfer_weight
 from workers.common import RunContext, build_models, make_env, worker_seed
+from workers.seams import LocalSeams
 
 #: Seconds between the loss summaries a worker sends to the supervisor.
 REPORT_EVERY = 1.0
@@ -74,9 +74,10 @@ class LossAverager:
 def run_actor(rank: int, ctx: RunContext, restart: int = 0) -> None:
     """Process entry point: train until the global step budget is spent or ``stop`` is set."""
     torch.set_num_threads(1)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the supervisor's to handle
     torch.distributions.Distribution.set_default_validate_args(False)
     try:
-        ActorWorker(rank, ctx, restart).run()
+        ActorWorker(rank, ctx.config, ctx.source_paths, LocalSeams(ctx), restart).run()
     except KeyboardInterrupt:
         pass
     except Exception as e:  # a child's crash must reach the supervisor as one clear message
@@ -86,8 +87,8 @@ def run_actor(rank: int, ctx: RunContext, restart: int = 0) -> None:
 
 
 class ActorWorker:
-    def __init__(self, rank: int, ctx: RunContext, restart: int = 0):
-        self.rank, self.ctx, self.cfg = rank, ctx, ctx.config
+    def __init__(self, rank: int, config, source_paths, seams, restart: int = 0):
+        self.rank, self.cfg, self.seams = rank, config, seams
         seed = worker_seed(self.cfg, rank, restart)
         torch.manual_seed(seed)
         self.rng = np.random.default_rng(seed)
@@ -103,28 +104,24 @@ class ActorWorker:
         self.losses = LossAverager()
         self.ptf = self.cfg.algo == "ptf-a3c"
         if self.ptf:
-            self.sources = [load_source(p, self.env) for p in ctx.source_paths]
+            self.sources = [load_source(p, self.env) for p in source_paths]
             net = OptionNetwork(self.obs.shape[0], len(self.sources),
                                 hidden=(self.cfg.option_hidden,) * 2,
                                 activation=self.cfg.activation)
             schedule = EpsilonSchedule(self.cfg.epsilon_start, self.cfg.epsilon_end,
                                        self.cfg.epsilon_decay)
-            self.options = CallAndReturn(net, ctx.option_store, ctx.counters, schedule, self.rng)
+            self.options = CallAndReturn(net, seams, schedule, self.rng)
             self.options.refresh()
             self.options.begin_episode(self.obs)
 
     # ------------------------------------------------------------------------------------
     def run(self) -> None:
-        ctx, cfg = self.ctx, self.cfg
-        while not ctx.stop.is_set():
-            if ctx.counters.get("env_steps") >= cfg.total_steps:
-                break
+        while not self.seams.should_stop():
             self.rollout_and_update()
 
     def rollout_and_update(self) -> None:
-        ctx, cfg = self.ctx, self.cfg
-        copy_parameters_(self.actor, ctx.actor)
-        copy_parameters_(self.critic, ctx.critic)
+        cfg, seams = self.cfg, self.seams
+        seams.pull_parameters(self.actor, self.critic)
         if self.ptf:
             self.options.refresh()
         obs_buf, act_buf, rew_buf, next_buf, opt_buf = [], [], [], [], []
@@ -168,44 +165,42 @@ class ActorWorker:
         policy_loss, value_loss, entropy = a3c_loss(log_probs, entropies, values, returns,
                                                     cfg.entropy_coef)
         loss = policy_loss + value_loss
-        report = {"policy_loss": policy_loss.item(), "value_loss": value_loss.item(),
+        report = {"policy_loss": float(policy_loss.detach()), "value_loss": float(value_loss.detach()),
                   "entropy": float(entropy)}
         if self.ptf:
             opt_t = torch.as_tensor(opt_buf, dtype=torch.long)
             stacked = evaluate_sources(self.sources, obs_t)
-            t_clock = ctx.counters.get("episodes" if cfg.transfer_clock == "episodes"
-                                       else "updates")
+            t_clock = seams.counter("episodes" if cfg.transfer_clock == "episodes"
+                                    else "updates")
             beta = self.options.active_beta(obs_t, opt_t)
             weights = transfer_weight(beta, t_clock, cfg.transfer_weight, cfg.f_decay)
             l_transfer = transfer_loss(dist, active_source_params(stacked, opt_t), weights)
             loss = loss + cfg.imitation_coef * l_transfer
-            report.update(transfer_loss=l_transfer.item(), f=float(f_time(t_clock, cfg.f_decay)),
+            report.update(transfer_loss=float(l_transfer.detach()), f=float(f_time(t_clock, cfg.f_decay)),
                           beta=float(beta.mean()), transfer_weight=float(weights.mean()),
                           epsilon=self.options.epsilon)
 
         if not torch.isfinite(loss):
             bad = [k for k, v in report.items() if not np.isfinite(v)] or ["loss"]
-            ctx.metrics.put({"kind": "fatal", "who": f"worker {self.rank}",
-                             "error": f"non-finite {', '.join(bad)} at env step "
-                                      f"{ctx.counters.get('env_steps')}"})
-            ctx.stop.set()
+            seams.send({"kind": "fatal", "who": f"worker {self.rank}",
+                        "error": f"non-finite {', '.join(bad)} at env step "
+                                 f"{seams.counter('env_steps')}"})
+            seams.request_stop()
             return
         for p in self.params:
             p.grad = None
         loss.backward()
         report["grad_norm"] = clip_grad_norm(self.params, cfg.max_grad_norm)
-        hand_over_gradients(self.actor, ctx.actor)
-        hand_over_gradients(self.critic, ctx.critic)
-        ctx.optimizer.step()
+        seams.push_gradients(self.actor, self.critic)
 
         finished = int(terminated or truncated)
-        ctx.counters.add(env_steps=steps, episodes=finished, updates=1)
+        seams.add_counters(env_steps=steps, episodes=finished, updates=1)
         if self.ptf:
             self._push_transitions(obs_t, act_t, rew_buf, next_buf, terminated, opt_t, stacked)
         self.losses.add(report)
         due = self.losses.pop_due()
         if due is not None:
-            ctx.metrics.put({"kind": "losses", "who": self.rank, **due})
+            seams.send({"kind": "losses", "who": self.rank, **due})
         if finished:
             self.obs, _ = self.env.reset()
             self.episode.reset()
@@ -219,7 +214,7 @@ class ActorWorker:
         if self.ptf:
             msg["switches"] = self.options.episode_switches
             msg["option_steps"] = self.options.episode_option_steps.tolist()
-        self.ctx.metrics.put(msg)
+        self.seams.send(msg)
 
     def _push_transitions(self, obs_t, act_t, rewards, next_obs, terminated, opt_t, stacked):
         """One rollout's ``(s, a, r, s′, terminated, o, m)`` as one queue message; never blocks."""
@@ -229,8 +224,4 @@ class ActorWorker:
         term[-1] = float(terminated)
         batch = (obs_t.numpy(), executed.numpy(), np.asarray(rewards, np.float32),
                  np.asarray(next_obs, np.float32), term, opt_t.numpy(), mask.numpy())
-        try:
-            self.ctx.transitions.put_nowait(batch)
-            self.ctx.counters.add(batches_pushed=1)
-        except queue.Full:  # the learner is behind: drop rather than wait
-            self.ctx.counters.add(batches_pushed=1, batches_dropped=1)
+        self.seams.push_transitions(batch)

@@ -151,12 +151,9 @@ class RunContext:
     metrics: Any  # mp.Queue of small dicts, children → supervisor
     stop: Any  # mp.Event: set by the supervisor (or a fatal child) to end the run
     source_paths: list[str] = field(default_factory=list)
+    n_options: int = 0  # PTF: one per source; Deep-CAPS: the sources plus the primitives
     option_store: Any = None  # a3c_ptf.shared.ParameterStore of the option network
     transitions: Any = None  # mp.Queue of rollout batches, workers → option learner
-
-    @property
-    def n_options(self) -> int:
-        return len(self.source_paths)
 
 
 def worker_seed(config: Config, rank: int, restart: int = 0) -> int:

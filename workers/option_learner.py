@@ -12,7 +12,9 @@ transition received since learning started (Algorithm 1 does one per step).
 from __future__ import annotations
 
 import copy
+import os
 import queue
+import signal
 import time
 import traceback
 
@@ -67,6 +69,7 @@ class ReplayBuffer:
 def run_option_learner(ctx: RunContext, restart: int = 0) -> None:
     """Process entry point."""
     torch.set_num_threads(1)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the supervisor's to handle
     try:
         OptionLearner(ctx, restart).run()
     except KeyboardInterrupt:
@@ -99,8 +102,11 @@ class OptionLearner:
         self.target = copy.deepcopy(self.net)
         for p in self.target.parameters():
             p.requires_grad_(False)
-        self.optimizer = torch.optim.Adam(self.net.parameters(), lr=cfg.option_lr)
-        self.buffer = ReplayBuffer(cfg.replay_capacity, obs_dim, tuple(action_shape),
+        caps = cfg.algo == "caps"  # Deep-CAPS has its own option hyper-parameters (SPEC §6)
+        self.optimizer = torch.optim.Adam(self.net.parameters(),
+                                          lr=cfg.caps_lr if caps else cfg.option_lr)
+        capacity = cfg.caps_replay_capacity if caps else cfg.replay_capacity
+        self.buffer = ReplayBuffer(capacity, obs_dim, tuple(action_shape),
                                    ctx.n_options, action_dtype)
         self.received = 0
         self.received_at_start = None
@@ -115,7 +121,8 @@ class OptionLearner:
         return self.received_at_start is not None
 
     def run(self) -> None:
-        while not self.ctx.stop.is_set():
+        parent = os.getppid()
+        while not self.ctx.stop.is_set() and os.getppid() == parent:
             got = self.drain(timeout=0.0 if self.learning else 0.05)
             did = self.update_values(UPDATES_PER_DRAIN)
             if got or did:
@@ -162,7 +169,7 @@ class OptionLearner:
         self.optimizer.zero_grad()
         loss.backward()
         self.optimizer.step()
-        self.stats["termination_loss"] += float(loss)
+        self.stats["termination_loss"] += float(loss.detach())
         self.stats["n_term"] += 1
 
     def update_values(self, max_updates: int) -> int:
@@ -186,7 +193,7 @@ class OptionLearner:
             self.optimizer.step()
             self.updates += 1
             done += 1
-            self.stats["q_loss"] += float(loss)
+            self.stats["q_loss"] += float(loss.detach())
             self.stats["n_q"] += 1
             if self.updates % cfg.target_update == 0:
                 self.target.load_state_dict(self.net.state_dict())

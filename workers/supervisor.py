@@ -35,6 +35,28 @@ STOP_GRACE_S = 3.0
 MAX_RAPID_RESTARTS = 5
 
 
+def worker_target(algo: str):
+    """The process entry point of an algorithm's workers."""
+    if algo in ("a3c", "ptf-a3c"):
+        from workers.actor import run_actor
+        return run_actor
+    if algo in ("ppo", "ptf-ppo"):
+        from workers.sampler import run_sampler
+        return run_sampler
+    if algo == "caps":
+        from workers.caps import run_caps
+        return run_caps
+    raise ValueError(f"unknown algorithm {algo!r}")
+
+
+def n_options(config: Config, n_sources: int, action_space) -> int:
+    """PTF: one option per source; Deep-CAPS: the sources plus the primitive policies."""
+    if config.algo == "caps":
+        from a3c_ptf.caps import primitive_actions
+        return n_sources + len(primitive_actions(action_space))
+    return n_sources
+
+
 def run_name(config: Config) -> str:
     """CleanRL-style ``{task}__{algo}__{seed}__{time}``."""
     label, _ = resolve_task(config)
@@ -89,8 +111,9 @@ class Supervisor:
         self.ctx = RunContext(config, actor, critic, optimizer, counters,
                               metrics=self.mp.Queue(), stop=self.mp.Event(),
                               source_paths=[str(p) for p in self.source_paths])
-        if config.algo == "ptf-a3c":
-            net = OptionNetwork(obs_dim(self.observation_space), len(self.source_paths),
+        if config.uses_options:
+            self.ctx.n_options = n_options(config, len(self.source_paths), self.action_space)
+            net = OptionNetwork(obs_dim(self.observation_space), self.ctx.n_options,
                                 hidden=(config.option_hidden,) * 2, activation=config.activation)
             if checkpoint is not None and checkpoint.get("option_network"):
                 net.load_state_dict(checkpoint["option_network"])
@@ -132,13 +155,13 @@ class Supervisor:
         child.started_at = time.monotonic()
 
     def start_children(self) -> None:
-        from workers.actor import run_actor
         from workers.option_learner import run_option_learner
 
         if self.ctx.option_store is not None:
             self.children.append(Child("option-learner", run_option_learner, (self.ctx,)))
+        target = worker_target(self.config.algo)
         for rank in range(self.config.workers):
-            self.children.append(Child(f"worker-{rank}", run_actor, (rank, self.ctx)))
+            self.children.append(Child(f"worker-{rank}", target, (rank, self.ctx)))
         for c in self.children:
             self._start(c)
 

@@ -1,0 +1,73 @@
+"""The two seams of the design (ARCHITECTURE.md), local flavour: shared memory and queues.
+
+Workers talk to the rest of the run only through a seams object:
+- parameters: ``pull_parameters`` (global → local copy) and ``push_gradients`` (Hogwild step);
+- transitions: ``push_transitions`` (to the option learner) and ``pull_option_network``;
+- plus the global counters, the metrics channel and the stop flag.
+A multi-machine backend (e.g. Ray) provides the same methods; the algorithms do not change.
+"""
+from __future__ import annotations
+
+import os
+import queue
+
+from torch import nn
+
+from a3c_ptf.shared import copy_parameters_, hand_over_gradients
+from workers.common import RunContext
+
+
+class LocalSeams:
+    """Seams over one machine's shared memory (the default ``local`` backend)."""
+
+    def __init__(self, ctx: RunContext):
+        self.ctx = ctx
+        self._parent = os.getppid()
+
+    # --- parameters -------------------------------------------------------------------
+    def pull_parameters(self, actor: nn.Module, critic: nn.Module) -> None:
+        """Algorithm 1 line 4: θ′ = θ, θ′_v = θ_v (in place)."""
+        copy_parameters_(actor, self.ctx.actor)
+        copy_parameters_(critic, self.ctx.critic)
+
+    def push_gradients(self, actor: nn.Module, critic: nn.Module) -> None:
+        """Algorithm 1 line 22: apply this update's local gradients to θ, θ_v without a lock."""
+        hand_over_gradients(actor, self.ctx.actor)
+        hand_over_gradients(critic, self.ctx.critic)
+        self.ctx.optimizer.step()
+
+    # --- transitions ------------------------------------------------------------------
+    def push_transitions(self, batch: tuple) -> bool:
+        """One rollout's transitions to the option learner; drops (and counts) if it is behind."""
+        try:
+            self.ctx.transitions.put_nowait(batch)
+        except queue.Full:
+            self.ctx.counters.add(batches_pushed=1, batches_dropped=1)
+            return False
+        self.ctx.counters.add(batches_pushed=1)
+        return True
+
+    def option_version(self) -> int:
+        return self.ctx.option_store.version
+
+    def pull_option_network(self, net: nn.Module) -> int:
+        """Copy the learner's latest published option network; returns its version."""
+        return self.ctx.option_store.pull_into(net)
+
+    # --- counters, metrics, stop ------------------------------------------------------
+    def counter(self, name: str) -> int:
+        return self.ctx.counters.get(name)
+
+    def add_counters(self, **amounts: int) -> None:
+        self.ctx.counters.add(**amounts)
+
+    def send(self, message: dict) -> None:
+        self.ctx.metrics.put(message)
+
+    def should_stop(self) -> bool:
+        """The run is over: stop was requested, the step budget is spent, or the supervisor died."""
+        return self.ctx.stop.is_set() or os.getppid() != self._parent or \
+            self.ctx.counters.get("env_steps") >= self.ctx.config.total_steps
+
+    def request_stop(self) -> None:
+        self.ctx.stop.set()
