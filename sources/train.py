@@ -37,7 +37,7 @@ from workers.supervisor import train  # noqa: E402
 #: SPEC §7's bar per domain, and how each source is trained (flags of launch.py).
 BAR = {"grid": 0.95, "pinball": 0.90, "reacher": 0.80}
 RECIPES = {
-    "grid": dict(total_steps=400_000, policy_snapshot_every=10_000),
+    "grid": dict(total_steps=1_000_000, policy_snapshot_every=10_000),
     "pinball": dict(total_steps=1_000_000),
     "reacher": dict(total_steps=3_000_000),
 }

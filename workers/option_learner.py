@@ -149,7 +149,7 @@ class OptionLearner:
         self.received += n
         self.ctx.counters.add(transitions_received=n)
         if not self.learning and self.buffer.size >= self.cfg.learning_starts:
-            self.received_at_start = self.received
+            self.received_at_start = self.received - n  # the batch that starts learning counts
             if self.ctx.counters.get("learning_start_episode") < 0:  # not after a restart
                 self.ctx.counters.set("learning_start_episode", self.ctx.counters.get("episodes"))
         if self.learning:
@@ -176,7 +176,7 @@ class OptionLearner:
         """Algorithm 2 on uniform minibatches, within the update budget; returns updates done."""
         if not self.learning:
             return 0
-        budget = self.cfg.option_update_ratio * (self.received - self.received_at_start + 1)
+        budget = self.cfg.option_update_ratio * (self.received - self.received_at_start)
         done = 0
         cfg = self.cfg
         while done < max_updates and self.updates < budget:

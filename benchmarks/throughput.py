@@ -1,0 +1,99 @@
+#!/usr/bin/env python3
+"""Training throughput: env steps/s of A3C and PTF-A3C for 1 and 2 workers, and the ceiling.
+
+  python benchmarks/throughput.py [--steps 150000] [--tasks grid-gprime pinball-gprime]
+
+Each line is one short real training run (the supervisor, its workers and, for PTF-A3C, the
+option learner); steps/s is measured between the first and the last progress row, so process
+start-up is not counted. The env-only ceiling runs the same number of processes stepping the
+env with random actions and no network. PTF-A3C uses the shipped sources of the domain.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+import torch.multiprocessing as mp  # noqa: E402
+
+from a3c_ptf.checkpoint import load_checkpoint  # noqa: E402
+from a3c_ptf.config import Config  # noqa: E402
+from workers.supervisor import train  # noqa: E402
+
+
+def _random_steps(task: str, seconds: float, out) -> None:
+    import envs  # noqa: F401
+    from envs.tasks import make_task
+
+    env = make_task(task)
+    env.reset(seed=0)
+    n, t0 = 0, time.perf_counter()
+    while time.perf_counter() - t0 < seconds:
+        for _ in range(1000):
+            _, _, term, trunc, _ = env.step(env.action_space.sample())
+            if term or trunc:
+                env.reset()
+        n += 1000
+    out.put(n / (time.perf_counter() - t0))
+
+
+def env_ceiling(task: str, workers: int, seconds: float = 5.0) -> float:
+    ctx = mp.get_context("spawn")
+    out = ctx.Queue()
+    procs = [ctx.Process(target=_random_steps, args=(task, seconds, out)) for _ in range(workers)]
+    for p in procs:
+        p.start()
+    total = sum(out.get() for _ in procs)
+    for p in procs:
+        p.join()
+    return total
+
+
+def training_speed(algo: str, task: str, workers: int, steps: int) -> dict:
+    with tempfile.TemporaryDirectory() as d:
+        cfg = Config(algo=algo, task=task, workers=workers, total_steps=steps, logdir=d,
+                     run_name="bench", log_every=1.0, checkpoint_every=1e9, seed=1)
+        assert train(cfg, quiet=True) == 0
+        with open(Path(d) / "bench" / "progress.csv") as f:
+            rows = [r for r in csv.DictReader(f) if int(r["env_steps"]) > 0]
+        first, last = rows[0], rows[-1]
+        dt = float(last["wall_s"]) - float(first["wall_s"])
+        sps = (int(last["env_steps"]) - int(first["env_steps"])) / dt
+        counters = load_checkpoint(Path(d) / "bench")[0]["counters"]
+        return {"sps": sps, "option_updates": counters["option_updates"],
+                "wall": float(last["wall_s"]), "env_steps": counters["env_steps"]}
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--steps", type=int, default=150_000, help="env steps per run and worker")
+    p.add_argument("--tasks", nargs="+", default=["grid-gprime", "pinball-gprime"])
+    p.add_argument("--algos", nargs="+", default=["a3c", "ptf-a3c"])
+    p.add_argument("--workers", nargs="+", type=int, default=[1, 2])
+    ns = p.parse_args()
+    for task in ns.tasks:
+        for w in ns.workers:
+            print(f"{task:15s} workers {w}  env-only ceiling        {env_ceiling(task, w):>9,.0f} "
+                  f"steps/s", flush=True)
+        for algo in ns.algos:
+            base = None
+            for w in ns.workers:
+                r = training_speed(algo, task, w, ns.steps * w)
+                base = base or r["sps"]
+                extra = ""
+                if algo != "a3c":
+                    extra = f"  option updates/s {r['option_updates'] / r['wall']:,.0f}"
+                print(f"{task:15s} workers {w}  {algo:8s} training  {r['sps']:>9,.0f} steps/s  "
+                      f"({r['sps'] / base:.2f}× 1 worker){extra}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,117 @@
+"""PTF-A3C across processes: transitions reach the learner's buffer; its updates reach workers."""
+import numpy as np
+import torch
+import torch.multiprocessing as mp
+
+from a3c_ptf.config import Config
+from a3c_ptf.networks import Actor, Critic, OptionNetwork
+from a3c_ptf.shared import ParameterStore, SharedAdam
+from a3c_ptf.sources import save_source
+from tests.tb import scalars
+from workers.common import RunContext, SharedCounters
+from workers.option_learner import OptionLearner
+from workers.seams import LocalSeams
+from workers.supervisor import train
+
+import gymnasium as gym
+
+OBS, N = 53, 2
+
+
+def _batch(seed: int, t: int = 5):
+    rng = np.random.default_rng(seed)
+    return (rng.random((t, OBS), dtype=np.float32), rng.integers(0, 4, t),
+            rng.random(t, dtype=np.float32), rng.random((t, OBS), dtype=np.float32),
+            np.array([0] * (t - 1) + [1], np.float32), rng.integers(0, N, t),
+            np.ones((t, N), np.float32))
+
+
+def _worker_pushes(ctx, seed):
+    LocalSeams(ctx).push_transitions(_batch(seed))
+
+
+def _worker_pulls(ctx, out):
+    net = OptionNetwork(OBS, N)
+    version = LocalSeams(ctx).pull_option_network(net)
+    out.put((version, [p.detach().numpy().copy() for p in net.parameters()]))  # not tensors: their fds die with us
+
+
+def _context(spawn, **cfg):
+    config = Config(algo="ptf-a3c", task="grid-gprime", learning_starts=5, option_update_ratio=1.0,
+                    **cfg)
+    space = gym.spaces.Discrete(4)
+    actor, critic = Actor(OBS, space), Critic(OBS)
+    net = OptionNetwork(OBS, N)
+    store = ParameterStore(net)
+    return RunContext(config, actor, critic, SharedAdam(list(actor.parameters())), SharedCounters(spawn),
+                      metrics=spawn.Queue(), stop=spawn.Event(), n_options=N, option_store=store,
+                      transitions=spawn.Queue(maxsize=4))
+
+
+def test_a_pushed_batch_arrives_in_the_buffer_and_an_update_reaches_a_worker():
+    spawn = mp.get_context("spawn")
+    ctx = _context(spawn)
+    p = spawn.Process(target=_worker_pushes, args=(ctx, 7))
+    p.start()
+    p.join(30)
+    assert p.exitcode == 0
+    learner = OptionLearner(ctx, obs_dim=OBS, action_shape=(), action_dtype=np.int64)
+    assert learner.drain(timeout=5.0) == 1
+    expected = _batch(7)
+    b = learner.buffer
+    assert b.size == 5
+    np.testing.assert_array_equal(b.obs[:5], expected[0])
+    np.testing.assert_array_equal(b.actions[:5], expected[1])
+    np.testing.assert_array_equal(b.next_obs[:5], expected[3])
+    np.testing.assert_array_equal(b.terminated[:5], expected[4])
+    np.testing.assert_array_equal(b.options[:5], expected[5])
+    assert ctx.counters.get("batches_pushed") == 1 and ctx.counters.get("transitions_received") == 5
+    # Learning started (learning_starts=5), so the learner updates and publishes a new version.
+    before = [p.detach().clone() for p in learner.net.parameters()]
+    assert learner.update_values(3) == 3
+    version = ctx.option_store.publish(learner.net)
+    after = [p.detach().clone() for p in learner.net.parameters()]
+    assert any(not torch.equal(a, b) for a, b in zip(before, after))
+    out = spawn.Queue()
+    p = spawn.Process(target=_worker_pulls, args=(ctx, out))
+    p.start()
+    got_version, params = out.get(timeout=30)
+    p.join(30)
+    assert got_version == version
+    for a, b in zip(params, after):
+        np.testing.assert_array_equal(a, b.numpy())
+
+
+def test_a_full_queue_drops_the_batch_and_counts_it():
+    spawn = mp.get_context("spawn")
+    ctx = _context(spawn)
+    seams = LocalSeams(ctx)
+    results = [seams.push_transitions(_batch(i)) for i in range(6)]
+    assert results == [True] * 4 + [False] * 2
+    assert ctx.counters.get("batches_pushed") == 6 and ctx.counters.get("batches_dropped") == 2
+
+
+PTF_TAGS = {"losses/transfer_loss", "ptf/f", "ptf/beta", "ptf/option_switch_frequency",
+            "ptf/option_share/a", "ptf/option_share/b", "option/q_loss",
+            "option/termination_loss", "option/updates_per_s", "option/queue_backlog",
+            "option/updates_per_transition"}
+
+
+def test_ptf_a3c_run_writes_every_ptf_and_option_tag(tmp_path):
+    env = gym.make("ptf/GridWorld-v0")
+    paths = []
+    for name, seed in (("a", 0), ("b", 1)):
+        torch.manual_seed(seed)
+        paths.append(str(save_source(tmp_path / f"{name}.pt", Actor(OBS, env.action_space),
+                                     env.observation_space, env.action_space, task=name,
+                                     hidden=64, activation="relu")))
+    cfg = Config(algo="ptf-a3c", task="grid-gprime", workers=2, total_steps=6000,
+                 logdir=str(tmp_path), run_name="run", log_every=0.3, sources=paths,
+                 learning_starts=300, seed=5)
+    assert train(cfg, quiet=True) == 0
+    tags = scalars(tmp_path / "run")
+    assert PTF_TAGS <= set(tags), PTF_TAGS - set(tags)
+    f_values = [v for _, v in tags["ptf/f"]]
+    assert all(0.9 < v <= 0.9976 for v in f_values)  # f(t) = (1 + tanh(3 - t/1000)) / 2, t ≤ 100
+    shares = [tags[f"ptf/option_share/{n}"][-1][1] for n in "ab"]
+    assert abs(sum(shares) - 1) < 1e-5
