@@ -143,7 +143,7 @@ class ActorWorker:
                 if not (terminated or truncated):
                     self.options.after_step(next_obs)
             if terminated or truncated:
-                self._finish_episode(bool(info.get("is_success", terminated)))
+                self._finish_episode(info.get("is_success"))
                 break
             self.obs = next_obs
 
@@ -207,10 +207,12 @@ class ActorWorker:
             if self.ptf:
                 self.options.begin_episode(self.obs)
 
-    def _finish_episode(self, success: bool) -> None:
+    def _finish_episode(self, success: bool | None) -> None:
+        """Send the episode's statistics; ``success`` is None for envs that do not report it."""
         msg = {"kind": "episode", "who": self.rank, "discounted_return": self.episode.discounted,
-               "return": self.episode.undiscounted, "length": self.episode.length,
-               "success": float(success)}
+               "return": self.episode.undiscounted, "length": self.episode.length}
+        if success is not None:
+            msg["success"] = float(success)
         if self.ptf:
             msg["switches"] = self.options.episode_switches
             msg["option_steps"] = self.options.episode_option_steps.tolist()

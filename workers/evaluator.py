@@ -40,6 +40,7 @@ def evaluate(policy, env, episodes: int, gamma: float = 0.99, greedy: bool = Tru
             length += 1
             if terminated or truncated:
                 break
+        # Envs that do not report success (plain Gymnasium ids) count a termination as one.
         successes.append(float(info.get("is_success", terminated)))
         returns.append(disc)
         lengths.append(length)

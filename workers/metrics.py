@@ -39,6 +39,7 @@ class MetricsBoard:
         self.last_steps = start_step
         self.recent = deque(maxlen=100)  # discounted returns of the last 100 episodes
         self.recent_success = deque(maxlen=100)
+        self.recent_undiscounted = deque(maxlen=100)
         self.restarts = 0
         self._reset_interval()
 
@@ -72,7 +73,9 @@ class MetricsBoard:
             if kind == "episode":
                 self.episodes.append(msg)
                 self.recent.append(msg["discounted_return"])
-                self.recent_success.append(msg["success"])
+                self.recent_undiscounted.append(msg["return"])
+                if "success" in msg:  # plain Gymnasium envs do not say
+                    self.recent_success.append(msg["success"])
             elif kind in ("losses", "option"):
                 target = self.losses if kind == "losses" else self.option
                 for k, v in msg.items():
@@ -95,9 +98,10 @@ class MetricsBoard:
             for tag, key in (("discounted_return", "discounted_return"),
                              ("episodic_return", "return"), ("episodic_length", "length"),
                              ("success_rate", "success")):
-                value = float(np.mean([e[key] for e in eps]))
-                w.add_scalar(f"charts/{tag}", value, step)
-                row[tag] = value
+                values = [e[key] for e in eps if key in e]
+                if values:
+                    row[tag] = float(np.mean(values))
+                    w.add_scalar(f"charts/{tag}", row[tag], step)
             if "switches" in eps[0]:
                 freq = float(np.mean([e["switches"] / max(e["length"], 1) for e in eps]))
                 w.add_scalar("ptf/option_switch_frequency", freq, step)
@@ -132,8 +136,12 @@ class MetricsBoard:
                  f"steps {step:>11,}/{total:,} ({100 * step / total:5.1f}%)",
                  f"SPS {sps:>7,.0f}", f"episodes {snap['episodes']:,}"]
         if self.recent:
-            parts.append(f"disc.return {np.mean(self.recent):.3f} "
-                         f"success {np.mean(self.recent_success):.2f} (last {len(self.recent)})")
+            parts.append(f"disc.return {np.mean(self.recent):.3f}")
+            if self.recent_success:
+                parts.append(f"success {np.mean(self.recent_success):.2f}")
+            parts.append(f"(last {len(self.recent)})")
+        if self.recent_undiscounted and not self.recent_success:
+            parts.append(f"return {np.mean(self.recent_undiscounted):.1f}")
         if self.option.get("updates_per_s"):
             parts.append(f"option upd/s {np.mean(self.option['updates_per_s']):,.0f}")
         if self.restarts:
