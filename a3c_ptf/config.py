@@ -13,6 +13,7 @@ ALGOS = ("a3c", "ptf-a3c", "ppo", "ptf-ppo", "caps")
 TRANSFER_WEIGHTS = ("ptf", "time", "constant", "none")
 TRANSFER_CLOCKS = ("episodes", "updates")
 ACTIVATIONS = ("relu", "relu6", "tanh")
+BACKENDS = ("local", "ray")
 
 
 def _f(default, help: str, group: str, **meta):
@@ -47,6 +48,10 @@ class Config:
                                     "steps (0: only with each checkpoint)", "run")
     sources: list[str] | None = _f(None, "source-policy files for ptf-*/caps; default: the "
                                    "shipped sources of the task's domain", "run", nargs="+")
+    backend: str = _f("local", "local (shared memory on this machine) or ray (a Ray cluster)",
+                      "run", choices=BACKENDS)
+    ray_address: str | None = _f(None, "with --backend ray: 'auto', HOST:PORT, or none for a "
+                                 "local Ray instance", "run")
 
     # --- A3C (SPEC §3; paper Table "A3C Hyperparameters") ---------------------------------
     gamma: float = _f(0.99, "discount factor", "a3c")
