@@ -97,3 +97,28 @@ def applicability_mask(stacked, actions: torch.Tensor, options: torch.Tensor,
     if len(stacked) == 1:
         return applicability_mask_discrete(stacked[0], actions, options)
     return applicability_mask_continuous(stacked[0], stacked[1], actions, options, k)
+
+
+def build_call_and_return(cfg, obs_dim: int, n_options: int, seams,
+                          rng: np.random.Generator) -> CallAndReturn:
+    """A worker's CallAndReturn over a fresh local option network, synced with the learner's."""
+    net = OptionNetwork(obs_dim, n_options, hidden=(cfg.option_hidden,) * 2,
+                        activation=cfg.activation)
+    schedule = EpsilonSchedule(cfg.epsilon_start, cfg.epsilon_end, cfg.epsilon_decay)
+    options = CallAndReturn(net, seams, schedule, rng)
+    options.refresh()
+    return options
+
+
+def transition_batch(obs, executed, rewards, next_obs, terminated, options, mask) -> tuple:
+    """One queue message ``(s, a, r, s′, terminated, o, m)`` of per-step numpy arrays (SPEC §4).
+
+    ``terminated`` is per step, so one batch may span several episodes (PPO rollouts, Deep-CAPS).
+    """
+    def as_np(x, dtype=None):
+        x = x.numpy() if isinstance(x, torch.Tensor) else np.asarray(x)
+        return x if dtype is None else x.astype(dtype, copy=False)
+
+    return (as_np(obs, np.float32), as_np(executed), as_np(rewards, np.float32),
+            as_np(next_obs, np.float32), as_np(terminated, np.float32),
+            as_np(options, np.int64), as_np(mask, np.float32))

@@ -42,3 +42,8 @@ def minibatches(n: int, minibatch_size: int, generator: torch.Generator | None =
     order = torch.randperm(n, generator=generator)
     for start in range(0, n, minibatch_size):
         yield order[start : start + minibatch_size]
+
+
+def value_loss(values: Tensor, returns: Tensor, coef: float = 0.5) -> Tensor:
+    """coef · mean((R − V(s))²) with the GAE returns R held fixed (SPEC §5; no value clipping)."""
+    return coef * (returns.detach() - values).pow(2).mean()

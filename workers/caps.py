@@ -1,0 +1,152 @@
+"""A Deep-CAPS worker process (SPEC §6): the agent executes the options it chooses.
+
+Options = the source policies + the primitive policies (``a3c_ptf.caps``). Each rollout of
+``t_max`` steps (across episode ends): refresh the option network → the active option picks the
+action (discrete source: greedy; continuous source: a Gaussian sample; primitive: its fixed
+action) → call-and-return on β(s′, o) with the ε-greedy policy over options → push the steps'
+``(s, a, r, s′, terminated, o, m)`` to the central option learner, which learns the option values
+and terminations as in SPEC §4. No policy network of its own: nothing is pushed to the shared
+actor and critic (they stay as the supervisor created them).
+"""
+from __future__ import annotations
+
+import signal
+import time
+import traceback
+
+import numpy as np
+import torch
+
+from a3c_ptf.call_and_return import build_call_and_return, evaluate_sources, transition_batch
+from a3c_ptf.caps import caps_applicability_mask, option_action, primitive_actions
+from a3c_ptf.sources import load_source
+from workers.actor import ActorWorker, EpisodeTracker, LossAverager
+from workers.common import RunContext, make_env, obs_dim, worker_seed
+from workers.seams import LocalSeams
+
+#: Pacing (see CapsWorker.pace): env steps the workers may run ahead of what the option learner
+#: has ingested and updated on, and the longest a worker waits before it accepts the lag.
+PACE_SLACK = 2000
+PACE_MAX_WAIT_S = 10.0
+
+
+def run_caps(rank: int, ctx: RunContext, restart: int = 0) -> None:
+    """Process entry point: act until the global step budget is spent or ``stop`` is set."""
+    torch.set_num_threads(1)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the supervisor's to handle
+    torch.distributions.Distribution.set_default_validate_args(False)
+    try:
+        CapsWorker(rank, ctx.config, ctx.source_paths, LocalSeams(ctx), restart).run()
+    except KeyboardInterrupt:
+        pass
+    except Exception as e:  # a child's crash must reach the supervisor as one clear message
+        ctx.metrics.put({"kind": "error", "who": f"worker {rank}", "error": f"{type(e).__name__}: {e}",
+                         "traceback": traceback.format_exc()})
+        raise
+
+
+class CapsWorker:
+    """One Deep-CAPS actor: executes the options, feeds the option learner (SPEC §6)."""
+
+    # The episode messages are ActorWorker's; with options active they carry the switches and
+    # the steps per option (that method reads ``ptf`` as "options are active").
+    ptf = True
+    _finish_episode = ActorWorker._finish_episode
+
+    def __init__(self, rank: int, config, source_paths, seams, restart: int = 0):
+        self.rank, self.cfg, self.seams = rank, config, seams
+        seed = worker_seed(config, rank, restart)
+        torch.manual_seed(seed)
+        self.rng = np.random.default_rng(seed)
+        self.generator = torch.Generator().manual_seed(seed)
+        self.env = make_env(config)
+        self.env.action_space.seed(seed)
+        self.obs, _ = self.env.reset(seed=seed)
+        self.discrete = hasattr(self.env.action_space, "n")
+        self.sources = [load_source(p, self.env) for p in source_paths]
+        self.primitives = primitive_actions(self.env.action_space)
+        self.episode = EpisodeTracker(config.gamma)
+        self.losses = LossAverager()
+        self.options = build_call_and_return(config, obs_dim(self.env.observation_space),
+                                             len(self.sources) + len(self.primitives), seams,
+                                             self.rng)
+        self.options.begin_episode(self.obs)
+        self.lag_offset = 0.0
+
+    def run(self) -> None:
+        while not self.seams.should_stop():
+            self.pace()
+            self.rollout()
+
+    def processed(self) -> float:
+        """Env steps the option learner has caught up with: ingested, and updated on at its ratio."""
+        seams, cfg = self.seams, self.cfg
+        received = seams.counter("transitions_received")
+        if seams.counter("learning_start_episode") < 0 or cfg.option_update_ratio <= 0:
+            return received
+        return min(received, cfg.learning_starts +
+                   seams.counter("option_updates") / cfg.option_update_ratio)
+
+    def pace(self) -> None:
+        """Wait while the env steps run more than PACE_SLACK ahead of the option learner.
+
+        Deep-CAPS learns only in the option learner (one update per transition, like the
+        DQN-style original): workers that outran it would spend the step budget on ε-greedy
+        steps it never learned from. The wait is bounded; after a timeout (a learner that died
+        and restarted with fresh counts) the worker accepts the current lag as the new zero.
+        """
+        deadline = time.monotonic() + PACE_MAX_WAIT_S
+        while self.lag() > PACE_SLACK and not self.seams.should_stop():
+            if time.monotonic() > deadline:
+                self.lag_offset += self.lag()
+                return
+            time.sleep(0.002)
+
+    def lag(self) -> float:
+        return self.seams.counter("env_steps") - self.processed() - self.lag_offset
+
+    def act(self) -> int | np.ndarray:
+        """The active option's action at the current observation (what the env receives)."""
+        return option_action(self.options.option, self.obs, self.sources, self.primitives,
+                             self.generator, None if self.discrete else self.env.action_space)
+
+    def rollout(self) -> None:
+        """``t_max`` executed steps, then one transition batch to the option learner."""
+        cfg, seams = self.cfg, self.seams
+        self.options.refresh()
+        obs_buf, act_buf, rew_buf, next_buf, term_buf, opt_buf = [], [], [], [], [], []
+        finished = 0
+        for _ in range(cfg.t_max):
+            action = self.act()
+            next_obs, reward, terminated, truncated, info = self.env.step(action)
+            reward = float(reward)
+            obs_buf.append(self.obs)
+            act_buf.append(action)
+            rew_buf.append(reward)
+            next_buf.append(next_obs)
+            term_buf.append(float(terminated))
+            opt_buf.append(self.options.option)
+            self.episode.step(reward)
+            self.options.count_step()
+            if terminated or truncated:
+                self._finish_episode(bool(info.get("is_success", terminated)))
+                finished += 1
+                self.obs, _ = self.env.reset()
+                self.episode.reset()
+                self.options.begin_episode(self.obs)
+            else:
+                self.options.after_step(next_obs)
+                self.obs = next_obs
+
+        obs_t = torch.as_tensor(np.asarray(obs_buf, dtype=np.float32))
+        act_t = torch.as_tensor(np.asarray(act_buf, dtype=np.int64 if self.discrete else np.float32))
+        opt_t = torch.as_tensor(opt_buf, dtype=torch.long)
+        stacked = evaluate_sources(self.sources, obs_t) if self.sources else None
+        mask = caps_applicability_mask(stacked, self.primitives, act_t, opt_t, cfg.mask_k)
+        seams.push_transitions(transition_batch(obs_t, act_t, rew_buf, next_buf, term_buf,
+                                                opt_t, mask))
+        seams.add_counters(env_steps=len(rew_buf), episodes=finished)
+        self.losses.add({"epsilon": self.options.epsilon})
+        due = self.losses.pop_due()
+        if due is not None:
+            seams.send({"kind": "losses", "who": self.rank, **due})

@@ -1,0 +1,183 @@
+"""A PPO / PTF-PPO worker process (SPEC §5): asynchronous PPO-clip on the A3C workers' seams.
+
+Each rollout: copy the global actor and critic — this snapshot is π_old → act ``rollout_steps``
+steps with π, across episode ends (PTF-PPO: the options' call-and-return runs alongside) → GAE
+from the snapshot's critic → ``epochs`` × ``minibatches`` steps of the clipped objective + value
+loss + entropy bonus (PTF-PPO: + λ·f(β_o,t)·H(π_o‖π), with the sources and β evaluated once on
+the whole rollout). Each minibatch step hands its gradients to the shared parameters, steps the
+shared Adam (Hogwild), then pulls the shared parameters back into the local copy, so the next
+minibatch's π/π_old is that of the updated policy (never identically 1, unlike the authors' code)
+→ push the rollout's transitions to the option learner → metrics to the supervisor.
+"""
+from __future__ import annotations
+
+import math
+import signal
+import traceback
+
+import numpy as np
+import torch
+
+from a3c_ptf.a3c import clip_grad_norm
+from a3c_ptf.call_and_return import (active_source_params, applicability_mask,
+                                     build_call_and_return, evaluate_sources, transition_batch)
+from a3c_ptf.ppo import minibatches, ppo_loss, value_loss as ppo_value_loss
+from a3c_ptf.returns import gae
+from a3c_ptf.sources import load_source
+from a3c_ptf.transfer import f_time, transfer_loss, transfer_weight
+from workers.actor import ActorWorker
+from workers.common import RunContext, obs_dim
+from workers.seams import LocalSeams
+
+#: Weight of the value loss 0.5·mean((R − V)²) (CleanRL's 0.5; with separate actor and critic
+#: networks it only matters through the shared global-norm clip).
+VALUE_COEF = 0.5
+
+
+def run_sampler(rank: int, ctx: RunContext, restart: int = 0) -> None:
+    """Process entry point: train until the global step budget is spent or ``stop`` is set."""
+    torch.set_num_threads(1)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the supervisor's to handle
+    torch.distributions.Distribution.set_default_validate_args(False)
+    try:
+        PPOWorker(rank, ctx.config, ctx.source_paths, LocalSeams(ctx), restart).run()
+    except KeyboardInterrupt:
+        pass
+    except Exception as e:  # a child's crash must reach the supervisor as one clear message
+        ctx.metrics.put({"kind": "error", "who": f"worker {rank}", "error": f"{type(e).__name__}: {e}",
+                         "traceback": traceback.format_exc()})
+        raise
+
+
+class PPOWorker(ActorWorker):
+    """An ActorWorker whose update is PPO's: env, models, episode messages and seams are shared."""
+
+    def __init__(self, rank: int, config, source_paths, seams, restart: int = 0):
+        super().__init__(rank, config, source_paths, seams, restart)
+        if config.algo == "ptf-ppo" and not self.ptf:  # ActorWorker sets up options for ptf-a3c only
+            self.ptf = True
+            self.sources = [load_source(p, self.env) for p in source_paths]
+            self.options = build_call_and_return(config, obs_dim(self.env.observation_space),
+                                                 len(self.sources), seams, self.rng)
+            self.options.begin_episode(self.obs)
+        self.minibatch_size = max(1, math.ceil(config.rollout_steps / config.minibatches))
+
+    # ------------------------------------------------------------------------------------
+    def collect(self) -> dict:
+        """``rollout_steps`` steps with the local π; episodes that end are reported and reset."""
+        cfg = self.cfg
+        buf = {k: [] for k in ("obs", "actions", "rewards", "next_obs", "terminated", "ends",
+                               "options")}
+        finished = 0
+        for t in range(cfg.rollout_steps):
+            if self.ptf and t % cfg.t_max == 0:  # as fresh an option network as PTF-A3C's
+                self.options.refresh()
+            action = self.actor.act(self.obs, self.generator)
+            env_action = action if self.discrete else np.clip(action, -1.0, 1.0)
+            next_obs, reward, terminated, truncated, info = self.env.step(env_action)
+            reward = float(reward)
+            for k, v in (("obs", self.obs), ("actions", action), ("rewards", reward),
+                         ("next_obs", next_obs), ("terminated", terminated),
+                         ("ends", terminated or truncated)):
+                buf[k].append(v)
+            self.episode.step(reward)
+            if self.ptf:
+                buf["options"].append(self.options.option)
+                self.options.count_step()
+                if not (terminated or truncated):
+                    self.options.after_step(next_obs)
+            if terminated or truncated:
+                self._finish_episode(bool(info.get("is_success", terminated)))
+                finished += 1
+                self.obs, _ = self.env.reset()
+                self.episode.reset()
+                if self.ptf:
+                    self.options.begin_episode(self.obs)
+            else:
+                self.obs = next_obs
+        out = {"obs": torch.as_tensor(np.asarray(buf["obs"], dtype=np.float32)),
+               "actions": torch.as_tensor(np.asarray(buf["actions"])),
+               "rewards": torch.tensor(buf["rewards"], dtype=torch.float32),
+               "next_obs": torch.as_tensor(np.asarray(buf["next_obs"], dtype=np.float32)),
+               "terminated": torch.tensor(buf["terminated"], dtype=torch.bool),
+               "ends": torch.tensor(buf["ends"], dtype=torch.bool),
+               "finished": finished}
+        if self.ptf:
+            out["options"] = torch.as_tensor(buf["options"], dtype=torch.long)
+        return out
+
+    def rollout_and_update(self) -> None:
+        cfg, seams = self.cfg, self.seams
+        seams.pull_parameters(self.actor, self.critic)
+        ro = self.collect()
+        reports = self.update(ro)
+        if reports is None:  # non-finite loss: the run is being stopped
+            return
+        seams.add_counters(env_steps=ro["obs"].shape[0], episodes=ro["finished"],
+                           updates=len(reports))
+        if self.ptf:
+            actions = ro["actions"]
+            executed = actions if self.discrete else actions.clamp(-1.0, 1.0)
+            mask = applicability_mask(ro["stacked"], executed, ro["options"], cfg.mask_k)
+            seams.push_transitions(transition_batch(ro["obs"], executed, ro["rewards"],
+                                                    ro["next_obs"], ro["terminated"],
+                                                    ro["options"], mask))
+        for r in reports:
+            self.losses.add(r)
+        due = self.losses.pop_due()
+        if due is not None:
+            seams.send({"kind": "losses", "who": self.rank, **due})
+
+    def update(self, ro: dict) -> list[dict] | None:
+        """GAE, then ``epochs`` × ``minibatches`` clipped steps; one report per step (None: non-finite)."""
+        cfg, seams = self.cfg, self.seams
+        obs, actions = ro["obs"], ro["actions"]
+        with torch.no_grad():  # π_old and V of the snapshot the rollout was collected with
+            old_log_probs = self.actor.log_prob(self.actor(obs), actions)
+            values = self.critic(obs)
+            next_values = self.critic(ro["next_obs"])  # a truncated step bootstraps from V(s′)
+        advantages, returns = gae(ro["rewards"], values, next_values, ro["terminated"], ro["ends"],
+                                  cfg.gamma, cfg.gae_lambda)
+        extra = {}
+        if self.ptf:  # sources and β once per rollout, indexed per minibatch
+            options = ro["options"]
+            ro["stacked"] = stacked = evaluate_sources(self.sources, obs)
+            t_clock = seams.counter("episodes" if cfg.transfer_clock == "episodes" else "updates")
+            beta = self.options.active_beta(obs, options)
+            weights = transfer_weight(beta, t_clock, cfg.transfer_weight, cfg.f_decay)
+            source = active_source_params(stacked, options)
+            extra = {"f": float(f_time(t_clock, cfg.f_decay)), "beta": float(beta.mean()),
+                     "transfer_weight": float(weights.mean()), "epsilon": self.options.epsilon}
+
+        reports = []
+        for _ in range(cfg.epochs):
+            for idx in minibatches(obs.shape[0], self.minibatch_size, self.generator):
+                dist = self.actor(obs[idx])
+                policy_loss, entropy, approx_kl, clipfrac = ppo_loss(
+                    self.actor.log_prob(dist, actions[idx]), old_log_probs[idx], advantages[idx],
+                    self.actor.entropy(dist), cfg.clip, cfg.ppo_entropy_coef)
+                v_loss = ppo_value_loss(self.critic(obs[idx]), returns[idx], VALUE_COEF)
+                loss = policy_loss + v_loss
+                report = {"policy_loss": float(policy_loss.detach()),
+                          "value_loss": float(v_loss.detach()), "entropy": float(entropy),
+                          "approx_kl": float(approx_kl), "clipfrac": float(clipfrac)}
+                if self.ptf:
+                    l_transfer = transfer_loss(dist, tuple(p[idx] for p in source), weights[idx])
+                    loss = loss + cfg.imitation_coef * l_transfer
+                    report.update(transfer_loss=float(l_transfer.detach()), **extra)
+                if not torch.isfinite(loss):
+                    bad = [k for k, v in report.items() if not np.isfinite(v)] or ["loss"]
+                    seams.send({"kind": "fatal", "who": f"worker {self.rank}",
+                                "error": f"non-finite {', '.join(bad)} at env step "
+                                         f"{seams.counter('env_steps')}"})
+                    seams.request_stop()
+                    return None
+                for p in self.params:
+                    p.grad = None
+                loss.backward()
+                report["grad_norm"] = clip_grad_norm(self.params, cfg.max_grad_norm)
+                seams.push_gradients(self.actor, self.critic)
+                # The shared Adam moved θ: continue from it, so the next ratio is of the new π.
+                seams.pull_parameters(self.actor, self.critic)
+                reports.append(report)
+        return reports
