@@ -1,0 +1,164 @@
+"""One definition per experiment of SPEC §9: task, methods (Config overrides), panels, budget, seeds.
+
+Budgets and seed counts are sized for a 2-core machine (the paper averages 20 seeds at larger
+budgets); ``python -m experiments run FIG --seeds N --budget STEPS`` overrides both.
+Methods are named as in the paper's panels; a method is a dict of ``Config`` fields.
+"""
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+#: Default env-step budgets per domain (overridable with --budget).
+BUDGET = {"grid": 300_000, "pinball": 1_000_000, "reacher": 2_000_000}
+#: Default seeds per domain (the paper used 20).
+SEEDS = {"grid": 10, "pinball": 5, "reacher": 5}
+#: Optimal average discounted return of the grid targets (SPEC §1.1): the curves' ceiling.
+GRID_OPTIMUM = {"W": 4.25, "W_prime": 4.26}
+
+A3C = {"algo": "a3c"}
+PTF_A3C = {"algo": "ptf-a3c"}
+PPO = {"algo": "ppo"}
+PTF_PPO = {"algo": "ptf-ppo"}
+CAPS = {"algo": "caps"}
+
+IMPERFECT_GRID = [f"sources/imperfect/grid-G{i}.pt" for i in range(1, 5)]
+
+PAIRS_A3C = ("A3C vs PTF-A3C", ("A3C", "PTF-A3C"))
+PAIRS_PPO = ("PPO vs PTF-PPO", ("PPO", "PTF-PPO"))
+PAIRS_CAPS = ("Deep-CAPS vs PTF-A3C", ("Deep-CAPS", "PTF-A3C"))
+
+
+@dataclass(frozen=True)
+class Figure:
+    """One experiment: every (method, seed) is one run of ``launch.py`` on ``task``."""
+
+    name: str
+    paper: str  # which figure of the paper (or "extra")
+    title: str
+    task: str
+    methods: dict[str, dict]
+    panels: tuple[tuple[str, tuple[str, ...]], ...]
+    budget: int
+    seeds: int
+    workers: int = 1  # actor workers per run (a method may override with "workers")
+    optimum: float | None = None  # drawn dashed; the 90 % threshold is taken of it
+    metric: str = "discounted_return"  # the progress.csv column that is plotted
+    claims: tuple[str, ...] = ()  # the paper's claims this figure checks
+    notes: str = ""
+
+    def __post_init__(self):
+        for title, members in self.panels:
+            missing = [m for m in members if m not in self.methods]
+            if missing:
+                raise ValueError(f"{self.name}: panel {title!r} names unknown methods {missing}")
+
+    @property
+    def domain(self) -> str:
+        return self.task.split("-")[0]
+
+
+def slug(name: str) -> str:
+    """A method's folder name: ASCII, lower case, '-' separated ("PTF-A3C λ=0.01" → ...)."""
+    text = name.replace("λ", "lambda").replace("ξ", "xi").replace("×", "x").lower()
+    return re.sub(r"[^a-z0-9.]+", "-", text).strip("-")
+
+
+def _three_pairs(name, paper, title, task, domain, optimum=None, claims_extra=(), notes=""):
+    return Figure(
+        name=name, paper=paper, title=title, task=task,
+        methods={"A3C": A3C, "PTF-A3C": PTF_A3C, "PPO": PPO, "PTF-PPO": PTF_PPO,
+                 "Deep-CAPS": CAPS},
+        panels=(PAIRS_A3C, PAIRS_PPO, PAIRS_CAPS),
+        budget=BUDGET[domain], seeds=SEEDS[domain], optimum=optimum,
+        claims=("PTF-A3C learns faster than A3C",
+                "PTF-PPO learns faster than PPO",
+                "PTF-A3C learns faster than Deep-CAPS and ends above it") + tuple(claims_extra),
+        notes=notes)
+
+
+def _sensitivity() -> Figure:
+    variants = {
+        "PTF-A3C λ=0.01": {"imitation_coef": 0.01},
+        "PTF-A3C ξ adaptive": {"xi": "adaptive"},
+        "PTF-A3C double max": {"double_max": True},
+        "PTF-A3C t in updates": {"transfer_clock": "updates"},
+    }
+    methods = {"PTF-A3C": PTF_A3C, **{k: {**PTF_A3C, **v} for k, v in variants.items()}}
+    what = {"PTF-A3C λ=0.01": "λ = 1 (paper) vs 0.01 (authors' code)",
+            "PTF-A3C ξ adaptive": "ξ = 0.001 (paper) vs adaptive gap (authors' code)",
+            "PTF-A3C double max": "plain (paper) vs double-DQN max in U (authors' code)",
+            "PTF-A3C t in updates": "t counted in episodes (default) vs updates"}
+    return Figure(
+        name="sensitivity", paper="extra", task="grid-gprime",
+        title="Sensitivity of PTF-A3C on g′ (W) to the choices where the paper and the "
+              "authors' code part ways",
+        methods=methods, panels=tuple((what[k], ("PTF-A3C", k)) for k in variants),
+        budget=BUDGET["grid"], seeds=SEEDS["grid"], optimum=GRID_OPTIMUM["W"],
+        claims=tuple(f"{what[k]}: does the choice move the result?" for k in variants))
+
+
+FIGURES: dict[str, Figure] = {f.name: f for f in [
+    _three_pairs("fig3", "Figure 3", "Average discounted return on task g, grid world W",
+                 "grid-g", "grid", GRID_OPTIMUM["W"]),
+    _three_pairs("fig4", "Figure 4", "Average discounted return on task g′, grid world W",
+                 "grid-gprime", "grid", GRID_OPTIMUM["W"]),
+    _three_pairs("fig5", "Figure 5", "Average discounted return on task g′, grid world W′ "
+                 "(sources trained on W)", "grid-Wprime-gprime", "grid",
+                 GRID_OPTIMUM["W_prime"],
+                 notes="The shipped grid sources were trained on map W."),
+    Figure(
+        name="fig6", paper="Figure 6", task="grid-g",
+        title="PTF-A3C and Deep-CAPS on task g, grid world W, with imperfect sources",
+        methods={"PTF-A3C": {**PTF_A3C, "sources": IMPERFECT_GRID},
+                 "Deep-CAPS": {**CAPS, "sources": IMPERFECT_GRID}, "A3C": A3C},
+        panels=(PAIRS_CAPS, ("A3C vs PTF-A3C (imperfect sources)", ("A3C", "PTF-A3C"))),
+        budget=BUDGET["grid"], seeds=SEEDS["grid"], optimum=GRID_OPTIMUM["W"],
+        claims=("With imperfect sources PTF-A3C ends above Deep-CAPS",
+                "With imperfect sources PTF-A3C does not end below A3C (no negative transfer)"),
+        notes="Sources: sources/imperfect/grid-G*.pt (40–70 % success). A3C is an extra panel "
+              "for the no-negative-transfer claim (its runs are shared with fig3)."),
+    _three_pairs("fig8", "Figure 8", "Average discounted return on task g, pinball",
+                 "pinball-g", "pinball",
+                 claims_extra=("Deep-CAPS ends above A3C and PPO (target close to a source)",)),
+    _three_pairs("fig9", "Figure 9", "Average discounted return on task g′, pinball",
+                 "pinball-gprime", "pinball",
+                 claims_extra=("Deep-CAPS fails (target far from every source)",)),
+    Figure(
+        name="fig10", paper="Figure 10", task="reacher-T", title="PTF on reacher (task T)",
+        methods={"A3C": A3C, "PTF-A3C": PTF_A3C, "PPO": PPO, "PTF-PPO": PTF_PPO},
+        panels=(PAIRS_A3C, PAIRS_PPO), budget=BUDGET["reacher"], seeds=SEEDS["reacher"],
+        claims=("PTF-A3C reaches a higher return than A3C",
+                "PTF-PPO reaches a higher return than PPO")),
+    Figure(
+        name="fig11", paper="Figure 11", task="grid-g",
+        title="Influence of the weighting factor f(β_o, t) (Eq. 6) on PTF-A3C, task g, W",
+        methods={"A3C": A3C, "PTF-A3C": PTF_A3C,
+                 "PTF-A3C f(t)": {**PTF_A3C, "transfer_weight": "time"},
+                 "PTF-A3C constant": {**PTF_A3C, "transfer_weight": "constant"}},
+        panels=(("f(β,t) vs f(t) vs constant vs A3C",
+                 ("A3C", "PTF-A3C", "PTF-A3C f(t)", "PTF-A3C constant")),),
+        budget=BUDGET["grid"], seeds=SEEDS["grid"], optimum=GRID_OPTIMUM["W"],
+        claims=("Without f (constant weight) the imitation helps early but ends sub-optimal",
+                "f(β_o, t) gives the best transfer"),
+        notes="A3C and PTF-A3C runs are shared with fig3 (same task, settings and seeds)."),
+    Figure(
+        name="fig12", paper="Figure 12", task="grid-gprime",
+        title="Option switch frequency (switches per step) over training, task g′, W",
+        methods={"PTF-A3C": PTF_A3C, "PTF-PPO": PTF_PPO},
+        panels=(("PTF-A3C", ("PTF-A3C",)), ("PTF-PPO", ("PTF-PPO",))),
+        budget=BUDGET["grid"], seeds=SEEDS["grid"], metric="option_switch_frequency",
+        claims=("The option switch frequency falls quickly and settles (PTF-A3C)",
+                "The option switch frequency falls quickly and settles (PTF-PPO)"),
+        notes="The paper does not say which task; we use g′ on W (the authors' target), so "
+              "the runs are shared with fig4."),
+    _sensitivity(),
+]}
+
+
+def get_figure(name: str) -> Figure:
+    """The figure called ``name``; a ValueError listing the names if there is none."""
+    try:
+        return FIGURES[name]
+    except KeyError:
+        raise ValueError(f"unknown figure {name!r}; allowed: {', '.join(FIGURES)}") from None
