@@ -1,0 +1,103 @@
+"""The figures' PNGs: one panel per comparison, mean curve and 95 % bootstrap band per method."""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")  # files only, no display
+import matplotlib.pyplot as plt  # noqa: E402
+
+from experiments.data import IMAGE_DIR, effective_budget, load_curves  # noqa: E402
+from experiments.figures import Figure  # noqa: E402
+from experiments.stats import smooth, summarize  # noqa: E402
+
+YLABEL = {"discounted_return": "average discounted return",
+          "option_switch_frequency": "option switches per step",
+          "success_rate": "success rate"}
+#: One colour per method name, the same in every panel and figure.
+PALETTE = ["#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2",
+           "#7f7f7f", "#bcbd22", "#17becf"]
+
+
+def method_colours(figure: Figure) -> dict[str, str]:
+    fixed = {"A3C": PALETTE[0], "PTF-A3C": PALETTE[1], "PPO": PALETTE[2], "PTF-PPO": PALETTE[3],
+             "Deep-CAPS": PALETTE[4]}
+    rest = iter(c for c in PALETTE if c not in fixed.values())
+    return {m: fixed.get(m) or next(rest, "#333333") for m in figure.methods}
+
+
+def plot_figure(figure: Figure, out: Path, budget: int | None = None,
+                image_dir: Path = IMAGE_DIR, summaries=None) -> Path:
+    """Draw the figure from its completed runs into ``image_dir/<figure>.png``; return the path."""
+    budget = effective_budget(figure, out, budget)
+    if summaries is None:
+        summaries, _ = summarize(load_curves(figure, out, budget), budget, figure.optimum)
+    colours = method_colours(figure)
+    n = len(figure.panels)
+    fig, axes = plt.subplots(1, n, figsize=(4.6 * n, 3.6), squeeze=False, sharey=True)
+    for ax, (title, members) in zip(axes[0], figure.panels):
+        for method in members:
+            s = summaries.get(method)
+            if s is None or not s.seeds:
+                ax.plot([], [], color=colours[method], label=f"{method} (no runs)")
+                continue
+            x = s.grid
+            mean = smooth(s.mean)
+            ax.plot(x, mean, color=colours[method], lw=1.6, label=f"{method} (n={len(s.seeds)})")
+            if len(s.seeds) > 1:
+                ax.fill_between(x, smooth(s.low), smooth(s.high), color=colours[method],
+                                alpha=0.2, lw=0)
+        if figure.optimum is not None and figure.metric == "discounted_return":
+            ax.axhline(figure.optimum, color="k", ls="--", lw=1, label=f"optimum {figure.optimum}")
+        ax.set_title(title, fontsize=10)
+        ax.set_xlabel("env steps")
+        ax.set_xlim(0, budget)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8, loc="best")
+        ax.ticklabel_format(axis="x", style="sci", scilimits=(0, 0))
+    axes[0][0].set_ylabel(YLABEL.get(figure.metric, figure.metric))
+    fig.suptitle(f"{figure.paper if figure.paper != 'extra' else figure.name}: {figure.title}",
+                 fontsize=10)
+    fig.tight_layout()
+    image_dir = Path(image_dir)
+    image_dir.mkdir(parents=True, exist_ok=True)
+    path = image_dir / f"{figure.name}.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_scaling(rows: list[dict], cores: int, image_dir: Path = IMAGE_DIR) -> Path:
+    """Env steps/s, wall time to the threshold and option updates/s against workers."""
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
+    methods = sorted({r["method"] for r in rows})
+    colours = {"A3C": PALETTE[0], "PTF-A3C": PALETTE[1]}
+    for m in methods:
+        rs = sorted((r for r in rows if r["method"] == m), key=lambda r: r["workers"])
+        w = [r["workers"] for r in rs]
+        c = colours.get(m, PALETTE[5])
+        axes[0].plot(w, [r["sps"] for r in rs], "o-", color=c, label=m)
+        axes[1].plot(w, [r["wall_to_threshold"] if math.isfinite(r["wall_to_threshold"])
+                         else math.nan for r in rs], "o-", color=c, label=m)
+        if any(math.isfinite(r["option_updates_per_s"]) for r in rs):
+            axes[2].plot(w, [r["option_updates_per_s"] for r in rs], "o-", color=c, label=m)
+    for ax, label in zip(axes, ("env steps / s (after warm-up)", "wall s to 90 % of optimum",
+                                "option-learner updates / s")):
+        ax.set_xlabel("workers per run")
+        ax.set_ylabel(label)
+        ax.set_xscale("log", base=2)
+        ax.axvline(cores, color="k", ls=":", lw=1)
+        ax.grid(alpha=0.3)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=8)
+    axes[0].text(cores, axes[0].get_ylim()[1], f" {cores} cores", va="top", fontsize=8)
+    fig.suptitle("Scaling on grid-gprime (one run at a time)", fontsize=10)
+    fig.tight_layout()
+    image_dir = Path(image_dir)
+    image_dir.mkdir(parents=True, exist_ok=True)
+    path = image_dir / "scaling.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -1,0 +1,243 @@
+"""docs/RESULTS.md: per figure its image, table, runs, sweep wall time and the claims to judge.
+
+Regenerating keeps the verdict a person wrote after each claim (lines ending in
+``<!-- verdict:ID -->``); everything else is rewritten from the results folder.
+"""
+from __future__ import annotations
+
+import csv
+import math
+import os
+import re
+from pathlib import Path
+
+from experiments import scaling
+from experiments.data import (IMAGE_DIR, ROOT, completed, effective_budget, figure_dir,
+                              load_curves, sweeps)
+from experiments.figures import FIGURES, Figure
+from experiments.plots import plot_figure, plot_scaling
+from experiments.runner import available_cores, fmt_duration
+from experiments.stats import (CONFIDENCE, FINAL_FRACTION, GRID_POINTS, SMOOTH_WINDOW,
+                               THRESHOLD_FRACTION, summarize)
+
+RESULTS_MD = ROOT / "docs" / "RESULTS.md"
+PENDING = "_pending — holds / does not hold / mixed, with the numbers_"
+VERDICT = re.compile(r"\*\*Verdict:\*\* (.*) <!-- verdict:(\S+) -->\s*$")
+
+
+def regenerate_command(figure: Figure) -> str:
+    return (f"python -m experiments run {figure.name} --seeds {figure.seeds} && "
+            f"python -m experiments plot {figure.name} && python -m experiments report")
+
+
+def kept_verdicts(path: Path) -> dict[str, str]:
+    """The verdicts already written in an existing RESULTS.md, by claim id."""
+    if not path.exists():
+        return {}
+    found = {}
+    for line in path.read_text().splitlines():
+        m = VERDICT.search(line)
+        if m and m.group(1).strip() != PENDING:
+            found[m.group(2)] = m.group(1).strip()
+    return found
+
+
+def _steps(est) -> str:
+    """Env steps in thousands, with the interval."""
+    if est is None or not math.isfinite(est.value):
+        return "–"
+    text = _k(est.value)
+    if math.isfinite(est.low) and math.isfinite(est.high):
+        text += f" [{_k(est.low)}, {_k(est.high)}]"
+    return text
+
+
+def _k(steps: float) -> str:
+    return f"{steps / 1000:,.0f}k" if steps >= 10_000 else f"{steps:,.0f}"
+
+
+def _pct(fraction: float) -> str:
+    return f"{100 * fraction:.0f} %"
+
+
+def figure_table(figure: Figure, summaries: dict, thr: float, budget: int) -> str:
+    """The markdown table of one figure's methods."""
+    if figure.metric != "discounted_return":
+        lines = ["| method | seeds | first 10 % of the budget | last 10 % | last 10 %, IQM | "
+                 "AUC / budget |", "|---|---|---|---|---|---|"]
+        for m, s in summaries.items():
+            if s.seeds:
+                lines.append(f"| {m} | {len(s.seeds)} | {s.initial.fmt(4)} | {s.final.fmt(4)} | "
+                             f"{s.final_iqm.fmt(4)} | {s.auc.fmt(4)} |")
+        return "\n".join(lines)
+    lines = [f"| method | seeds | steps to {thr:.3f} (mean) | reached | AUC / budget | AUC, IQM | "
+             f"final return | final, IQM |", "|---|---|---|---|---|---|---|---|"]
+    for m, s in summaries.items():
+        if not s.seeds:
+            continue
+        bound = "≥ " if s.reached < len(s.seeds) else ""  # unreached seeds count at the budget
+        lines.append(f"| {m} | {len(s.seeds)} | {bound}{_steps(s.steps_est)} | "
+                     f"{s.reached}/{len(s.seeds)} | {s.auc.fmt()} | {s.auc_iqm.fmt()} | "
+                     f"{s.final.fmt()} | {s.final_iqm.fmt()} |")
+    return "\n".join(lines)
+
+
+def write_summary_csv(figure: Figure, out: Path, summaries: dict, thr: float) -> Path:
+    """The table's numbers, machine-readable, beside the runs."""
+    path = figure_dir(out, figure) / "summary.csv"
+    cols = ("steps_est", "auc", "auc_iqm", "final", "final_iqm", "initial")
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["method", "seeds", "threshold", "reached"] +
+                   [f"{c}_{k}" for c in cols for k in ("value", "low", "high")] +
+                   ["steps_per_seed"])
+        for m, s in summaries.items():
+            if not s.seeds:
+                continue
+            row = [m, len(s.seeds), thr, s.reached]
+            for c in cols:
+                e = getattr(s, c)
+                row += [e.value, e.low, e.high] if e is not None else ["", "", ""]
+            row.append(" ".join("not-reached" if v is None else f"{v:.0f}" for v in s.steps))
+            w.writerow(row)
+    return path
+
+
+def threshold_text(figure: Figure, summaries: dict, thr: float) -> str:
+    pct = _pct(THRESHOLD_FRACTION)
+    if figure.metric != "discounted_return":
+        return ""
+    if figure.optimum is not None:
+        return f"Threshold: {pct} of the optimal return {figure.optimum} = {thr:.3f}."
+    best = max((s for s in summaries.values() if s.seeds), key=lambda s: s.final.value,
+               default=None)
+    name = next((m for m, s in summaries.items() if s is best), "?")
+    return (f"Threshold: {pct} of the way from min(0, lowest initial return) to the best final "
+            f"return ({name}, {best.final.value:.3f}) = {thr:.3f}." if best else "")
+
+
+def sweep_text(figure: Figure, out: Path) -> str:
+    records = sweeps(out, figure)
+    if not records:
+        return "Sweep wall time: not run yet."
+    total = sum(r.get("wall_s", 0) for r in records)
+    parts = [f"{r['started'][:16].replace('T', ' ')}: {fmt_duration(r['wall_s'])} "
+             f"({r.get('ok', 0)} ran, {r.get('reused', 0)} reused, {r.get('skipped', 0)} complete"
+             f"{', ' + str(r['failed']) + ' failed' if r.get('failed') else ''}"
+             f"{', ' + str(r['interrupted']) + ' interrupted' if r.get('interrupted') else ''}; "
+             f"{r.get('cores', '?')} cores, ≤ {r.get('jobs', '?')} runs at once)"
+             for r in records]
+    return f"Sweep wall time: {fmt_duration(total)} in all — " + "; ".join(parts) + "."
+
+
+def _link(image: Path, doc: Path) -> str:
+    return Path(os.path.relpath(image, doc.parent)).as_posix()
+
+
+def figure_section(figure: Figure, out: Path, verdicts: dict, doc: Path = RESULTS_MD,
+                   image_dir: Path = IMAGE_DIR, budget: int | None = None) -> str:
+    budget = effective_budget(figure, out, budget)
+    done = completed(figure, out, budget)
+    n_runs = sum(len(v) for v in done.values())
+    name = f"{figure.paper} (`{figure.name}`)" if figure.paper != "extra" else f"`{figure.name}`"
+    head = [f"## {name} — {figure.title}", "",
+            f"Task `{figure.task}`; methods: "
+            + "; ".join(f"{m} (`{_flags(o)}`)" for m, o in figure.methods.items()) + ".",
+            f"Regenerate: `{regenerate_command(figure)}`"]
+    if figure.notes:
+        head.append(figure.notes)
+    body = []
+    if n_runs == 0:
+        body.append(f"_No completed runs at budget {budget:,} yet._")
+    else:
+        summaries, thr = summarize(load_curves(figure, out, budget), budget, figure.optimum)
+        image = plot_figure(figure, out, budget, image_dir, summaries=summaries)
+        write_summary_csv(figure, out, summaries, thr)
+        seeds = sorted({s for v in done.values() for s in v})
+        body += [f"![{figure.name}]({_link(image, doc)})", "",
+                 f"Runs: seeds {_ranges(seeds)}, budget {budget:,} env steps, "
+                 f"{_workers(figure)} worker(s) per run. {sweep_text(figure, out)}",
+                 threshold_text(figure, summaries, thr), "",
+                 figure_table(figure, summaries, thr, budget)]
+    claims = ["", "Claims of the paper (verdict to be written after a full sweep):"] \
+        if figure.claims else []
+    for i, claim in enumerate(figure.claims, 1):
+        cid = f"{figure.name}:{i}"
+        claims.append(f"- {claim}. **Verdict:** {verdicts.get(cid, PENDING)} <!-- verdict:{cid} -->")
+    return "\n".join(head + [""] + body + claims) + "\n"
+
+
+def _flags(overrides: dict) -> str:
+    from experiments.runner import override_flags
+    return " ".join(override_flags(overrides)) or "defaults"
+
+
+def _workers(figure: Figure) -> str:
+    ws = sorted({int(o.get("workers", figure.workers)) for o in figure.methods.values()})
+    return ", ".join(map(str, ws))
+
+
+def _ranges(seeds: list[int]) -> str:
+    if seeds and seeds == list(range(seeds[0], seeds[-1] + 1)):
+        return f"{seeds[0]}–{seeds[-1]} ({len(seeds)})" if len(seeds) > 1 else str(seeds[0])
+    return ", ".join(map(str, seeds))
+
+
+def scaling_section(out: Path, doc: Path = RESULTS_MD, image_dir: Path = IMAGE_DIR) -> str:
+    base = figure_dir(out, "scaling")
+    workers = sorted({int(p.name.rsplit("-w", 1)[1]) for p in base.glob("*-w*")
+                      if p.name.rsplit("-w", 1)[1].isdigit()})
+    head = ["## Scaling (`scaling`) — env steps/s and time to 90 % against workers", "",
+            "A3C and PTF-A3C on `grid-gprime`, one run at a time. env steps/s = the slope of "
+            "steps over wall time after the first 10 % of the steps (progress.csv); wall time "
+            "to 90 % of the optimum from the run's start (includes start-up); option "
+            "updates/s = the learner's `option_updates` counter / the run's wall time.",
+            "Regenerate: `python -m experiments scaling --workers 1 2 4 8 && "
+            "python -m experiments report`", ""]
+    if not workers:
+        return "\n".join(head + ["_Not run yet._"]) + "\n"
+    fig = scaling.scaling_figure(workers)
+    budget = effective_budget(fig, out)
+    fig = scaling.scaling_figure(workers, budget)
+    rows = scaling.measure(fig, out, budget)
+    cores = max((r.get("cores", 0) for r in sweeps(out, fig)), default=0) or available_cores()
+    scaling.write_csv(rows, out)
+    image = plot_scaling(rows, cores, image_dir)
+    return "\n".join(head + [f"![scaling]({_link(image, doc)})",
+                             "", f"Budget {budget:,} env steps. {sweep_text(fig, out)}", "",
+                             scaling.table(rows, cores), "",
+                             f"Saturation: {scaling.saturation_note(rows, cores)}."]) + "\n"
+
+
+CONVENTIONS = f"""\
+How to read the tables: each seed's learning curve (progress.csv: the mean discounted return
+of the episodes that ended in each logging interval) is interpolated onto {GRID_POINTS + 1} equally spaced
+env-step points from 0 to the budget. Bands and intervals are {_pct(CONFIDENCE)} percentile
+bootstraps over seeds (scipy, 2000 resamples, fixed seed); IQM is the interquartile mean across
+seeds (25 % trimmed each side; Agarwal et al. 2021). *Steps to threshold*: the first env step at
+which the seed's curve, smoothed by a centred {SMOOTH_WINDOW}-point running mean, reaches the
+threshold; a seed that never reaches it is **counted at the budget** (so that mean is a lower
+bound) and *reached* says how many did. *AUC / budget*: the area under the unsmoothed curve over
+[0, budget] divided by the budget (the mean return during training). *Final return*: the
+curve's mean over the last {_pct(FINAL_FRACTION)} of the budget. The paper averages 20 seeds; our
+default budgets and seed counts fit a 2-core machine (see each figure)."""
+
+
+def write_report(out: Path, path: Path = RESULTS_MD, figures=None,
+                 image_dir: Path = IMAGE_DIR) -> Path:
+    """Rewrite docs/RESULTS.md from the results folder (keeping written verdicts)."""
+    verdicts = kept_verdicts(path)
+    figures = figures or list(FIGURES.values())
+    parts = ["# Results", "",
+             "Generated by `python -m experiments report` from `experiments/results/`; do not "
+             "edit by hand except the **Verdict** after each claim (kept when regenerated).", "",
+             CONVENTIONS, "",
+             "Reproduce one figure from a fresh clone: `python -m experiments run fig4 --seeds 10 "
+             "&& python -m experiments plot fig4 && python -m experiments report` "
+             "(an interrupted `run` resumes where it stopped).", ""]
+    parts += [figure_section(f, out, verdicts, path, image_dir) for f in figures]
+    parts.append(scaling_section(out, path, image_dir))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("\n".join(parts))
+    return path
+

@@ -1,0 +1,380 @@
+"""experiments/: statistics on hand-computed numbers, the runner's scheduling, skip, resume and
+reuse logic with a fake launcher, plots and report from synthetic runs, one tiny real sweep."""
+import csv
+import json
+import math
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from a3c_ptf.config import Config
+from experiments import runner, scaling, stats
+from experiments.__main__ import main as cli
+from experiments.data import completed, read_json, run_dir
+from experiments.figures import FIGURES, Figure, slug
+from experiments.plots import plot_figure
+from experiments.report import PENDING, write_report
+from envs.tasks import TASKS
+
+ROOT = Path(__file__).resolve().parent.parent
+FIELDS = ("env_steps", "wall_s", "episodes", "discounted_return", "episodic_return",
+          "episodic_length", "success_rate", "sps", "option_switch_frequency")
+
+
+# --- statistics ---------------------------------------------------------------------------
+def test_steps_to_threshold_interpolates_between_points():
+    x, y = [0, 10, 20, 30], [0.0, 1.0, 2.0, 3.0]
+    assert stats.steps_to_threshold(x, y, 1.5) == pytest.approx(15.0)
+    assert stats.steps_to_threshold(x, y, 3.0) == pytest.approx(30.0)
+    assert stats.steps_to_threshold(x, y, 3.5) is None
+    assert stats.steps_to_threshold(x, [2.0, 0, 0, 0], 1.0) == 0.0
+    # The first crossing counts, even if the curve falls back later.
+    assert stats.steps_to_threshold(x, [0.0, 4.0, 0.0, 4.0], 2.0) == pytest.approx(5.0)
+
+
+def test_auc_of_a_linear_curve_and_final_and_initial_values():
+    x = np.linspace(0, 100, 11)
+    assert stats.auc(x, x / 100, 100) == pytest.approx(0.5)
+    assert stats.auc(x, np.full(11, 3.0), 100) == pytest.approx(3.0)
+    assert stats.final_value(x, x, 100) == pytest.approx(95.0)  # mean of 90 and 100
+    assert stats.initial_value(x, x, 100) == pytest.approx(5.0)  # mean of 0 and 10
+
+
+def test_iqm_of_known_lists():
+    assert stats.iqm([1, 2, 3, 4, 5, 6, 7, 100]) == pytest.approx(4.5)  # mean of 3, 4, 5, 6
+    assert stats.iqm([5, 1, 3, 2]) == pytest.approx(2.5)  # mean of 2, 3
+    assert stats.iqm([2.0] * 7) == pytest.approx(2.0)
+
+
+def test_resample_interpolates_and_holds_the_ends():
+    out = stats.resample([10, 20], [1.0, 3.0], [0, 10, 15, 20, 30])
+    assert out.tolist() == pytest.approx([1.0, 1.0, 2.0, 3.0, 3.0])
+    assert np.isnan(stats.resample([], [], [0, 1])).all()
+    assert stats.step_grid(100, 4).tolist() == [0, 25, 50, 75, 100]
+
+
+def test_smooth_keeps_lines_and_spreads_a_spike():
+    line = np.arange(10.0)
+    assert stats.smooth(line, 5) == pytest.approx(line)
+    assert stats.smooth([0, 0, 3, 0, 0], 3).tolist() == pytest.approx([0, 1, 1, 1, 0])
+
+
+def test_threshold_is_a_fraction_of_the_target_from_zero_or_below():
+    assert stats.threshold(4.25) == pytest.approx(3.825)
+    assert stats.threshold(1.0, initial=0.2) == pytest.approx(0.9)
+    assert stats.threshold(1.0, initial=-0.05) == pytest.approx(-0.05 + 0.9 * 1.05)
+
+
+def test_bootstrap_is_seeded_and_handles_small_samples():
+    v = [1.0, 2.0, 3.0, 4.0, 10.0]
+    a, b = stats.bootstrap_ci(v), stats.bootstrap_ci(v)
+    assert a[0] == pytest.approx(4.0) and (a[1], a[2]) == (b[1], b[2])
+    assert a[1] < 4.0 < a[2] and 1.0 <= a[1] and a[2] <= 10.0
+    one = stats.bootstrap_ci([3.0])
+    assert one[0] == 3.0 and math.isnan(one[1]) and math.isnan(one[2])
+    same = stats.bootstrap_ci([2.0, 2.0, 2.0])
+    assert float(same[1]) == float(same[2]) == 2.0
+    band = stats.bootstrap_ci(np.array([[0.0, 1.0], [2.0, 3.0], [4.0, 8.0]]))
+    assert band[0].tolist() == pytest.approx([2.0, 4.0]) and band[1].shape == (2,)
+
+
+def _write_progress(path: Path, rows):
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(FIELDS)
+        for r in rows:
+            w.writerow([r.get(k, "") for k in FIELDS])
+
+
+def test_read_progress_drops_stale_rows_and_continues_the_clock_after_a_resume(tmp_path):
+    rows = [{"env_steps": 0, "wall_s": 0.5}, {"env_steps": 100, "wall_s": 1.0,
+                                              "discounted_return": 1.0},
+            {"env_steps": 200, "wall_s": 1.5, "discounted_return": 9.0},  # after the checkpoint
+            {"env_steps": 150, "wall_s": 0.2, "discounted_return": 2.0},  # resumed at 150
+            {"env_steps": 250, "wall_s": 0.7, "discounted_return": 3.0}]
+    _write_progress(tmp_path / "p.csv", rows)
+    p = stats.read_progress(tmp_path / "p.csv")
+    assert p["env_steps"].tolist() == [0, 100, 150, 250]
+    assert p["wall_s"].tolist() == pytest.approx([0.5, 1.0, 1.7, 2.2])
+    x, y = stats.curve(p)
+    assert x.tolist() == [100, 150, 250] and y.tolist() == [1.0, 2.0, 3.0]
+
+
+def test_sps_after_warmup_and_wall_at_step():
+    # 7 s of start-up at 0 steps, 100 steps/s, then a last row written at shutdown.
+    steps = [0.0, 0.0] + list(range(100, 1100, 100)) + [1000.0]
+    wall = [0.0, 7.0] + [7.0 + k for k in range(1, 11)] + [20.0]
+    p = {"env_steps": np.array(steps, float), "wall_s": np.array(wall)}
+    assert stats.sps_after_warmup(p) == pytest.approx(100.0)
+    assert stats.wall_at_step(p, 550) == pytest.approx(12.5)
+    assert math.isnan(stats.wall_at_step(p, 5000))
+
+
+def test_summarize_counts_unreached_seeds_at_the_budget():
+    grid = np.linspace(0, 1000, 11)
+    runs = {"fast": {1: (grid, grid / 250), 2: (grid, grid / 250)},  # reaches 3.6 at 900
+            "slow": {1: (grid, grid / 500), 2: (grid, np.zeros(11))}}  # 2 at the end: never
+    out, thr = stats.summarize(runs, 1000, optimum=4.0, window=1, points=10)
+    assert thr == pytest.approx(3.6)
+    assert out["fast"].steps == pytest.approx([900.0, 900.0]) and out["fast"].reached == 2
+    assert out["slow"].steps == [None, None] and out["slow"].steps_est.value == 1000
+    assert out["fast"].auc.value == pytest.approx(2.0)  # mean of 4x/1000 over [0, 1000]
+    # Without an optimum the target is the best mean final return (fast: mean of 3.6 and 4).
+    out, thr = stats.summarize(runs, 1000, window=1, points=10)
+    assert thr == pytest.approx(0.9 * 3.8)
+
+
+# --- figure definitions -------------------------------------------------------------------
+def test_every_figure_is_runnable_as_defined(monkeypatch):
+    monkeypatch.chdir(ROOT)  # the sources of fig6 are named relative to the repository
+    for fig in FIGURES.values():
+        assert fig.task in TASKS, fig.name
+        assert fig.methods and fig.budget > 0 and fig.seeds > 0
+        for method, overrides in fig.methods.items():
+            Config(**{**overrides, "task": fig.task}).validate()
+            for src in overrides.get("sources", []):
+                assert (ROOT / src).exists(), src
+        slugs = [slug(m) for m in fig.methods]
+        assert len(set(slugs)) == len(slugs), fig.name
+    assert FIGURES["fig4"].optimum == 4.25 and FIGURES["fig5"].optimum == 4.26
+    assert slug("PTF-A3C λ=0.01") == "ptf-a3c-lambda-0.01"
+
+
+def test_commands_parse_with_launch_py_into_the_intended_config(tmp_path):
+    import launch
+
+    fig = FIGURES["sensitivity"]
+    spec = next(s for s in runner.plan(fig, tmp_path, seeds=2, budget=5000)
+                if s.method == "PTF-A3C double max" and s.seed == 2)
+    args = launch.build_parser().parse_args(spec.fresh_command()[2:])
+    c = launch.config_from_args(args)
+    assert (c.algo, c.task, c.double_max, c.seed, c.total_steps, c.workers) == \
+        ("ptf-a3c", "grid-gprime", True, 2, 5000, 1)
+    assert Path(c.logdir) / c.run_name == run_dir(tmp_path, fig, spec.method, 2)
+    six = next(s for s in runner.plan(FIGURES["fig6"], tmp_path) if s.method == "Deep-CAPS")
+    c = launch.config_from_args(launch.build_parser().parse_args(six.fresh_command()[2:]))
+    assert c.algo == "caps" and len(c.sources) == 4 and "imperfect" in c.sources[0]
+    assert runner.override_flags({"xi": "adaptive", "imitation_coef": 0.01}) == \
+        ["--xi", "adaptive", "--imitation-coef", "0.01"]
+
+
+# --- the runner, with a fake launcher -------------------------------------------------------
+def _tiny(name="t", methods=None, task="grid-g", budget=1000, seeds=2):
+    methods = methods or {"A3C": {"algo": "a3c"}, "PTF-A3C": {"algo": "ptf-a3c"}}
+    return Figure(name=name, paper="extra", title=name, task=task, methods=methods,
+                  panels=(("all", tuple(methods)),), budget=budget, seeds=seeds, optimum=4.25,
+                  claims=("PTF-A3C learns faster than A3C",))
+
+
+class FakeLauncher:
+    """Stands in for launch.py: writes a progress.csv, optionally stops early (exit 130)."""
+
+    def __init__(self, interrupt=(), delay=0.0):
+        self.calls, self.interrupt, self.delay = [], set(interrupt), delay
+        self.lock, self.live, self.peak, self.overlaps = threading.Lock(), [], 0, 0
+
+    def __call__(self, spec, command, register):
+        with self.lock:
+            self.calls.append((spec.method, spec.seed, command))
+            self.live.append(spec)
+            if len(self.live) > 1:  # a run larger than the machine runs alone, the rest share
+                self.peak = max(self.peak, sum(s.processes for s in self.live))
+            self.overlaps = max(self.overlaps, len(self.live))
+        time.sleep(self.delay)
+        start = 0
+        if "--resume" in command:
+            start = int(stats.read_progress(spec.run_dir / "progress.csv")["env_steps"][-1])
+        stop = spec.budget // 2 if (spec.method, spec.seed) in self.interrupt else spec.budget
+        rows = [{"env_steps": s, "wall_s": i * 0.5, "discounted_return": 4.0 * s / spec.budget}
+                for i, s in enumerate(range(start, stop + 1, spec.budget // 10))]
+        path = spec.run_dir / "progress.csv"
+        if path.exists():
+            with open(path, "a", newline="") as f:
+                w = csv.writer(f)
+                for r in rows:
+                    w.writerow([r.get(k, "") for k in FIELDS])
+        else:
+            _write_progress(path, rows)
+        with self.lock:
+            self.live.remove(spec)
+        if (spec.method, spec.seed) in self.interrupt:
+            (spec.run_dir / "checkpoint.pt").write_text("not a real checkpoint")
+            self.interrupt.discard((spec.method, spec.seed))
+            return 130
+        return 0
+
+
+def test_processes_per_run_and_default_jobs(tmp_path):
+    specs = runner.plan(_tiny(), tmp_path, seeds=1)
+    assert {s.method: s.processes for s in specs} == {"A3C": 1, "PTF-A3C": 2}
+    assert runner.default_jobs([s for s in specs if s.method == "PTF-A3C"], 2) == 1
+    assert runner.default_jobs([s for s in specs if s.method == "A3C"], 2) == 2
+    wide = runner.plan(_tiny(), tmp_path, seeds=1, workers=3)
+    assert [s.processes for s in wide] == [3, 4]
+    assert runner.default_jobs(wide, 2) == 1
+
+
+def test_execute_never_runs_more_processes_than_cores(tmp_path):
+    methods = {"A3C": {"algo": "a3c"}, "PTF-A3C": {"algo": "ptf-a3c"},
+               "PPO": {"algo": "ppo"}, "big": {"algo": "caps", "workers": 4}}
+    fake = FakeLauncher(delay=0.05)
+    specs = runner.plan(_tiny(methods=methods), tmp_path, seeds=3)
+    outcomes = runner.execute([(s, "fresh", None) for s in specs], cores=4, jobs=4,
+                              log=lambda *_: None, launcher=fake)
+    assert len(outcomes) == len(specs) and all(o.status == "ok" for o in outcomes)
+    assert 0 < fake.peak <= 4  # shared runs never above the cores; the 5-process run alone
+    assert fake.overlaps >= 2  # and the small runs did share the machine
+
+
+def test_interrupted_runs_resume_and_complete_ones_are_skipped(tmp_path):
+    fig = _tiny()
+    fake = FakeLauncher(interrupt={("PTF-A3C", 2)})
+    lines = []
+    r = runner.run_figure(fig, tmp_path, log=lines.append, launcher=fake)
+    assert (r.count("ok"), r.count("interrupted")) == (3, 1)
+    assert not (run_dir(tmp_path, fig, "PTF-A3C", 2) / "done.json").exists()
+    assert any("[4/4]" in line and "ETA" in line for line in lines)
+
+    fake.calls.clear()
+    r = runner.run_figure(fig, tmp_path, log=lines.append, launcher=fake)
+    assert r.skipped == 3 and r.count("ok") == 1
+    (method, seed, command), = fake.calls
+    assert (method, seed) == ("PTF-A3C", 2) and "--resume" in command
+    done = read_json(run_dir(tmp_path, fig, "PTF-A3C", 2) / "done.json")
+    assert done["env_steps"] == 1000 and done["attempts"] == 2
+    p = stats.read_progress(run_dir(tmp_path, fig, "PTF-A3C", 2) / "progress.csv")
+    assert p["env_steps"].tolist() == sorted(p["env_steps"].tolist())
+
+    fake.calls.clear()
+    r = runner.run_figure(fig, tmp_path, log=lines.append, launcher=fake)
+    assert r.skipped == 4 and fake.calls == []
+    record = read_json(tmp_path / "t" / "sweeps.json")
+    assert len(record) == 2 and record[0]["interrupted"] == 1 and record[0]["wall_s"] >= 0
+    with open(tmp_path / "t" / "combined.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert {(r["method"], r["seed"]) for r in rows} == {(m, s) for m in fig.methods
+                                                       for s in ("1", "2")}
+
+
+def test_a_run_without_checkpoint_restarts_and_a_longer_budget_extends(tmp_path):
+    fig = _tiny(methods={"A3C": {"algo": "a3c"}}, seeds=1)
+    d = run_dir(tmp_path, fig, "A3C", 1)
+    _write_progress(d / "progress.csv", [{"env_steps": 0, "wall_s": 1}])  # died at start-up
+    fake = FakeLauncher()
+    runner.run_figure(fig, tmp_path, log=lambda *_: None, launcher=fake)
+    assert "--resume" not in fake.calls[-1][2]
+    assert stats.read_progress(d / "progress.csv")["env_steps"][0] == 0
+    (d / "checkpoint.pt").write_text("x")
+    runner.run_figure(fig, tmp_path, budget=2000, log=lambda *_: None, launcher=fake)
+    assert "--resume" in fake.calls[-1][2] and "2000" in fake.calls[-1][2]
+    assert read_json(d / "done.json")["budget"] == 2000
+
+
+def test_a_folder_made_with_other_settings_is_set_aside(tmp_path):
+    fig = _tiny(methods={"A3C": {"algo": "a3c"}}, seeds=1)
+    fake = FakeLauncher()
+    runner.run_figure(fig, tmp_path, log=lambda *_: None, launcher=fake)
+    changed = _tiny(methods={"A3C": {"algo": "a3c", "lr": 1e-3}}, seeds=1)
+    r = runner.run_figure(changed, tmp_path, log=lambda *_: None, launcher=fake)
+    assert r.count("ok") == 1 and len(fake.calls) == 2
+    assert list((tmp_path / "t" / "a3c").glob("seed1.stale-*"))
+    assert completed(changed, tmp_path, 1000)["A3C"][1]["overrides"]["lr"] == 1e-3
+
+
+def test_identical_runs_of_another_figure_are_reused(tmp_path):
+    fake = FakeLauncher()
+    runner.run_figure(_tiny("first"), tmp_path, log=lambda *_: None, launcher=fake)
+    second = _tiny("second", methods={"A3C": {"algo": "a3c"}, "PPO": {"algo": "ppo"}})
+    fake.calls.clear()
+    r = runner.run_figure(second, tmp_path, log=lambda *_: None, launcher=fake)
+    assert r.count("reused") == 2 and sorted(c[0] for c in fake.calls) == ["PPO", "PPO"]
+    done = read_json(run_dir(tmp_path, second, "A3C", 1) / "done.json")
+    assert done["figure"] == "second" and "first" in done["reused_from"]
+
+
+# --- plots and report from synthetic runs --------------------------------------------------
+def _synthetic(tmp_path, fig, slopes):
+    """Three seeds per method of straight-line curves, finalized as the runner would."""
+    for spec in runner.plan(fig, tmp_path, seeds=3):
+        slope = slopes[spec.method]
+        rows = [{"env_steps": s, "wall_s": s / 100, "discounted_return":
+                 min(4.25, slope * s / fig.budget + 0.1 * spec.seed),
+                 "option_switch_frequency": 0.5 / (1 + s / 200)}
+                for s in range(0, fig.budget + 1, fig.budget // 20)]
+        _write_progress(spec.run_dir / "progress.csv", rows)
+        runner.finalize(spec, 1.0, 1)
+
+
+def test_plot_and_report_from_synthetic_runs(tmp_path):
+    fig = _tiny(budget=1000)
+    _synthetic(tmp_path, fig, {"A3C": 3.0, "PTF-A3C": 8.0})
+    png = plot_figure(fig, tmp_path, image_dir=tmp_path / "img")
+    assert png.exists() and png.read_bytes()[:4] == b"\x89PNG"
+
+    doc = tmp_path / "docs" / "RESULTS.md"
+    write_report(tmp_path, doc, figures=[fig], image_dir=tmp_path / "img")
+    text = doc.read_text()
+    assert "![t](../img/t.png)" in text and "| PTF-A3C | 3 |" in text and PENDING in text
+    assert "Threshold: 90 % of the optimal return 4.25 = 3.825" in text
+    assert "(3/3)" not in text and "| 0/3 |" in text  # A3C never gets there
+    doc.write_text(text.replace(f"**Verdict:** {PENDING}", "**Verdict:** holds (n=3)"))
+    write_report(tmp_path, doc, figures=[fig], image_dir=tmp_path / "img")
+    assert "**Verdict:** holds (n=3)" in doc.read_text()
+
+    switches = Figure(name="t", paper="extra", title="sw", task="grid-g",
+                      methods=fig.methods, panels=(("a", ("PTF-A3C",)),), budget=1000, seeds=3,
+                      metric="option_switch_frequency")
+    assert plot_figure(switches, tmp_path, image_dir=tmp_path / "img2").exists()
+
+
+def test_scaling_measures_throughput_time_to_threshold_and_learner_rate(tmp_path):
+    fig = scaling.scaling_figure((1,), budget=1000)
+    for spec in runner.plan(fig, tmp_path):
+        rows = [{"env_steps": s, "wall_s": 2 + s / 100, "discounted_return": 4.25 * s / 1000}
+                for s in range(0, 1001, 100)]
+        _write_progress(spec.run_dir / "progress.csv", rows)
+        done = runner.finalize(spec, 12.0, 1)
+        if spec.uses_options:
+            done["counters"] = {"option_updates": 6000, "transitions_received": 1000}
+            (spec.run_dir / "done.json").write_text(json.dumps(done))
+    rows = {r["method"]: r for r in scaling.measure(fig, tmp_path, 1000)}
+    assert rows["A3C"]["sps"] == pytest.approx(100.0)
+    assert rows["A3C"]["wall_to_threshold"] == pytest.approx(2 + 9.0)  # 90 % at step 900
+    assert rows["PTF-A3C"]["option_updates_per_s"] == pytest.approx(500.0)  # 6000 / 12 s
+    assert rows["PTF-A3C"]["option_updates_per_transition"] == pytest.approx(6.0)
+    assert rows["PTF-A3C"]["processes"] == 2 and "| PTF-A3C | 1 | 2 / 2 |" in \
+        scaling.table(list(rows.values()), 2)
+
+
+def test_scaling_rows_and_saturation_note():
+    rows = [{"method": "A3C", "workers": w, "processes": w, "sps": s}
+            for w, s in ((1, 1000.0), (2, 1900.0), (4, 1950.0))]
+    assert "beyond 2 worker(s)" in scaling.saturation_note(rows, 2)
+    fig = scaling.scaling_figure((1, 2), budget=1000)
+    assert {m: c["workers"] for m, c in fig.methods.items()} == \
+        {"A3C w1": 1, "A3C w2": 2, "PTF-A3C w1": 1, "PTF-A3C w2": 2}
+
+
+def test_cli_list_and_unknown_figure(capsys):
+    assert cli(["list"]) == 0
+    assert "fig12" in capsys.readouterr().out
+    assert cli(["plot", "fig99"]) == 2
+
+
+# --- one tiny real sweep ---------------------------------------------------------------------
+def test_a_tiny_real_sweep_writes_the_combined_csv_and_a_png(tmp_path):
+    fig = Figure(name="tiny", paper="extra", title="tiny", task="grid-g",
+                 methods={"A3C": {"algo": "a3c"}, "PPO": {"algo": "ppo"}},
+                 panels=(("A3C vs PPO", ("A3C", "PPO")),), budget=3000, seeds=2,
+                 optimum=4.25)
+    r = runner.run_figure(fig, tmp_path, workers=1, log_every=0.5, log=lambda *_: None)
+    assert r.count("ok") == 4, [(o.spec.label, o.detail) for o in r.outcomes]
+    with open(tmp_path / "tiny" / "combined.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert {r["method"] for r in rows} == {"A3C", "PPO"}
+    assert max(int(r["env_steps"]) for r in rows) >= 3000
+    assert plot_figure(fig, tmp_path, image_dir=tmp_path / "img").exists()
