@@ -41,6 +41,10 @@ RECIPES = {
     "pinball": dict(total_steps=1_000_000, policy_snapshot_every=50_000),
     "reacher": dict(total_steps=3_000_000, policy_snapshot_every=150_000),
 }
+#: Per-task changes to the domain's recipe. G4's goal room is reached from the room to its left
+#: only by a detour through the corridor above; with the paper's entropy bonus (1e-4) A3C settles
+#: for the other 84 % of the cells, so its source is trained with more exploration.
+TASK_RECIPES = {"grid-G4": dict(entropy_coef=0.01, total_steps=1_500_000)}
 EPISODES = {"pinball": 100, "reacher": 50}
 IMPERFECT = (0.40, 0.70)
 
@@ -64,7 +68,7 @@ def measure(path: Path, task_name: str, seed: int = 12345) -> float:
 
 def train_one(task_name: str, logdir: Path, seed: int, workers: int) -> dict:
     domain = get_task(task_name).domain
-    recipe = RECIPES[domain]
+    recipe = {**RECIPES[domain], **TASK_RECIPES.get(task_name, {})}
     config = Config(algo="a3c", task=task_name, workers=workers, seed=seed, logdir=str(logdir),
                     run_name=task_name, checkpoint_every=1e9, log_every=30.0, **recipe)
     flags = " ".join(f"--{k.replace('_', '-')} {v}" for k, v in recipe.items())
