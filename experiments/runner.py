@@ -9,6 +9,8 @@ a completed run of another figure with the same task, settings and seed is reuse
 """
 from __future__ import annotations
 
+import functools
+import hashlib
 import math
 import os
 import shutil
@@ -69,9 +71,17 @@ class RunSpec:
 
     @property
     def key(self) -> dict:
-        """What makes two runs the same experiment (the budget may differ: longer covers shorter)."""
-        return {"task": self.task, "seed": self.seed, "workers": self.workers,
-                "overrides": {k: self.overrides[k] for k in sorted(self.overrides)}}
+        """What makes two runs the same experiment (the budget may differ: longer covers shorter).
+
+        With options it includes a digest of each source file, so results made with sources
+        that were retrained since are not taken for current ones.
+        """
+        key = {"task": self.task, "seed": self.seed, "workers": self.workers,
+               "overrides": {k: self.overrides[k] for k in sorted(self.overrides)}}
+        if self.uses_options:
+            key["sources"] = source_digests(self.overrides.get("sources")
+                                            or default_sources(self.task))
+        return key
 
     def fresh_command(self) -> list[str]:
         cmd = [sys.executable, str(ROOT / "launch.py"), "--task", self.task,
@@ -84,6 +94,31 @@ class RunSpec:
     def resume_command(self) -> list[str]:
         return [sys.executable, str(ROOT / "launch.py"), "--resume", str(self.run_dir),
                 "--total-steps", str(self.budget)]
+
+
+def default_sources(task: str) -> list[str]:
+    """The shipped source files a task's domain uses when no --sources is given."""
+    from envs.tasks import SOURCE_TASKS, get_task
+
+    return [f"sources/{name}.pt" for name in SOURCE_TASKS[get_task(task).domain]]
+
+
+@functools.lru_cache(maxsize=256)
+def _digest(path: str, mtime_ns: int, size: int) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
+
+
+def source_digests(paths: list[str]) -> dict[str, str]:
+    """{path as given: sha256 prefix of the file, or "missing"} (relative to the repository)."""
+    out = {}
+    for p in paths:
+        full = Path(p) if Path(p).is_absolute() else ROOT / p
+        try:
+            st = full.stat()
+            out[p] = _digest(str(full), st.st_mtime_ns, st.st_size)
+        except OSError:
+            out[p] = "missing"
+    return out
 
 
 def override_flags(overrides: dict) -> list[str]:
@@ -150,7 +185,10 @@ def decide(spec: RunSpec, index: list[tuple[Path, dict]], restart: bool = False)
 
 def set_aside(d: Path) -> Path:
     """Keep a folder whose settings no longer match the figure, under a new name."""
-    target = d.with_name(f"{d.name}.stale-{datetime.now():%Y%m%d-%H%M%S}")
+    stamp = f"{d.name}.stale-{datetime.now():%Y%m%d-%H%M%S}"
+    target, n = d.with_name(stamp), 1
+    while target.exists():
+        target, n = d.with_name(f"{stamp}-{n}"), n + 1
     d.rename(target)
     return target
 
@@ -277,6 +315,7 @@ def execute(work: list[tuple[RunSpec, str, Path | None]], cores: int, jobs: int,
     stopping = False
     t0 = time.monotonic()
     total = len(work)
+    to_run = sum(action != "reuse" for _, action, _ in work)  # reused copies take no time
 
     def register(spec):
         def _reg(proc):
@@ -319,8 +358,10 @@ def execute(work: list[tuple[RunSpec, str, Path | None]], cores: int, jobs: int,
                         if stopping and outcome.status == "failed":  # e.g. hit while starting
                             outcome.status = "interrupted"
                         outcomes.append(outcome)
-                        log(progress_line(outcome, len(outcomes), total,
-                                          time.monotonic() - t0))
+                        ran = sum(o.status != "reused" for o in outcomes)
+                        elapsed = time.monotonic() - t0
+                        eta = elapsed / ran * (to_run - ran) if ran else math.nan
+                        log(progress_line(outcome, len(outcomes), total, elapsed, eta))
                 except KeyboardInterrupt:
                     if stopping:  # a second Ctrl-C: the supervisors stop waiting too
                         stop_all(signal.SIGTERM)
@@ -366,9 +407,11 @@ def fmt_duration(seconds: float) -> str:
     return f"{h}h{m:02d}m" if h else f"{m}m{s % 60:02d}s"
 
 
-def progress_line(o: Outcome, k: int, n: int, elapsed: float) -> str:
-    """``[k/n] fig4 PTF-A3C seed 3: ok in 4m05s (final 3.912) | elapsed …, ETA …``."""
-    eta = elapsed / k * (n - k) if k else math.nan
+def progress_line(o: Outcome, k: int, n: int, elapsed: float, eta: float) -> str:
+    """``[k/n] fig4 PTF-A3C seed 3: ok in 4m05s (final 3.912) | elapsed …, ETA …``.
+
+    The ETA assumes the remaining runs go at the pace of those finished so far.
+    """
     what = f"{o.status} in {fmt_duration(o.wall_s)}" if o.status != "reused" else "reused"
     if math.isfinite(o.final):
         what += f" (final return {o.final:.3f})"

@@ -285,6 +285,19 @@ def test_a_folder_made_with_other_settings_is_set_aside(tmp_path):
     assert completed(changed, tmp_path, 1000)["A3C"][1]["overrides"]["lr"] == 1e-3
 
 
+def test_retrained_sources_make_old_option_runs_stale(tmp_path):
+    src = tmp_path / "G1.pt"
+    src.write_bytes(b"first training")
+    fig = _tiny(methods={"PTF-A3C": {"algo": "ptf-a3c", "sources": [str(src)]}}, seeds=1)
+    fake = FakeLauncher()
+    runner.run_figure(fig, tmp_path / "out", log=lambda *_: None, launcher=fake)
+    runner.run_figure(fig, tmp_path / "out", log=lambda *_: None, launcher=fake)
+    assert len(fake.calls) == 1
+    src.write_bytes(b"retrained, other weights")
+    runner.run_figure(fig, tmp_path / "out", log=lambda *_: None, launcher=fake)
+    assert len(fake.calls) == 2 and list((tmp_path / "out" / "t" / "ptf-a3c").glob("*.stale-*"))
+
+
 def test_identical_runs_of_another_figure_are_reused(tmp_path):
     fake = FakeLauncher()
     runner.run_figure(_tiny("first"), tmp_path, log=lambda *_: None, launcher=fake)
