@@ -125,6 +125,20 @@ class ParameterStore:
         self._seq.add_(1)
         return int(self._seq[0]) // 2
 
+    def recover(self) -> bool:
+        """After the writer died: end a publication it left half-done; True if there was one.
+
+        A writer killed inside :meth:`publish` leaves the sequence number odd, and then every
+        reader waits for a publication that never completes (and a new writer's parity would
+        be inverted). Call this only while no writer runs. The values may be torn (part old
+        publication, part new: each tensor is one or the other, or itself half-copied); they
+        still form a network, and the next writer's first ``publish`` replaces them whole.
+        """
+        if int(self._seq[0]) % 2 == 0:
+            return False
+        self._seq.add_(1)  # a new version, so readers re-pull whatever is there now
+        return True
+
     @torch.no_grad()
     def pull_into(self, module: nn.Module, timeout_s: float = 10.0) -> int:
         """Copy the latest complete publication into the module; returns the version read."""
