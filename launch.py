@@ -27,6 +27,28 @@ def _bool(text: str) -> bool:
     raise argparse.ArgumentTypeError(f"expected true or false, got {text!r}")
 
 
+def _count(text: str) -> int:
+    """An integer, also written ``10**9``, ``1e9`` or ``1_000_000`` (step budgets are big)."""
+    t = text.strip().replace("_", "")
+    try:
+        if "**" in t:
+            base, exp = (int(x) for x in t.split("**"))
+            if not 0 <= exp <= 64:  # a typo like 10**99999 should not hang the parser
+                raise ValueError
+            value = base ** exp
+        elif any(c in t for c in ".eE"):
+            f = float(t)
+            if not f.is_integer():
+                raise ValueError
+            value = int(f)
+        else:
+            value = int(t)
+    except (ValueError, OverflowError):
+        raise argparse.ArgumentTypeError(f"expected an integer such as 42, 1e6 or 10**9, "
+                                         f"got {text!r}") from None
+    return value
+
+
 class _Parser(argparse.ArgumentParser):
     def error(self, message):  # one line and the way to help, not the whole usage block
         self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
@@ -46,7 +68,7 @@ def build_parser() -> argparse.ArgumentParser:
         if isinstance(default, bool):
             kw.update(type=_bool, nargs="?", const=True, metavar="BOOL")
         elif isinstance(default, int):
-            kw["type"] = int
+            kw["type"] = _count
         elif isinstance(default, float):
             kw["type"] = float
         groups[meta["group"]].add_argument(flag, **kw)
@@ -73,24 +95,32 @@ def config_from_args(ns: argparse.Namespace, base: Config | None = None) -> Conf
 def main(argv: list[str] | None = None) -> int:
     ns = build_parser().parse_args(argv)
     try:
-        if ns.evaluate is not None:
-            from workers.evaluator import evaluate_command
-
-            return evaluate_command(ns.evaluate, config_from_args(ns), ns.episodes, ns.sample)
-        base = None
-        if ns.resume is not None:
-            from a3c_ptf.checkpoint import load_checkpoint
-
-            checkpoint, _ = load_checkpoint(ns.resume)
-            base = Config.from_dict(checkpoint["config"])
-        config = config_from_args(ns, base)
-        config.validate()
-        from workers.supervisor import train
-
-        return train(config, resume=ns.resume)
+        return _run(ns)
     except ValueError as e:  # bad input: one line saying what is wrong and what is allowed
         print(f"error: {e}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:  # Ctrl-C before the supervisor took over: nothing to save yet
+        print("interrupted", file=sys.stderr)
+        return 130
+
+
+def _run(ns: argparse.Namespace) -> int:
+    """Evaluate, or train (a new run or a resumed one); ValueError for bad input."""
+    if ns.evaluate is not None:
+        from workers.evaluator import evaluate_command
+
+        return evaluate_command(ns.evaluate, config_from_args(ns), ns.episodes, ns.sample)
+    base = None
+    if ns.resume is not None:
+        from a3c_ptf.checkpoint import load_checkpoint
+
+        checkpoint, _ = load_checkpoint(ns.resume)
+        base = Config.from_dict(checkpoint["config"])
+    config = config_from_args(ns, base)
+    config.validate()
+    from workers.supervisor import train
+
+    return train(config, resume=ns.resume)
 
 
 if __name__ == "__main__":

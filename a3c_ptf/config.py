@@ -6,6 +6,7 @@ our choice; ``docs/DESIGN.md`` says which is which.
 """
 from __future__ import annotations
 
+import math
 import os
 from dataclasses import MISSING, asdict, dataclass, field, fields
 
@@ -127,6 +128,15 @@ class Config:
             raise ValueError(f"--algo {self.algo!r} is unknown; allowed: {', '.join(ALGOS)}")
         if self.workers < 1:
             raise ValueError(f"--workers must be at least 1 (got {self.workers})")
+        for f in fields(self):  # an inf or NaN hyper-parameter can only end in a NaN run
+            value = getattr(self, f.name)
+            if isinstance(value, float) and not math.isfinite(value):
+                raise ValueError(f"--{f.name.replace('_', '-')} must be a finite number "
+                                 f"(got {value})")
+        for path in self.sources or []:
+            if not os.path.isfile(path):
+                raise ValueError(f"--sources: {path} is not a file (give source-policy .pt "
+                                 f"files, e.g. sources/grid-G1.pt)")
         for name in ("total_steps", "t_max", "hidden", "option_hidden", "option_batch",
                      "replay_capacity", "target_update", "rollout_steps", "epochs",
                      "minibatches", "caps_replay_capacity"):
