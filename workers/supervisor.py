@@ -4,14 +4,20 @@ It owns the one TensorBoard writer; children send it small metric dicts through 
 writes checkpoints atomically, restarts a worker that died (a new seed offset, counted as
 ``system/worker_restarts``), restarts a dead option learner from its last published parameters
 (its replay is lost, and the log says so), and on SIGINT / SIGTERM ends every child within a few
-seconds, writes a final checkpoint and returns 130 / 143.
+seconds, writes a final checkpoint and returns 130 / 143. The children's channels (metrics,
+transitions, the stop flag) are lock-free shared memory (``workers/channels.py``), so a child
+killed at any instant cannot wedge the others; ``children.json`` in the run folder names every
+child's pid. docs/RELIABILITY.md has the table of failure cases.
 """
 from __future__ import annotations
 
+import json
+import math
 import os
 import signal
 import sys
 import time
+import traceback
 from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
@@ -20,19 +26,31 @@ import numpy as np
 import torch
 import torch.multiprocessing as mp
 
-from a3c_ptf.checkpoint import CHECKPOINT_NAME, load_checkpoint, save_atomic
+from a3c_ptf.checkpoint import CHECKPOINT_NAME, LoadError, load_checkpoint, save_atomic
 from a3c_ptf.config import Config
 from a3c_ptf.networks import OptionNetwork
 from a3c_ptf.shared import ParameterStore, SharedAdam
-from a3c_ptf.sources import default_source_paths, load_source, save_source
+from a3c_ptf.sources import (default_source_paths, describe_space, load_source, save_source,
+                             space_mismatch)
+from workers.channels import LaneQueue, StopFlag, release_orphaned_lock, transition_lane_bytes
 from workers.common import (RunContext, SharedCounters, build_models, domain_of, make_env,
                             obs_dim, resolve_task)
 from workers.metrics import MetricsBoard
 
-#: How long a child gets to finish after ``stop`` is set before it is terminated, then killed.
-STOP_GRACE_S = 3.0
+#: How long a child gets to finish after ``stop`` is set before it is terminated (SIGTERM), and
+#: then before it is killed (SIGKILL): together well inside the 5 s a stop may take.
+STOP_GRACE_S = 2.5
+TERMINATE_GRACE_S = 1.0
 #: A worker that keeps dying this many times in a row stops the run instead of looping.
 MAX_RAPID_RESTARTS = 5
+#: A child that dies within this many seconds of its start died "right away" (a spawned child
+#: needs a few seconds just to import torch on a busy machine).
+RAPID_S = 20.0
+#: Upper bound on the shared memory of the transitions queue, all lanes together.
+TRANSITIONS_MAX_BYTES = 64 << 20
+#: The file, in the run folder, naming the pid of the supervisor and of every child (kept current
+#: across restarts; removed when the run ends).
+CHILDREN_FILE = "children.json"
 
 
 def worker_target(algo: str):
@@ -47,6 +65,30 @@ def worker_target(algo: str):
         from workers.caps import run_caps
         return run_caps
     raise ValueError(f"unknown algorithm {algo!r}")
+
+
+def child_main(target, args: tuple) -> None:
+    """Every child's entry point: run ``target(*args)``, then leave at once.
+
+    ``os._exit`` skips the interpreter's teardown (a second or two with torch loaded, on a busy
+    machine), which would otherwise eat most of the time a stop may take. Nothing is lost by it:
+    the channels are shared memory written synchronously, with no feeder thread to flush.
+    """
+    code = 0
+    try:
+        target(*args)
+    except SystemExit as e:
+        code = e.code if isinstance(e.code, int) else (0 if e.code is None else 1)
+    except BaseException:  # the child's own handler already told the supervisor; keep the trace
+        traceback.print_exc()
+        code = 1
+    finally:
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                stream.flush()
+            except Exception:
+                pass
+    os._exit(code)
 
 
 def n_options(config: Config, n_sources: int, action_space) -> int:
@@ -74,6 +116,7 @@ class Child:
     restarts: int = 0
     started_at: float = 0.0
     rapid_failures: int = 0
+    last_error: str | None = None  # the last "error" message it sent
 
 
 class Supervisor:
@@ -82,44 +125,53 @@ class Supervisor:
         self.mp = mp.get_context("spawn")
         checkpoint = None
         if resume is not None:
-            checkpoint, path = load_checkpoint(resume)
+            checkpoint, path = load_checkpoint(
+                resume, on_skip=lambda why: self.say(f"skipping a checkpoint: {why}"))
             self.run_dir = Path(resume) if Path(resume).is_dir() else Path(resume).parent
-            self.say(f"resuming {self.run_dir} from {path.name} at env step "
-                     f"{checkpoint['counters']['env_steps']:,}")
+        # Everything below that can fail on bad input does so before any child process exists.
         config.validate()
         self.config = config
         probe = make_env(config)
         self.observation_space, self.action_space = probe.observation_space, probe.action_space
+        if checkpoint is not None:
+            self._check_spaces(checkpoint, path)
         self.source_paths = self._source_paths(probe)
         probe.close()
         if resume is None:
             self.run_dir = Path(config.logdir) / (config.run_name or run_name(config))
         self.run_dir.mkdir(parents=True, exist_ok=True)
+        for stale in self.run_dir.glob("*.pt.*.tmp"):  # a save cut short by a kill -9
+            stale.unlink(missing_ok=True)
 
         actor, critic = build_models(config, self.observation_space, self.action_space)
-        if checkpoint is not None:
-            actor.load_state_dict(checkpoint["actor"])
-            critic.load_state_dict(checkpoint["critic"])
         actor.share_memory()
         critic.share_memory()
         optimizer = SharedAdam(list(actor.parameters()) + list(critic.parameters()), lr=config.lr)
-        if checkpoint is not None:
-            optimizer.load_state_dict(checkpoint["optimizer"])
         counters = SharedCounters(self.mp)
-        if checkpoint is not None:
-            counters.load(checkpoint["counters"])
-        self.ctx = RunContext(config, actor, critic, optimizer, counters,
-                              metrics=self.mp.Queue(), stop=self.mp.Event(),
-                              source_paths=[str(p) for p in self.source_paths])
+        net = None
         if config.uses_options:
-            self.ctx.n_options = n_options(config, len(self.source_paths), self.action_space)
-            net = OptionNetwork(obs_dim(self.observation_space), self.ctx.n_options,
+            n_opt = n_options(config, len(self.source_paths), self.action_space)
+            net = OptionNetwork(obs_dim(self.observation_space), n_opt,
                                 hidden=(config.option_hidden,) * 2, activation=config.activation)
-            if checkpoint is not None and checkpoint.get("option_network"):
-                net.load_state_dict(checkpoint["option_network"])
+        if checkpoint is not None:
+            self._load_state(checkpoint, path, actor, critic, optimizer, counters, net)
+            self.say(f"resuming {self.run_dir} from {path.name} at env step "
+                     f"{checkpoint['counters']['env_steps']:,}")
+        self.ctx = RunContext(config, actor, critic, optimizer, counters,
+                              metrics=LaneQueue(self.child_names() + ["MainProcess"]),
+                              stop=StopFlag(), source_paths=[str(p) for p in self.source_paths])
+        if net is not None:
+            self.ctx.n_options = n_opt
             self.ctx.option_store = ParameterStore(net)
             self.ctx.option_store.publish(net)
-            self.ctx.transitions = self.mp.Queue(maxsize=config.option_queue_size)
+            workers = self.worker_names()
+            per_lane = math.ceil(config.option_queue_size / len(workers))
+            rows = max(config.t_max, config.rollout_steps if "ppo" in config.algo else 0)
+            act_dim = int(np.prod(self.action_space.shape)) if self.action_space.shape else 1
+            lane_bytes = transition_lane_bytes(rows, obs_dim(self.observation_space), act_dim,
+                                               n_opt, per_lane, TRANSITIONS_MAX_BYTES,
+                                               len(workers))
+            self.ctx.transitions = LaneQueue(workers, lane_bytes, max_messages=per_lane)
             self._option_net = net  # a scratch copy to read the store into for checkpoints
         self.board = MetricsBoard(self.run_dir, config, counters,
                                   [Path(p).stem for p in self.source_paths],
@@ -127,11 +179,44 @@ class Supervisor:
         self.children: list[Child] = []
         self.signal_received: int | None = None
         self.fatal: str | None = None
+        self.nonfinite = False  # a NaN / inf was seen: the checkpoint on disk is kept as it is
+        self._hurry = False  # a second signal: do not wait for the children
 
     # ------------------------------------------------------------------------------------
     def say(self, line: str) -> None:
         if not self.quiet:
             print(line, flush=True)
+
+    def worker_names(self) -> list[str]:
+        return [f"worker-{rank}" for rank in range(self.config.workers)]
+
+    def child_names(self) -> list[str]:
+        """Every child process's name; each one is a lane of the metrics queue."""
+        return (["option-learner"] if self.config.uses_options else []) + self.worker_names()
+
+    def _check_spaces(self, checkpoint: dict, path: Path) -> None:
+        """A checkpoint only resumes on an env with the spaces it was trained on."""
+        for what, space in (("observation", self.observation_space),
+                            ("action", self.action_space)):
+            desc = checkpoint.get(f"{what}_space")
+            why = desc and space_mismatch(desc, space)
+            if why:
+                raise LoadError(f"{path}: its {what} space does not match the env of this run "
+                                f"({why})")
+
+    def _load_state(self, checkpoint, path, actor, critic, optimizer, counters, net) -> None:
+        """Copy a checkpoint into the fresh models; any misfit is one line (a LoadError)."""
+        try:
+            actor.load_state_dict(checkpoint["actor"])
+            critic.load_state_dict(checkpoint["critic"])
+            optimizer.load_state_dict(checkpoint["optimizer"])
+            counters.load(checkpoint["counters"])
+            if net is not None and checkpoint.get("option_network"):
+                net.load_state_dict(checkpoint["option_network"])
+        except (KeyError, TypeError, ValueError, RuntimeError) as e:
+            first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+            raise LoadError(f"{path}: does not fit this run's networks ({type(e).__name__}: "
+                            f"{first})") from None
 
     def _source_paths(self, env) -> list[Path]:
         if not self.config.uses_options:
@@ -149,9 +234,19 @@ class Supervisor:
         return paths
 
     def _start(self, child: Child) -> None:
-        child.process = self.mp.Process(target=child.target, args=child.args + (child.restarts,),
-                                        name=child.name, daemon=True)
-        child.process.start()
+        child.process = self.mp.Process(target=child_main, name=child.name, daemon=True,
+                                        args=(child.target, child.args + (child.restarts,)))
+        # A terminal's Ctrl-C goes to the whole process group; the children must leave it to the
+        # supervisor (which stops them in order), also while they are still importing, before
+        # their own signal(SIGINT, SIG_IGN). A blocked signal stays blocked across fork + exec.
+        old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+        try:
+            child.process.start()
+        except BaseException:
+            child.process = None  # never started: nothing to watch, stop or reap
+            raise
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)
         child.started_at = time.monotonic()
 
     def start_children(self) -> None:
@@ -164,14 +259,24 @@ class Supervisor:
             self.children.append(Child(f"worker-{rank}", target, (rank, self.ctx)))
         for c in self.children:
             self._start(c)
+        self._write_children()
+
+    def _write_children(self) -> None:
+        """``children.json``: who is running under which pid (for people and for tests)."""
+        info = {"supervisor": os.getpid(),
+                "children": {c.name: c.process.pid for c in self.children if c.process},
+                "restarts": {c.name: c.restarts for c in self.children}}
+        tmp = self.run_dir / (CHILDREN_FILE + ".tmp")
+        tmp.write_text(json.dumps(info, indent=1))
+        os.replace(tmp, self.run_dir / CHILDREN_FILE)
 
     # ------------------------------------------------------------------------------------
     def _on_signal(self, signum, _frame) -> None:
         if self.signal_received is None:
             self.signal_received = signum
             self.ctx.stop.set()
-        else:  # a second Ctrl-C: stop waiting
-            raise KeyboardInterrupt
+        else:  # a second Ctrl-C: stop waiting for the children (they are killed), still save
+            self._hurry = True
 
     def run(self) -> int:
         """Train to the step budget (or a signal); returns the process exit status."""
@@ -187,7 +292,9 @@ class Supervisor:
                 self._pump()
                 if next_snapshot is not None and \
                         self.ctx.counters.get("env_steps") >= next_snapshot:
-                    self.save_policy(self.run_dir / "snapshots" / f"policy_{next_snapshot}.pt")
+                    if self._finite({f"actor.{k}": v for k, v in
+                                     self.ctx.actor.state_dict().items()}):
+                        self.save_policy(self.run_dir / "snapshots" / f"policy_{next_snapshot}.pt")
                     next_snapshot += every
                 if self.fatal or self.ctx.stop.is_set():
                     break
@@ -199,17 +306,15 @@ class Supervisor:
                     last_checkpoint = time.monotonic()
                 time.sleep(0.05)
         finally:
-            self.ctx.stop.set()
-            self._stop_children()
-            self._pump()
-            if self.fatal is None or "non-finite" not in self.fatal:
-                self.checkpoint()  # a non-finite run keeps its last good checkpoint instead
-            self.board.close(final=True)
-            for s, h in old.items():
-                signal.signal(s, h)
+            try:
+                self._shut_down()
+            finally:
+                for s, h in old.items():
+                    signal.signal(s, h)
         if self.fatal:
-            print(f"error: {self.fatal}; the last good checkpoint is in {self.run_dir}",
-                  file=sys.stderr, flush=True)
+            where = (f"the last good checkpoint is in {self.run_dir}"
+                     if (self.run_dir / CHECKPOINT_NAME).exists() else "no checkpoint was written")
+            print(f"error: {self.fatal}; {where}", file=sys.stderr, flush=True)
             return 1
         if self.signal_received is not None:
             self.say(f"stopped by {signal.Signals(self.signal_received).name}; "
@@ -217,60 +322,115 @@ class Supervisor:
             return 128 + self.signal_received
         return 0
 
+    def _shut_down(self) -> None:
+        """Stop every child, then the final checkpoint (unless non-finite) and TensorBoard."""
+        try:
+            self.ctx.stop.set()
+            self._stop_children()
+            if self.ctx.option_store is not None:
+                self.ctx.option_store.recover()  # a learner killed in the middle of a publish
+            self._drain()
+            if not self.nonfinite:  # a non-finite run keeps its last good checkpoint instead
+                try:
+                    self.checkpoint(final=True)
+                except Exception as e:  # e.g. a full disk: say so, and exit non-zero
+                    self.fatal = self.fatal or f"the final checkpoint failed ({type(e).__name__}: {e})"
+        finally:
+            self.board.close(final=True)
+            (self.run_dir / CHILDREN_FILE).unlink(missing_ok=True)
+
+    def _drain(self) -> None:
+        """Read the children's messages into the board; act on crashes and fatal errors."""
+        for msg in self.board.drain(self.ctx.metrics):
+            kind = msg.get("kind")
+            if kind == "fatal":
+                self.fatal = self.fatal or f"{msg['who']}: {msg['error']}"
+                self.nonfinite = self.nonfinite or "non-finite" in str(msg.get("error"))
+            elif kind == "error":
+                self.say(f"{msg['who']} crashed: {msg['error']}")
+                name = str(msg.get("who", "")).replace(" ", "-")
+                for c in self.children:
+                    if c.name == name:
+                        c.last_error = msg["error"]
+
     def _pump(self) -> None:
         """Drain the children's messages into the board; log and print when due."""
-        for msg in self.board.drain(self.ctx.metrics):
-            if msg["kind"] == "fatal":
-                self.fatal = f"{msg['who']}: {msg['error']}"
-            elif msg["kind"] == "error":
-                self.say(f"{msg['who']} crashed: {msg['error']}")
+        self._drain()
         self.board.log_if_due()
 
     def _watch_children(self) -> None:
-        for c in self.children:
-            if c.process.is_alive():
-                continue
-            code = c.process.exitcode
-            c.process.join(timeout=0)
+        """Restart every child that died (or stop the run if one keeps dying right away)."""
+        dead = [c for c in self.children if c.process is None or not c.process.is_alive()]
+        if dead:
+            self._drain()  # its last "error" message, for the log and a fatal message
+        for c in dead:
+            code = c.process.exitcode if c.process is not None else None
+            if c.process is not None:
+                c.process.join(timeout=0)  # reap it: no zombie
             if self.ctx.stop.is_set():
                 return
             if c.name.startswith("worker") and code == 0 and \
                     self.ctx.counters.get("env_steps") >= self.config.total_steps:
                 continue  # finished its share
-            c.rapid_failures = c.rapid_failures + 1 if time.monotonic() - c.started_at < 5 else 1
+            self._release_orphaned_locks(c)
+            rapid = time.monotonic() - c.started_at < RAPID_S
+            c.rapid_failures = c.rapid_failures + 1 if rapid else 1
+            why = f"exit code {code}" + (f"; last error: {c.last_error}" if c.last_error else "")
             if c.rapid_failures > MAX_RAPID_RESTARTS:
-                self.fatal = f"{c.name} keeps dying (exit code {code}); see the messages above"
+                self.fatal = (f"{c.name} died {c.rapid_failures} times in a row within "
+                              f"{RAPID_S:.0f} s of its start ({why}); stopping the run")
                 return
             c.restarts += 1
             self.board.count_restart(c.name)
             if c.name == "option-learner":
-                self.say(f"option learner died (exit code {code}); restarting it from its last "
-                         f"published parameters — its replay buffer is lost")
+                torn = self.ctx.option_store.recover()
+                self.say(f"option learner died ({why}); restarting it from its last published "
+                         f"parameters — its replay buffer is lost"
+                         + (" (it died while publishing: the restarted learner's first "
+                            "publication replaces the torn values)" if torn else ""))
             else:
-                self.say(f"{c.name} died (exit code {code}); restarting it "
-                         f"(restart {c.restarts})")
-            self._start(c)
+                self.say(f"{c.name} died ({why}); restarting it (restart {c.restarts})")
+            try:
+                self._start(c)
+            except Exception as e:  # e.g. out of memory or pids: no way to go on
+                self.fatal = f"could not restart {c.name} ({type(e).__name__}: {e})"
+                return
+            self._write_children()
+
+    def _release_orphaned_locks(self, child: Child) -> None:
+        """The global counters' lock, if the dead child held it (else every process would hang)."""
+        if release_orphaned_lock(self.ctx.counters._array.get_lock()):
+            self.say(f"{child.name} died holding the counters' lock; released it")
 
     def _stop_children(self) -> None:
-        deadline = time.monotonic() + STOP_GRACE_S
-        for c in self.children:
-            while c.process is not None and c.process.is_alive() and time.monotonic() < deadline:
-                self.board.drain(self.ctx.metrics)  # a child cannot exit with unflushed puts
-                c.process.join(timeout=0.05)
-        for c in self.children:
-            if c.process is not None and c.process.is_alive():
-                c.process.terminate()
-        for c in self.children:
-            if c.process is not None:
-                c.process.join(timeout=1.0)
-                if c.process.is_alive():
-                    c.process.kill()
-                    c.process.join(timeout=1.0)
-        self.board.drain(self.ctx.metrics)
+        """``stop`` is set: wait a little, then SIGTERM, then SIGKILL; reap every child."""
+        procs = [c.process for c in self.children if c.process is not None]
+
+        def wait(seconds: float) -> None:
+            deadline = time.monotonic() + seconds
+            while any(p.is_alive() for p in procs) and time.monotonic() < deadline and \
+                    not self._hurry:
+                self._drain()
+                time.sleep(0.02)
+
+        wait(STOP_GRACE_S)
+        for p in procs:
+            if p.is_alive():
+                p.terminate()
+        wait(TERMINATE_GRACE_S)
+        for p in procs:
+            if p.is_alive():
+                p.kill()
+        for p in procs:
+            p.join(timeout=1.0)
 
     # ------------------------------------------------------------------------------------
-    def checkpoint(self) -> Path:
-        """Model, optimizer, counters, option network and config, written atomically."""
+    def checkpoint(self, final: bool = False) -> Path | None:
+        """Model, optimizer, counters, option network and config, written atomically.
+
+        Not written (and the run is stopped) if any shared value is NaN or inf: the file on disk
+        stays the last good one. Returns its path, or None if nothing was written.
+        """
         ctx = self.ctx
         state = {
             "format": "a3c_ptf.checkpoint/1",
@@ -280,15 +440,41 @@ class Supervisor:
             "optimizer": ctx.optimizer.state_dict(),
             "counters": ctx.counters.snapshot(),
             "source_paths": [str(p) for p in self.source_paths],
+            "observation_space": describe_space(self.observation_space),
+            "action_space": describe_space(self.action_space),
             "saved_at": datetime.now().isoformat(timespec="seconds"),
         }
         if ctx.option_store is not None:
-            ctx.option_store.pull_into(self._option_net)
+            try:
+                ctx.option_store.pull_into(self._option_net, timeout_s=2.0)
+            except TimeoutError:  # the learner is stuck mid-publication; the next try may work
+                self.say("checkpoint postponed: the option network is being written")
+                return None
             state["option_network"] = {k: v.clone() for k, v in
                                        self._option_net.state_dict().items()}
+        tensors = {f"{part}.{k}": v for part in ("actor", "critic", "option_network")
+                   for k, v in state.get(part, {}).items()}
+        for i, s in state["optimizer"]["state"].items():
+            tensors.update({f"optimizer.state.{i}.{k}": v for k, v in s.items()})
+        if not self._finite(tensors):
+            return None
         path = save_atomic(state, self.run_dir / CHECKPOINT_NAME, keep_previous=True)
         self.save_policy(self.run_dir / "policy.pt")
         return path
+
+    def _finite(self, tensors: dict) -> bool:
+        """False (and a fatal, naming the tensors and the step) if any value is NaN or inf."""
+        bad = [k for k, v in tensors.items()
+               if isinstance(v, torch.Tensor) and v.is_floating_point()
+               and not bool(torch.isfinite(v).all())]
+        if not bad:
+            return True
+        self.nonfinite = True
+        self.fatal = self.fatal or (
+            f"non-finite values (NaN or inf) in the shared parameters "
+            f"{', '.join(bad[:4])}{' …' if len(bad) > 4 else ''} at env step "
+            f"{self.ctx.counters.get('env_steps'):,}; the checkpoint on disk was not overwritten")
+        return False
 
     def save_policy(self, path: Path) -> Path:
         """The current global actor as a source-policy file (SPEC §7)."""
