@@ -32,6 +32,7 @@ class CallAndReturn:
         self.episode_option_steps = np.zeros(self.n, np.int64)
         for p in self.net.parameters():
             p.requires_grad_(False)
+        self._forward = option_net.numpy_forward()  # once per step: numpy, not torch
 
     def refresh(self) -> None:
         """Pull the learner's option network if it published a new version."""
@@ -46,10 +47,8 @@ class CallAndReturn:
             return self.schedule.start
         return self.schedule.value(max(0, self.seams.counter("episodes") - start))
 
-    @torch.no_grad()
     def _q_beta(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        q, beta = self.net(torch.as_tensor(obs, dtype=torch.float32).unsqueeze(0))
-        return q[0].numpy(), beta[0].numpy()
+        return self._forward(obs)
 
     def begin_episode(self, obs: np.ndarray) -> int:
         q, _ = self._q_beta(obs)

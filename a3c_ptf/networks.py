@@ -15,6 +15,33 @@ _FUNCTIONAL = {"relu": torch.relu, "relu6": F.relu6, "tanh": torch.tanh}
 # Lower bound of the Gaussian standard deviation (SPEC §2: softplus(linear) + 1e-5).
 MIN_STD = 1e-5
 
+# The activations in numpy, for the per-step inference of the rollout loop (NumpyForward).
+_NUMPY = {"relu": lambda h: np.maximum(h, 0.0), "relu6": lambda h: np.clip(h, 0.0, 6.0),
+          "tanh": np.tanh}
+
+
+class NumpyForward:
+    """A module's linear layers as numpy views, for one observation at a time in the rollout loop.
+
+    torch's per-call overhead (~30 µs) dwarfs a 64-unit MLP; numpy on the same memory costs a
+    quarter of that. The arrays alias the parameters, so in-place updates (``copy_parameters_``,
+    ``ParameterStore.pull_into``) show through without rebuilding anything.
+    """
+
+    def __init__(self, linears: list[nn.Linear], activation: str, heads: dict[str, nn.Linear]):
+        def view(layer):
+            return layer.weight.detach().numpy().T, layer.bias.detach().numpy()
+
+        self.layers = [view(layer) for layer in linears]
+        self.heads = {name: view(layer) for name, layer in heads.items()}
+        self.activation = _NUMPY[activation]
+
+    def __call__(self, obs: np.ndarray) -> dict[str, np.ndarray]:
+        h = np.asarray(obs, dtype=np.float32)
+        for w, b in self.layers:
+            h = self.activation(h @ w + b)
+        return {name: h @ w + b for name, (w, b) in self.heads.items()}
+
 
 def _activation(name: str) -> type[nn.Module]:
     """Look up an activation by name (SPEC §2: ReLU by default, configurable)."""
@@ -69,6 +96,7 @@ class Actor(nn.Module):
         # act() calls F.linear on these layers directly: nn.Module.__call__ costs ~10 of ~45 µs.
         self._linears = [m for m in self.trunk if isinstance(m, nn.Linear)]
         self._act_fn = _FUNCTIONAL[activation]
+        self.activation = activation
         width = _width(obs_dim, tuple(hidden))
         if self.discrete:
             self.logits_head = nn.Linear(width, self.action_dim)
@@ -123,6 +151,29 @@ class Actor(nn.Module):
         noise = torch.randn(mean.shape, generator=generator)
         return (mean + std * noise).numpy()
 
+    def numpy_sampler(self):
+        """``act`` in numpy: a function ``(obs, rng: np.random.Generator) -> action`` (fast path).
+
+        Same distribution as ``forward`` (tested); it reads this actor's parameters live.
+        """
+        if self.discrete:
+            f = NumpyForward(self._linears, self.activation, {"logits": self.logits_head})
+
+            def sample(obs, rng):
+                z = f(obs)["logits"]
+                c = np.cumsum(np.exp(z - z.max()))
+                return int(np.searchsorted(c, rng.random() * c[-1], side="right"))
+        else:
+            f = NumpyForward(self._linears, self.activation,
+                             {"mean": self.mean_head, "std": self.std_head})
+
+            def sample(obs, rng):
+                out = f(obs)
+                mean = np.tanh(out["mean"])
+                std = np.logaddexp(0.0, out["std"]) + MIN_STD  # softplus
+                return (mean + std * rng.standard_normal(mean.shape)).astype(np.float32)
+        return sample
+
     @torch.no_grad()
     def greedy(self, obs: np.ndarray) -> int | np.ndarray:
         """The most probable action for one observation: argmax or the Gaussian mean (evaluation)."""
@@ -152,10 +203,21 @@ class OptionNetwork(nn.Module):
     ) -> None:
         super().__init__()
         self.n_options = int(n_options)
+        self.activation = activation
         self.trunk = trunk(obs_dim, tuple(hidden), activation)
         width = _width(obs_dim, tuple(hidden))
         self.q_head = nn.Linear(width, self.n_options)
         self.beta_head = nn.Linear(width, self.n_options)
+
+    def numpy_forward(self):
+        """A function ``obs -> (q [n], beta [n])`` in numpy for one observation (fast path)."""
+        linears = [m for m in self.trunk if isinstance(m, nn.Linear)]
+        f = NumpyForward(linears, self.activation, {"q": self.q_head, "beta": self.beta_head})
+
+        def q_beta(obs):
+            out = f(obs)
+            return out["q"], 1.0 / (1.0 + np.exp(-out["beta"]))
+        return q_beta
 
     def forward(self, obs: Tensor) -> tuple[Tensor, Tensor]:
         """(q [B, n] linear, beta [B, n] sigmoid) for a batch of observations."""

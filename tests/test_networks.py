@@ -190,3 +190,44 @@ def test_actor_survives_pickling_and_deepcopy():
             clone.logits_head.bias.copy_(torch.tensor([-100.0, 0.0]))  # now action 1 always
         assert clone.act(np.array([math.log(3.0), 0.0], np.float32)) == 1
     assert actor.greedy(np.array([math.log(3.0), 0.0], np.float32)) == 0
+
+
+# --- the numpy fast path of the rollout loop ------------------------------------------------
+
+def test_numpy_sampler_draws_from_the_same_categorical_as_forward():
+    import gymnasium as gym
+    torch.manual_seed(0)
+    actor = Actor(6, gym.spaces.Discrete(4))
+    obs = np.linspace(-1, 1, 6).astype(np.float32)
+    probs = actor(torch.as_tensor(obs).unsqueeze(0)).probs[0].detach().numpy()
+    sample, rng = actor.numpy_sampler(), np.random.default_rng(1)
+    counts = np.bincount([sample(obs, rng) for _ in range(20000)], minlength=4) / 20000
+    np.testing.assert_allclose(counts, probs, atol=0.012)
+
+
+def test_numpy_sampler_gaussian_moments_and_live_parameters():
+    import gymnasium as gym
+    torch.manual_seed(0)
+    actor = Actor(4, gym.spaces.Box(-1, 1, (2,), np.float32))
+    obs = np.array([0.3, -0.2, 0.5, 0.1], np.float32)
+    dist = actor(torch.as_tensor(obs).unsqueeze(0))
+    sample, rng = actor.numpy_sampler(), np.random.default_rng(2)
+    draws = np.stack([sample(obs, rng) for _ in range(20000)])
+    assert draws.dtype == np.float32 and draws.shape == (20000, 2)
+    np.testing.assert_allclose(draws.mean(0), dist.mean[0].detach().numpy(), atol=0.02)
+    np.testing.assert_allclose(draws.std(0), dist.stddev[0].detach().numpy(), rtol=0.03)
+    # An in-place parameter update (as copy_parameters_ does) is seen without rebuilding.
+    with torch.no_grad():
+        actor.mean_head.bias.copy_(torch.tensor([50.0, -50.0]))
+        actor.std_head.bias.fill_(-50.0)
+    np.testing.assert_allclose(sample(obs, rng), [1.0, -1.0], atol=1e-3)
+
+
+def test_option_numpy_forward_equals_torch_forward():
+    torch.manual_seed(3)
+    net = OptionNetwork(5, 3, activation="relu6")
+    obs = np.array([0.5, -1.0, 2.0, 0.0, 1.5], np.float32)
+    q, beta = net.numpy_forward()(obs)
+    tq, tbeta = net(torch.as_tensor(obs).unsqueeze(0))
+    np.testing.assert_allclose(q, tq[0].detach().numpy(), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(beta, tbeta[0].detach().numpy(), rtol=1e-5, atol=1e-6)

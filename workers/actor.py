@@ -99,6 +99,7 @@ class ActorWorker:
         self.actor, self.critic = build_models(self.cfg, self.env.observation_space,
                                                self.env.action_space)
         self.discrete = self.actor.discrete
+        self.sample = self.actor.numpy_sampler()  # reads the local actor's parameters live
         self.params = list(self.actor.parameters()) + list(self.critic.parameters())
         self.episode = EpisodeTracker(self.cfg.gamma)
         self.losses = LossAverager()
@@ -128,7 +129,7 @@ class ActorWorker:
         terminated = truncated = False
         next_obs = self.obs
         for _ in range(cfg.t_max):
-            action = self.actor.act(self.obs, self.generator)
+            action = self.sample(self.obs, self.rng)
             env_action = action if self.discrete else np.clip(action, -1.0, 1.0)
             next_obs, reward, terminated, truncated, info = self.env.step(env_action)
             reward = float(reward)

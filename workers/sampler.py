@@ -72,7 +72,7 @@ class PPOWorker(ActorWorker):
         for t in range(cfg.rollout_steps):
             if self.ptf and t % cfg.t_max == 0:  # as fresh an option network as PTF-A3C's
                 self.options.refresh()
-            action = self.actor.act(self.obs, self.generator)
+            action = self.sample(self.obs, self.rng)
             env_action = action if self.discrete else np.clip(action, -1.0, 1.0)
             next_obs, reward, terminated, truncated, info = self.env.step(env_action)
             reward = float(reward)
