@@ -19,10 +19,11 @@ class SharedAdam(torch.optim.Adam):
     The state is created eagerly (``step`` a float32 scalar tensor, ``exp_avg`` / ``exp_avg_sq``
     zeros) and ``share_memory_()``'d, so every worker that received this object updates the same
     tensors in place, without locks. The parameters themselves must be shared by the caller
-    (``module.share_memory()``). ``foreach=False`` by default: the single-tensor path plainly
-    updates every state tensor in place, which is what shared memory needs. ``foreach=True`` is
-    in place too, bit-identical, and ~80 µs faster per step for the 53-dim actor + critic (~3 %
-    of a 32-step rollout). Concurrent workers may lose an increment of ``step`` (Hogwild).
+    (``module.share_memory()``). ``foreach=True`` by default: the multi-tensor path updates
+    every state tensor in place too (what shared memory needs), bit-identical to the single-tensor
+    one (tested) and ~80 µs faster per step for the 53-dim actor + critic, once the per-step
+    inference is in numpy a sizeable share of a rollout. Concurrent workers may lose an
+    increment of ``step`` (Hogwild).
     """
 
     def __init__(
@@ -31,7 +32,7 @@ class SharedAdam(torch.optim.Adam):
         lr: float = 3e-4,
         betas: tuple[float, float] = (0.9, 0.999),
         eps: float = 1e-8,
-        foreach: bool = False,
+        foreach: bool = True,
     ) -> None:
         super().__init__(params, lr=lr, betas=betas, eps=eps, foreach=foreach)
         self._share_state()
