@@ -9,6 +9,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import signal
 import sys
@@ -24,6 +25,19 @@ def _figures(names: list[str]):
     if names == ["all"]:
         return list(FIGURES.values())
     return [get_figure(n) for n in names]
+
+
+def _restrict(figure, methods: list[str] | None):
+    """The figure with only ``methods`` (and the panels they complete), for a partial sweep."""
+    if not methods:
+        return figure
+    unknown = [m for m in methods if m not in figure.methods]
+    if unknown:
+        raise SystemExit(f"error: {figure.name} has no method {', '.join(unknown)}; "
+                         f"allowed: {', '.join(figure.methods)}")
+    return dataclasses.replace(
+        figure, methods={m: figure.methods[m] for m in methods},
+        panels=tuple(p for p in figure.panels if all(m in methods for m in p[1])))
 
 
 def _positive(text: str) -> int:
@@ -64,6 +78,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     sp = sub.add_parser("run", help="run (or resume) a figure's sweep")
     sp.add_argument("figures", nargs="+", help="figure names (see list) or 'all'")
+    sp.add_argument("--methods", nargs="+", metavar="NAME", help="run only these methods of "
+                    "the figure (e.g. A3C PTF-A3C)")
     sp.add_argument("--workers-per-run", type=_positive, help="actor workers per run "
                     "(default: the figure's, 1)")
     runner_flags(sp)
@@ -108,6 +124,7 @@ def cmd_run(args) -> int:
     command = "python -m experiments " + " ".join(sys.argv[1:])
     reports = []
     for f in _figures(args.figures):
+        f = _restrict(f, args.methods)
         r = run_figure(f, args.out, args.seeds, args.budget, args.workers_per_run, args.jobs,
                        args.cores, args.log_every, args.checkpoint_every, args.restart,
                        args.dry_run, command=command)
