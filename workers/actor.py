@@ -16,10 +16,8 @@ import numpy as np
 import torch
 
 from a3c_ptf.a3c import a3c_loss, clip_grad_norm
-from a3c_ptf.call_and_return import (CallAndReturn, active_source_params, applicability_mask,
-                                     evaluate_sources)
-from a3c_ptf.networks import OptionNetwork
-from a3c_ptf.options import EpsilonSchedule
+from a3c_ptf.call_and_return import (active_source_params, applicability_mask,
+                                     build_call_and_return, evaluate_sources, transition_batch)
 from a3c_ptf.returns import n_step_returns
 from a3c_ptf.sources import load_source
 from a3c_ptf.transfer import f_time, transfer_loss, transfer_weight
@@ -71,6 +69,18 @@ class LossAverager:
         return out
 
 
+def episode_message(who, episode: EpisodeTracker, success: bool | None, options=None) -> dict:
+    """A finished episode's statistics for the supervisor (SPEC §8); ``success`` None = unknown."""
+    msg = {"kind": "episode", "who": who, "discounted_return": episode.discounted,
+           "return": episode.undiscounted, "length": episode.length}
+    if success is not None:
+        msg["success"] = float(success)
+    if options is not None:
+        msg["switches"] = options.episode_switches
+        msg["option_steps"] = options.episode_option_steps.tolist()
+    return msg
+
+
 def run_actor(rank: int, ctx: RunContext, restart: int = 0) -> None:
     """Process entry point: train until the global step budget is spent or ``stop`` is set."""
     torch.set_num_threads(1)
@@ -103,16 +113,11 @@ class ActorWorker:
         self.params = list(self.actor.parameters()) + list(self.critic.parameters())
         self.episode = EpisodeTracker(self.cfg.gamma)
         self.losses = LossAverager()
-        self.ptf = self.cfg.algo == "ptf-a3c"
+        self.ptf = self.cfg.algo in ("ptf-a3c", "ptf-ppo")
         if self.ptf:
             self.sources = [load_source(p, self.env) for p in source_paths]
-            net = OptionNetwork(self.obs.shape[0], len(self.sources),
-                                hidden=(self.cfg.option_hidden,) * 2,
-                                activation=self.cfg.activation)
-            schedule = EpsilonSchedule(self.cfg.epsilon_start, self.cfg.epsilon_end,
-                                       self.cfg.epsilon_decay)
-            self.options = CallAndReturn(net, seams, schedule, self.rng)
-            self.options.refresh()
+            self.options = build_call_and_return(self.cfg, self.obs.shape[0], len(self.sources),
+                                                 seams, self.rng)
             self.options.begin_episode(self.obs)
 
     # ------------------------------------------------------------------------------------
@@ -209,22 +214,14 @@ class ActorWorker:
                 self.options.begin_episode(self.obs)
 
     def _finish_episode(self, success: bool | None) -> None:
-        """Send the episode's statistics; ``success`` is None for envs that do not report it."""
-        msg = {"kind": "episode", "who": self.rank, "discounted_return": self.episode.discounted,
-               "return": self.episode.undiscounted, "length": self.episode.length}
-        if success is not None:
-            msg["success"] = float(success)
-        if self.ptf:
-            msg["switches"] = self.options.episode_switches
-            msg["option_steps"] = self.options.episode_option_steps.tolist()
-        self.seams.send(msg)
+        self.seams.send(episode_message(self.rank, self.episode, success,
+                                        self.options if self.ptf else None))
 
     def _push_transitions(self, obs_t, act_t, rewards, next_obs, terminated, opt_t, stacked):
         """One rollout's ``(s, a, r, s′, terminated, o, m)`` as one queue message; never blocks."""
         executed = act_t if self.discrete else act_t.clamp(-1.0, 1.0)
         mask = applicability_mask(stacked, executed, opt_t, self.cfg.mask_k)
         term = np.zeros(len(rewards), np.float32)
-        term[-1] = float(terminated)
-        batch = (obs_t.numpy(), executed.numpy(), np.asarray(rewards, np.float32),
-                 np.asarray(next_obs, np.float32), term, opt_t.numpy(), mask.numpy())
-        self.seams.push_transitions(batch)
+        term[-1] = float(terminated)  # an A3C rollout ends at the latest with its episode
+        self.seams.push_transitions(transition_batch(obs_t, executed, rewards, next_obs, term,
+                                                     opt_t, mask))

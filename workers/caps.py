@@ -20,7 +20,7 @@ import torch
 from a3c_ptf.call_and_return import build_call_and_return, evaluate_sources, transition_batch
 from a3c_ptf.caps import caps_applicability_mask, option_action, primitive_actions
 from a3c_ptf.sources import load_source
-from workers.actor import ActorWorker, EpisodeTracker, LossAverager
+from workers.actor import EpisodeTracker, LossAverager, episode_message
 from workers.common import RunContext, make_env, obs_dim, worker_seed
 from workers.seams import LocalSeams
 
@@ -47,11 +47,6 @@ def run_caps(rank: int, ctx: RunContext, restart: int = 0) -> None:
 
 class CapsWorker:
     """One Deep-CAPS actor: executes the options, feeds the option learner (SPEC §6)."""
-
-    # The episode messages are ActorWorker's; with options active they carry the switches and
-    # the steps per option (that method reads ``ptf`` as "options are active").
-    ptf = True
-    _finish_episode = ActorWorker._finish_episode
 
     def __init__(self, rank: int, config, source_paths, seams, restart: int = 0):
         self.rank, self.cfg, self.seams = rank, config, seams
@@ -129,7 +124,8 @@ class CapsWorker:
             self.episode.step(reward)
             self.options.count_step()
             if terminated or truncated:
-                self._finish_episode(bool(info.get("is_success", terminated)))
+                self.seams.send(episode_message(self.rank, self.episode, info.get("is_success"),
+                                                self.options))
                 finished += 1
                 self.obs, _ = self.env.reset()
                 self.episode.reset()

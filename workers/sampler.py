@@ -20,13 +20,12 @@ import torch
 
 from a3c_ptf.a3c import clip_grad_norm
 from a3c_ptf.call_and_return import (active_source_params, applicability_mask,
-                                     build_call_and_return, evaluate_sources, transition_batch)
+                                     evaluate_sources, transition_batch)
 from a3c_ptf.ppo import minibatches, ppo_loss, value_loss as ppo_value_loss
 from a3c_ptf.returns import gae
-from a3c_ptf.sources import load_source
 from a3c_ptf.transfer import f_time, transfer_loss, transfer_weight
 from workers.actor import ActorWorker
-from workers.common import RunContext, obs_dim
+from workers.common import RunContext
 from workers.seams import LocalSeams
 
 #: Weight of the value loss 0.5·mean((R − V)²) (CleanRL's 0.5; with separate actor and critic
@@ -54,12 +53,6 @@ class PPOWorker(ActorWorker):
 
     def __init__(self, rank: int, config, source_paths, seams, restart: int = 0):
         super().__init__(rank, config, source_paths, seams, restart)
-        if config.algo == "ptf-ppo" and not self.ptf:  # ActorWorker sets up options for ptf-a3c only
-            self.ptf = True
-            self.sources = [load_source(p, self.env) for p in source_paths]
-            self.options = build_call_and_return(config, obs_dim(self.env.observation_space),
-                                                 len(self.sources), seams, self.rng)
-            self.options.begin_episode(self.obs)
         self.minibatch_size = max(1, math.ceil(config.rollout_steps / config.minibatches))
 
     # ------------------------------------------------------------------------------------
@@ -87,7 +80,7 @@ class PPOWorker(ActorWorker):
                 if not (terminated or truncated):
                     self.options.after_step(next_obs)
             if terminated or truncated:
-                self._finish_episode(bool(info.get("is_success", terminated)))
+                self._finish_episode(info.get("is_success"))
                 finished += 1
                 self.obs, _ = self.env.reset()
                 self.episode.reset()
