@@ -103,7 +103,7 @@ class OptionLearner:
         for p in self.target.parameters():
             p.requires_grad_(False)
         caps = cfg.algo == "caps"  # Deep-CAPS has its own option hyper-parameters (SPEC §6)
-        self.optimizer = torch.optim.Adam(self.net.parameters(),
+        self.optimizer = torch.optim.Adam(self.net.parameters(), foreach=True,
                                           lr=cfg.caps_lr if caps else cfg.option_lr)
         capacity = cfg.caps_replay_capacity if caps else cfg.replay_capacity
         self.buffer = ReplayBuffer(capacity, obs_dim, tuple(action_shape),
@@ -181,9 +181,12 @@ class OptionLearner:
         cfg = self.cfg
         while done < max_updates and self.updates < budget:
             b = self.buffer.sample(cfg.option_batch, self.rng)
-            q, _ = self.net(b["obs"])
+            n = cfg.option_batch
+            # s and s′ through the online network in one call; only Q(s, ·) keeps its graph.
+            q_both, beta_both = self.net(torch.cat([b["obs"], b["next_obs"]]))
+            q = q_both[:n]
+            q_next_online, beta_next = q_both[n:].detach(), beta_both[n:].detach()
             with torch.no_grad():
-                q_next_online, beta_next = self.net(b["next_obs"])
                 q_target_next, _ = self.target(b["next_obs"])
                 u = option_value_upon_arrival(q_target_next, beta_next, q_next_online,
                                               cfg.double_max)
