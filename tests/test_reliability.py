@@ -288,6 +288,10 @@ def test_killed_worker_and_learner_are_replaced_then_sigint_stops_everything(tmp
     assert path.name == "checkpoint.pt" and state["counters"]["env_steps"] >= before
     assert "option_network" in state
     assert not (run.dir / "children.json").exists()
+    from tests.tb import scalars  # TensorBoard was flushed at the stop, restarts included
+    tags = scalars(run.dir)
+    assert max(s for s, _ in tags["charts/SPS"]) >= before
+    assert max(v for _, v in tags["system/worker_restarts"]) == 2
     out = run.output()
     assert "worker-0 died (exit code -9)" in out and "its replay buffer is lost" in out
     assert "stopped by SIGINT" in out
