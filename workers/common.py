@@ -122,7 +122,8 @@ class SharedCounters:
             return tuple(self._array[:])
 
     def get(self, name: str) -> int:
-        return self._array[self._index[name]]
+        """One counter, read without the lock (an aligned int64 read is whole); hot-path safe."""
+        return self._array.get_obj()[self._index[name]]
 
     def set(self, name: str, value: int) -> None:
         with self._array.get_lock():
