@@ -1,14 +1,18 @@
 """The Ray backend (workers/ray_backend.py): the same workers and tags over a Ray cluster.
 
 Small local Ray instances (a few logical CPUs) and tiny step budgets; one test starts a real
-two-node cluster on this machine with ``ray start``, on 127.0.0.1 only, and stops it.
+two-node cluster on this machine with ``ray start``, on 127.0.0.1 only, and stops exactly its
+own processes (``ray stop --force`` would also end any other Ray running here).
 A missing Ray fails these tests (CI installs it): ``pip install -r requirements-ray.txt``.
 """
 import json
 import os
+import shutil
+import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from pathlib import Path
@@ -196,7 +200,7 @@ def test_a_killed_worker_actor_is_replaced_and_its_successor_takes_the_steps_on(
                                                                                  local_ray):
     from workers.ray_backend import train_ray
 
-    cfg = _config(tmp_path, workers=1, total_steps=6000)
+    cfg = _config(tmp_path, workers=1, total_steps=20000)
     result = {}
     thread = threading.Thread(target=lambda: result.update(rc=train_ray(cfg, quiet=True)))
     thread.start()
@@ -213,7 +217,7 @@ def test_a_killed_worker_actor_is_replaced_and_its_successor_takes_the_steps_on(
                 ray.kill(ray.get_actor("run/worker-0.0"))
                 steps_at_kill = counters["env_steps"]
             time.sleep(0.05)
-        assert steps_at_kill is not None and steps_at_kill < 6000, "never saw the run going"
+        assert steps_at_kill is not None and steps_at_kill < 20000, "never saw the run going"
     finally:
         thread.join(180)
     assert result.get("rc") == 0
@@ -223,8 +227,8 @@ def test_a_killed_worker_actor_is_replaced_and_its_successor_takes_the_steps_on(
     assert [(w["restart"], w["status"]) for w in workers] == [(0, "died"), (1, "finished")]
     ckpt, _ = load_checkpoint(run)
     # One worker only: every step after the kill is the replacement's.
-    assert ckpt["counters"]["env_steps"] >= 6000
-    assert workers[1]["env_steps"] >= 6000 - steps_at_kill - 32
+    assert ckpt["counters"]["env_steps"] >= 20000
+    assert workers[1]["env_steps"] >= 20000 - steps_at_kill - 32
 
 
 def test_a_ray_checkpoint_resumes_on_the_ray_and_on_the_local_backend(tmp_path, local_ray):
@@ -289,6 +293,42 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+def _cluster_pids(temp_dir: str, port: int) -> set[int]:
+    """This test's cluster: processes naming its private temp dir or port, and their children."""
+    marks = (temp_dir.encode(), f"127.0.0.1:{port}".encode())
+    parent, found = {}, set()
+    for proc in Path("/proc").iterdir():
+        if not proc.name.isdigit() or int(proc.name) == os.getpid():
+            continue
+        try:
+            cmd = (proc / "cmdline").read_bytes()
+            parent[int(proc.name)] = int((proc / "stat").read_text().rsplit(")", 1)[1].split()[1])
+        except (OSError, ValueError, IndexError):
+            continue
+        if any(m in cmd for m in marks):
+            found.add(int(proc.name))
+    grew = True
+    while grew:  # the raylets' agents and workers rename themselves (ray::...): take children
+        children = {pid for pid, ppid in parent.items() if ppid in found} - found
+        found |= children
+        grew = bool(children)
+    return found
+
+
+def _stop_cluster(temp_dir: str, port: int) -> None:
+    """End exactly this cluster's processes, by pid (``ray stop`` would end every Ray here)."""
+    for sig, wait in ((signal.SIGTERM, 5.0), (signal.SIGKILL, 5.0)):
+        for pid in _cluster_pids(temp_dir, port):
+            try:
+                os.kill(pid, sig)
+            except ProcessLookupError:
+                pass
+        deadline = time.monotonic() + wait
+        while _cluster_pids(temp_dir, port) and time.monotonic() < deadline:
+            time.sleep(0.2)
+    assert not _cluster_pids(temp_dir, port), "the test cluster did not stop"
+
+
 def _run(cmd, timeout=120, **kw):
     """A command that must succeed; its output in the failure message if it does not."""
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, **kw)
@@ -301,6 +341,9 @@ def test_a_run_on_a_two_node_cluster_places_workers_on_both_nodes(tmp_path):
     ray.shutdown()  # a local instance of the tests above
     ray_cli = str(Path(sys.executable).with_name("ray"))
     port = _free_port()
+    # A private, short temp dir (Ray's socket paths must stay short): it marks every process of
+    # this cluster, so the test can stop exactly those.
+    temp_dir = tempfile.mkdtemp(prefix="rayt", dir="/tmp")
     # Token authentication on every node and on the driver, all with Ray's token file
     # (~/.ray/auth_token, made if missing): given an explicit address, Ray does not turn it on.
     _run([ray_cli, "get-auth-token", "--generate"])
@@ -312,10 +355,14 @@ def test_a_run_on_a_two_node_cluster_places_workers_on_both_nodes(tmp_path):
               "from workers.ray_backend import train_ray; "
               "sys.exit(train_ray(Config(**json.loads(sys.argv[1])), quiet=True))")
     try:
+        # Free ports where Ray has fixed defaults, so another Ray on this machine does not clash.
         _run([ray_cli, "start", "--head", f"--port={port}", "--num-cpus=2",
-              "--include-dashboard=false", "--disable-usage-stats"], env=loopback)
+              "--include-dashboard=false", "--disable-usage-stats", f"--temp-dir={temp_dir}",
+              f"--dashboard-port={_free_port()}", f"--ray-client-server-port={_free_port()}",
+              f"--dashboard-agent-listen-port={_free_port()}"], env=loopback)
         _run([sys.executable, "-m", "workers.ray_node", "start", f"--address=127.0.0.1:{port}",
-              "--num-cpus=2"], env=node_env, cwd=ROOT)
+              "--num-cpus=2", f"--temp-dir={temp_dir}",
+              f"--dashboard-agent-listen-port={_free_port()}"], env=node_env, cwd=ROOT)
         # The driver is its own process, as `python launch.py --backend ray` would be.
         _run([sys.executable, "-c", driver, json.dumps(cfg.to_dict())], env=loopback, cwd=ROOT,
              timeout=300)
@@ -329,4 +376,5 @@ def test_a_run_on_a_two_node_cluster_places_workers_on_both_nodes(tmp_path):
         assert ckpt["counters"]["env_steps"] == sum(w["env_steps"] for w in info["workers"])
         assert ckpt["counters"]["env_steps"] >= 3000
     finally:
-        subprocess.run([ray_cli, "stop", "--force"], env=env, capture_output=True, timeout=120)
+        _stop_cluster(temp_dir, port)
+        shutil.rmtree(temp_dir, ignore_errors=True)

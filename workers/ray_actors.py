@@ -119,7 +119,8 @@ class ParameterServer:
         return dict(self.counters), self.stop
 
     def stats(self) -> dict:
-        return {"applied": self.applied, "busy_s": self.busy_s}
+        """Pushes applied, seconds spent applying them, and this process's CPU seconds."""
+        return {"applied": self.applied, "busy_s": self.busy_s, "cpu_s": time.process_time()}
 
     def request_stop(self) -> None:
         self.stop = True

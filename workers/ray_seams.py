@@ -71,6 +71,7 @@ class RaySeams:
         self._unsent: Counter = Counter()
         self.sent: Counter = Counter()  # this worker's counts that reached the server
         self.pushes = 0
+        self.wait_s = 0.0  # time blocked on the server's replies (the backend's overhead)
         self._inflight: list = []
         self._opt_version, self._opt_flat = (-1, None)
         self._opt_ref = None
@@ -99,15 +100,17 @@ class RaySeams:
             return
         grads, missing = self._grads if self._grads is not None else (None, [])
         counts = dict(self._unsent)
+        t0 = time.perf_counter()
         self._weights, self._counters, self._stop = ray.get(
             self.ps.push.remote(grads, missing, counts))
+        self.wait_s += time.perf_counter() - t0
         self.sent.update(counts)
         self.pushes += grads is not None
         self._grads, self._unsent = None, Counter()
 
     # --- transitions ------------------------------------------------------------------
     def push_transitions(self, batch: tuple) -> bool:
-        """Fire-and-forget to the learner; dropped (and counted) if too many are unacknowledged."""
+        """Fire-and-forget to the learner; dropped (and counted) if too many are unanswered."""
         if self.learner is None or self.learner_lost:
             self.add_counters(batches_pushed=1, batches_dropped=1)
             return False
@@ -183,5 +186,5 @@ class RaySeams:
 
     def report(self) -> dict:
         """What this worker has added to the global counters (for the driver's bookkeeping)."""
-        return {"rank": self.rank, "pushes": self.pushes, **{k: int(v) for k, v in
-                                                             self.sent.items()}}
+        return {"rank": self.rank, "pushes": self.pushes, "push_wait_s": round(self.wait_s, 3),
+                **{k: int(v) for k, v in self.sent.items()}}
