@@ -167,6 +167,28 @@ def test_the_learner_drops_and_counts_a_batch_its_full_queue_cannot_take():
     assert initial_counters().keys() == ps.counters.keys()
 
 
+def test_without_ray_the_backend_says_how_to_install_it(monkeypatch):
+    from workers.ray_backend import import_ray
+
+    monkeypatch.setitem(sys.modules, "ray", None)  # what a missing package looks like
+    with pytest.raises(ValueError, match="pip install -r requirements-ray.txt"):
+        import_ray(None)
+
+
+def test_a_cluster_too_small_for_the_run_is_one_clear_line(tmp_path, local_ray):
+    from workers.ray_backend import train_ray
+
+    cfg = _config(tmp_path, algo="ptf-a3c", workers=3, sources=_sources(tmp_path))
+    with pytest.raises(ValueError, match="has 4 CPUs; this run needs 5"):
+        train_ray(cfg, quiet=True)
+    with pytest.raises(ValueError, match="runs a3c and ptf-a3c"):
+        train_ray(_config(tmp_path, algo="ppo"), quiet=True)
+    with pytest.raises(ValueError, match="no Ray cluster answers"):
+        from workers.ray_backend import _check_reachable
+
+        _check_reachable(f"127.0.0.1:{_free_port()}")
+
+
 # --- runs on a local Ray instance -----------------------------------------------------------
 def test_ptf_a3c_on_ray_writes_the_local_tags_and_counts_every_step(tmp_path, local_ray):
     from workers.ray_backend import train_ray

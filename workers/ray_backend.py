@@ -23,6 +23,7 @@ import math
 import os
 import queue
 import signal
+import socket
 import sys
 import threading
 import time
@@ -245,7 +246,12 @@ class RayRun:
             kw.update(address="local", num_cpus=self.cpus_needed, object_store_memory=256 << 20)
         else:
             kw["address"] = self.config.ray_address
-        ray.init(**kw)
+            _check_reachable(self.config.ray_address)
+        try:
+            ray.init(**kw)
+        except ConnectionError as e:
+            raise ValueError(f"--ray-address {self.config.ray_address}: {_first_line(e)}") \
+                from None
         return True
 
     def _runtime_env(self) -> dict:
@@ -605,6 +611,19 @@ class RayRun:
                            task=task or label, hidden=self.config.hidden,
                            activation=self.config.activation,
                            env_steps=int(self.last_state["counters"]["env_steps"]))
+
+
+def _check_reachable(address: str, timeout_s: float = 5.0) -> None:
+    """A HOST:PORT with nothing listening is one clear line (Ray itself retries for minutes)."""
+    host, _, port = address.rpartition(":")
+    if not host or not port.isdigit():
+        return  # "auto", or a form Ray resolves itself
+    try:
+        socket.create_connection((host, int(port)), timeout=timeout_s).close()
+    except OSError as e:
+        raise ValueError(f"--ray-address {address}: no Ray cluster answers there "
+                         f"({type(e).__name__}: {e}); start one with "
+                         f"`ray start --head --port={port}`") from None
 
 
 def run_name(config: Config) -> str:
