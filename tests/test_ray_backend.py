@@ -253,6 +253,37 @@ def test_a_killed_worker_actor_is_replaced_and_its_successor_takes_the_steps_on(
     assert workers[1]["env_steps"] >= 20000 - steps_at_kill - 32
 
 
+def test_a_lost_parameter_server_ends_the_run_with_the_drivers_last_copy(tmp_path, local_ray):
+    from workers.ray_backend import train_ray
+
+    cfg = _config(tmp_path, workers=1, total_steps=10**7, log_every=0.2)
+    result = {}
+    thread = threading.Thread(target=lambda: result.update(rc=train_ray(cfg, quiet=True)))
+    thread.start()
+    try:
+        deadline = time.monotonic() + 120
+        killed_at = None
+        while killed_at is None and time.monotonic() < deadline and thread.is_alive():
+            try:
+                ps = ray.get_actor("run/parameter-server")
+                counters, _ = ray.get(ps.snapshot.remote(), timeout=10)
+            except (ValueError, ray.exceptions.GetTimeoutError):
+                counters = {"env_steps": 0}
+            if counters["env_steps"] >= 3000:
+                ray.kill(ps)
+                killed_at = counters["env_steps"]
+            time.sleep(0.05)
+        assert killed_at is not None, "never saw the run going"
+    finally:
+        thread.join(120)
+    assert result.get("rc") == 1
+    ckpt, _ = load_checkpoint(tmp_path / "run")
+    # The driver's copy, taken at a log point (every 0.2 s) before the loss.
+    assert 0 < ckpt["counters"]["env_steps"] <= killed_at + 1000
+    assert set(ckpt) == CHECKPOINT_KEYS
+    assert "system/worker_restarts" not in scalars(tmp_path / "run")
+
+
 def test_a_ray_checkpoint_resumes_on_the_ray_and_on_the_local_backend(tmp_path, local_ray):
     from workers.ray_backend import train_ray
     from workers.supervisor import train

@@ -418,7 +418,9 @@ class RayRun:
         except ray.exceptions.RayError as e:  # an exception in the worker's code
             w.status, why = "crashed", _first_line(e)
             ray.kill(w.handle)
-        if self.stopping:
+        if not self.stopping:
+            self._poll()  # a worker that lost the server is no reason to start another
+        if self.stopping or self.fatal:
             return
         rapid = time.monotonic() - w.started_at < RAPID_S
         self.rapid[w.rank] = self.rapid.get(w.rank, 0) + 1 if rapid else 1
