@@ -249,8 +249,11 @@ def test_a_killed_worker_actor_is_replaced_and_its_successor_takes_the_steps_on(
     assert [(w["restart"], w["status"]) for w in workers] == [(0, "died"), (1, "finished")]
     ckpt, _ = load_checkpoint(run)
     # One worker only: every step after the kill is the replacement's.
-    assert ckpt["counters"]["env_steps"] >= 20000
-    assert workers[1]["env_steps"] >= 20000 - steps_at_kill - 32
+    total = ckpt["counters"]["env_steps"]
+    assert total >= 20000
+    # The global counter is exact: what the replacement did not push, the killed worker did;
+    # that is what the test saw before the kill plus the rollouts that ray.kill took to land.
+    assert steps_at_kill <= total - workers[1]["env_steps"] <= steps_at_kill + 1000
 
 
 def test_a_lost_parameter_server_ends_the_run_with_the_drivers_last_copy(tmp_path, local_ray):
