@@ -6,6 +6,7 @@ the worker's copy of the source-policy files.
 """
 from __future__ import annotations
 
+import os
 import queue
 import shutil
 import signal
@@ -265,6 +266,8 @@ class OptionLearnerActor:
 
         _quiet_child()
         cfg = Config.from_dict(config)
+        if getattr(cfg, "learner_nice", 0):  # as the local learner: the workers' CPU first
+            os.nice(cfg.learner_nice)  # this process is the learner's alone (one actor each)
         net = OptionNetwork(obs_dim, n_options, hidden=(cfg.option_hidden,) * 2,
                             activation=cfg.activation)
         if option_state:
