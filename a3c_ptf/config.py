@@ -59,7 +59,7 @@ class Config:
     lr: float = _f(3e-4, "Adam learning rate of the actor and critic", "a3c")
     entropy_coef: float = _f(1e-4, "entropy bonus ρ", "a3c")
     t_max: int = _f(32, "steps per rollout before an update (authors' code)", "a3c")
-    max_grad_norm: float = _f(10.0, "global gradient-norm clip (actor and critic together)",
+    max_grad_norm: float = _f(10.0, "gradient-norm clip, of the actor and of the critic each",
                               "a3c")
     hidden: int = _f(64, "units in each of the 2 hidden layers of actor and critic", "a3c")
     activation: str = _f("relu", "hidden activation (the authors used relu6)", "a3c",
@@ -87,6 +87,8 @@ class Config:
                                     "transition (Algorithm 1: one per step)", "ptf")
     option_queue_size: int = _f(256, "rollout batches the learner's queue holds; a full queue "
                                 "drops the batch (never blocks a worker)", "ptf")
+    learner_nice: int = _f(0, "niceness (0–19) of the option learner process; higher lets the "
+                           "workers take the CPU first when there are no spare cores", "ptf")
     epsilon_start: float = _f(1.0, "ε of the policy over options at learning start", "ptf")
     epsilon_end: float = _f(0.05, "final ε", "ptf")
     epsilon_decay: float = _f(1e-3, "ε decrement per finished episode", "ptf")
@@ -163,6 +165,8 @@ class Config:
                              f"(got {self.epsilon_end}, {self.epsilon_start})")
         if not 0 < self.clip < 1:
             raise ValueError(f"--clip must lie in (0, 1) (got {self.clip})")
+        if not 0 <= self.learner_nice <= 19:
+            raise ValueError(f"--learner-nice must lie in 0..19 (got {self.learner_nice})")
         if self.option_queue_size < 1:
             raise ValueError(f"--option-queue-size must be ≥ 1 (got {self.option_queue_size})")
         if self.xi != "adaptive":

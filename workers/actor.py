@@ -196,7 +196,7 @@ class ActorWorker:
         for p in self.params:
             p.grad = None
         loss.backward()
-        report["grad_norm"] = clip_grad_norm(self.params, cfg.max_grad_norm)
+        report["grad_norm"] = self.clip_gradients()
         seams.push_gradients(self.actor, self.critic)
 
         finished = int(terminated or truncated)
@@ -212,6 +212,17 @@ class ActorWorker:
             self.episode.reset()
             if self.ptf:
                 self.options.begin_episode(self.obs)
+
+    def clip_gradients(self) -> float:
+        """Clip the actor's and the critic's gradients each to norm ``max_grad_norm``.
+
+        Separately: the critic's gradient scales with the returns (CartPole's reach 100) and
+        would otherwise shrink the actor's step whenever the value error is large.
+        Returns the actor's pre-clip norm.
+        """
+        norm = clip_grad_norm(self.actor.parameters(), self.cfg.max_grad_norm)
+        clip_grad_norm(self.critic.parameters(), self.cfg.max_grad_norm)
+        return norm
 
     def _finish_episode(self, success: bool | None) -> None:
         self.seams.send(episode_message(self.rank, self.episode, success,

@@ -69,6 +69,8 @@ class ReplayBuffer:
 def run_option_learner(ctx: RunContext, restart: int = 0) -> None:
     """Process entry point."""
     torch.set_num_threads(1)
+    if ctx.config.learner_nice:
+        os.nice(ctx.config.learner_nice)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the supervisor's to handle
     try:
         OptionLearner(ctx, restart).run()

@@ -18,7 +18,6 @@ import traceback
 import numpy as np
 import torch
 
-from a3c_ptf.a3c import clip_grad_norm
 from a3c_ptf.call_and_return import (active_source_params, applicability_mask,
                                      evaluate_sources, transition_batch)
 from a3c_ptf.ppo import minibatches, ppo_loss, value_loss as ppo_value_loss
@@ -168,7 +167,7 @@ class PPOWorker(ActorWorker):
                 for p in self.params:
                     p.grad = None
                 loss.backward()
-                report["grad_norm"] = clip_grad_norm(self.params, cfg.max_grad_norm)
+                report["grad_norm"] = self.clip_gradients()
                 seams.push_gradients(self.actor, self.critic)
                 # The shared Adam moved θ: continue from it, so the next ratio is of the new π.
                 seams.pull_parameters(self.actor, self.critic)
