@@ -132,6 +132,7 @@ class OptionLearner:
             elif self.learning:
                 self.drain(timeout=0.01)  # caught up: wait for work instead of spinning
             self.report_if_due()
+        self.report_if_due(force=True)  # what a short run learned still reaches the board
 
     def drain(self, timeout: float = 0.0) -> int:
         """Move every waiting batch into the buffer (termination update on each); count them."""
@@ -206,10 +207,10 @@ class OptionLearner:
             self.ctx.counters.add(option_updates=done)
         return done
 
-    def report_if_due(self) -> None:
+    def report_if_due(self, force: bool = False) -> None:
         now = time.monotonic()
         dt = now - self.last_report
-        if dt < REPORT_EVERY:
+        if dt < REPORT_EVERY and not (force and (self.stats["n_q"] or self.stats["n_term"])):
             return
         s = self.stats
         d_updates = self.updates - self.updates_at_report
