@@ -118,6 +118,10 @@ def _run(ns: argparse.Namespace) -> int:
         base = Config.from_dict(checkpoint["config"])
     config = config_from_args(ns, base)
     config.validate()
+    if config.backend == "ray":
+        from workers.ray_backend import train_ray
+
+        return train_ray(config, resume=ns.resume)
     from workers.supervisor import train
 
     return train(config, resume=ns.resume)
