@@ -56,10 +56,11 @@ def env_ceiling(task: str, workers: int, seconds: float = 5.0) -> float:
     return total
 
 
-def training_speed(algo: str, task: str, workers: int, steps: int) -> dict:
+def training_speed(algo: str, task: str, workers: int, steps: int, learner_nice: int = 0) -> dict:
     with tempfile.TemporaryDirectory() as d:
         cfg = Config(algo=algo, task=task, workers=workers, total_steps=steps, logdir=d,
-                     run_name="bench", log_every=1.0, checkpoint_every=1e9, seed=1)
+                     run_name="bench", log_every=1.0, checkpoint_every=1e9, seed=1,
+                     learner_nice=learner_nice)
         assert train(cfg, quiet=True) == 0
         with open(Path(d) / "bench" / "progress.csv") as f:
             rows = [r for r in csv.DictReader(f) if int(r["env_steps"]) > 0]
@@ -77,19 +78,22 @@ def main() -> int:
     p.add_argument("--tasks", nargs="+", default=["grid-gprime", "pinball-gprime"])
     p.add_argument("--algos", nargs="+", default=["a3c", "ptf-a3c"])
     p.add_argument("--workers", nargs="+", type=int, default=[1, 2])
+    p.add_argument("--learner-nice", type=int, default=0, help="the PTF runs' --learner-nice")
+    p.add_argument("--no-ceiling", action="store_true", help="skip the env-only ceiling")
     ns = p.parse_args()
     for task in ns.tasks:
-        for w in ns.workers:
+        for w in [] if ns.no_ceiling else ns.workers:
             print(f"{task:15s} workers {w}  env-only ceiling        {env_ceiling(task, w):>9,.0f} "
                   f"steps/s", flush=True)
         for algo in ns.algos:
             base = None
             for w in ns.workers:
-                r = training_speed(algo, task, w, ns.steps * w)
+                r = training_speed(algo, task, w, ns.steps * w, ns.learner_nice)
                 base = base or r["sps"]
                 extra = ""
                 if algo != "a3c":
-                    extra = f"  option updates/s {r['option_updates'] / r['wall']:,.0f}"
+                    extra = (f"  option updates/s {r['option_updates'] / r['wall']:,.0f}"
+                             f" (learner nice {ns.learner_nice})")
                 print(f"{task:15s} workers {w}  {algo:8s} training  {r['sps']:>9,.0f} steps/s  "
                       f"({r['sps'] / base:.2f}× 1 worker){extra}", flush=True)
     return 0
