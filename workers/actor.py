@@ -81,19 +81,24 @@ def episode_message(who, episode: EpisodeTracker, success: bool | None, options=
     return msg
 
 
-def run_actor(rank: int, ctx: RunContext, restart: int = 0) -> None:
-    """Process entry point: train until the global step budget is spent or ``stop`` is set."""
+def run_worker(worker_class, rank: int, ctx: RunContext, restart: int = 0) -> None:
+    """Every worker kind's process body: run until the step budget is spent or ``stop`` is set."""
     torch.set_num_threads(1)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the supervisor's to handle
     torch.distributions.Distribution.set_default_validate_args(False)
     try:
-        ActorWorker(rank, ctx.config, ctx.source_paths, LocalSeams(ctx), restart).run()
+        worker_class(rank, ctx.config, ctx.source_paths, LocalSeams(ctx), restart).run()
     except KeyboardInterrupt:
         pass
     except Exception as e:  # a child's crash must reach the supervisor as one clear message
         ctx.metrics.put({"kind": "error", "who": f"worker {rank}", "error": f"{type(e).__name__}: {e}",
                          "traceback": traceback.format_exc()})
         raise
+
+
+def run_actor(rank: int, ctx: RunContext, restart: int = 0) -> None:
+    """Process entry point of an A3C / PTF-A3C worker."""
+    run_worker(ActorWorker, rank, ctx, restart)
 
 
 class ActorWorker:

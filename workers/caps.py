@@ -10,9 +10,7 @@ actor and critic (they stay as the supervisor created them).
 """
 from __future__ import annotations
 
-import signal
 import time
-import traceback
 
 import numpy as np
 import torch
@@ -20,9 +18,8 @@ import torch
 from a3c_ptf.call_and_return import build_call_and_return, evaluate_sources, transition_batch
 from a3c_ptf.caps import caps_applicability_mask, option_action, primitive_actions
 from a3c_ptf.sources import load_source
-from workers.actor import EpisodeTracker, LossAverager, episode_message
+from workers.actor import EpisodeTracker, LossAverager, episode_message, run_worker
 from workers.common import RunContext, make_env, obs_dim, worker_seed
-from workers.seams import LocalSeams
 
 #: Pacing (see CapsWorker.pace): env steps the workers may run ahead of what the option learner
 #: has ingested and updated on, and the longest a worker waits before it accepts the lag.
@@ -31,18 +28,8 @@ PACE_MAX_WAIT_S = 10.0
 
 
 def run_caps(rank: int, ctx: RunContext, restart: int = 0) -> None:
-    """Process entry point: act until the global step budget is spent or ``stop`` is set."""
-    torch.set_num_threads(1)
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the supervisor's to handle
-    torch.distributions.Distribution.set_default_validate_args(False)
-    try:
-        CapsWorker(rank, ctx.config, ctx.source_paths, LocalSeams(ctx), restart).run()
-    except KeyboardInterrupt:
-        pass
-    except Exception as e:  # a child's crash must reach the supervisor as one clear message
-        ctx.metrics.put({"kind": "error", "who": f"worker {rank}", "error": f"{type(e).__name__}: {e}",
-                         "traceback": traceback.format_exc()})
-        raise
+    """Process entry point of a Deep-CAPS worker."""
+    run_worker(CapsWorker, rank, ctx, restart)
 
 
 class CapsWorker:

@@ -12,8 +12,6 @@ minibatch's π/π_old is that of the updated policy (never identically 1, unlike
 from __future__ import annotations
 
 import math
-import signal
-import traceback
 
 import numpy as np
 import torch
@@ -23,28 +21,17 @@ from a3c_ptf.call_and_return import (active_source_params, applicability_mask,
 from a3c_ptf.ppo import minibatches, ppo_loss, value_loss as ppo_value_loss
 from a3c_ptf.returns import gae
 from a3c_ptf.transfer import f_time, transfer_loss, transfer_weight
-from workers.actor import ActorWorker
+from workers.actor import ActorWorker, run_worker
 from workers.common import RunContext
-from workers.seams import LocalSeams
 
-#: Weight of the value loss 0.5·mean((R − V)²) (CleanRL's 0.5; with separate actor and critic
-#: networks it only matters through the shared global-norm clip).
+#: Weight of the value loss 0.5·mean((R − V)²) (CleanRL's 0.5; with a separate critic under
+#: Adam and its own gradient clip it changes little).
 VALUE_COEF = 0.5
 
 
 def run_sampler(rank: int, ctx: RunContext, restart: int = 0) -> None:
-    """Process entry point: train until the global step budget is spent or ``stop`` is set."""
-    torch.set_num_threads(1)
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the supervisor's to handle
-    torch.distributions.Distribution.set_default_validate_args(False)
-    try:
-        PPOWorker(rank, ctx.config, ctx.source_paths, LocalSeams(ctx), restart).run()
-    except KeyboardInterrupt:
-        pass
-    except Exception as e:  # a child's crash must reach the supervisor as one clear message
-        ctx.metrics.put({"kind": "error", "who": f"worker {rank}", "error": f"{type(e).__name__}: {e}",
-                         "traceback": traceback.format_exc()})
-        raise
+    """Process entry point of a PPO / PTF-PPO worker."""
+    run_worker(PPOWorker, rank, ctx, restart)
 
 
 class PPOWorker(ActorWorker):
