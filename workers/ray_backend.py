@@ -37,10 +37,10 @@ from a3c_ptf.checkpoint import CHECKPOINT_NAME, LoadError, load_checkpoint, save
 from a3c_ptf.config import Config
 from a3c_ptf.networks import OptionNetwork
 from a3c_ptf.shared import SharedAdam
-from a3c_ptf.sources import (default_source_paths, describe_space, load_source, save_source,
-                             space_mismatch)
-from workers.common import build_models, domain_of, make_env, obs_dim, resolve_task
+from a3c_ptf.sources import describe_space, save_source
+from workers.common import build_models, make_env, obs_dim, resolve_task
 from workers.metrics import MetricsBoard
+from workers.supervisor import RunBase, run_name
 
 INSTALL_HINT = "pip install -r requirements-ray.txt"
 #: The algorithms whose workers run over these seams.
@@ -117,7 +117,7 @@ class _CounterView:
         return int(self.values[name])
 
 
-class RayRun:
+class RayRun(RunBase):
     def __init__(self, config: Config, resume: str | None = None, quiet: bool = False):
         self.quiet = quiet
         checkpoint = None
@@ -184,19 +184,6 @@ class RayRun:
         self._hurry = False
 
     # ------------------------------------------------------------------------------------
-    def say(self, line: str) -> None:
-        if not self.quiet:
-            print(line, flush=True)
-
-    def _check_spaces(self, checkpoint: dict, path: Path) -> None:
-        for what, space in (("observation", self.observation_space),
-                            ("action", self.action_space)):
-            desc = checkpoint.get(f"{what}_space")
-            why = desc and space_mismatch(desc, space)
-            if why:
-                raise LoadError(f"{path}: its {what} space does not match the env of this run "
-                                f"({why})")
-
     def _load_state(self, checkpoint, path, optimizer, counters, net) -> None:
         """Check the checkpoint fits (one-line LoadError) by loading it into the driver's copies."""
         try:
@@ -211,21 +198,6 @@ class RayRun:
             first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
             raise LoadError(f"{path}: does not fit this run's networks ({type(e).__name__}: "
                             f"{first})") from None
-
-    def _source_paths(self, env) -> list[Path]:
-        if not self.ptf:
-            return []
-        if self.config.sources:
-            paths = [Path(p) for p in self.config.sources]
-        else:
-            domain = domain_of(self.config)
-            if domain is None:
-                raise ValueError(f"--algo {self.config.algo} on a plain Gymnasium env needs "
-                                 f"--sources FILE [FILE ...]")
-            paths = default_source_paths(domain)
-        for p in paths:
-            load_source(p, env)  # fails early, with one line, on a missing or unfit file
-        return paths
 
     @property
     def cpus_needed(self) -> int:
@@ -626,12 +598,6 @@ def _check_reachable(address: str, timeout_s: float = 5.0) -> None:
         raise ValueError(f"--ray-address {address}: no Ray cluster answers there "
                          f"({type(e).__name__}: {e}); start one with "
                          f"`ray start --head --port={port}`") from None
-
-
-def run_name(config: Config) -> str:
-    """CleanRL-style ``{task}__{algo}__{seed}__{time}``, as the local backend names its runs."""
-    label, _ = resolve_task(config)
-    return f"{label.replace('/', '-')}__{config.algo}__{config.seed}__{int(time.time())}"
 
 
 def _first_line(e: BaseException) -> str:

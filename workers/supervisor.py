@@ -119,7 +119,43 @@ class Child:
     last_error: str | None = None  # the last "error" message it sent
 
 
-class Supervisor:
+class RunBase:
+    """What every backend's driver shares: talking to the user, resuming, finding the sources.
+
+    Needs ``config``, ``quiet``, ``observation_space`` and ``action_space``.
+    """
+
+    def say(self, line: str) -> None:
+        if not self.quiet:
+            print(line, flush=True)
+
+    def _check_spaces(self, checkpoint: dict, path: Path) -> None:
+        """A checkpoint only resumes on an env with the spaces it was trained on."""
+        for what, space in (("observation", self.observation_space),
+                            ("action", self.action_space)):
+            desc = checkpoint.get(f"{what}_space")
+            why = desc and space_mismatch(desc, space)
+            if why:
+                raise LoadError(f"{path}: its {what} space does not match the env of this run "
+                                f"({why})")
+
+    def _source_paths(self, env) -> list[Path]:
+        if not self.config.uses_options:
+            return []
+        if self.config.sources:
+            paths = [Path(p) for p in self.config.sources]
+        else:
+            domain = domain_of(self.config)
+            if domain is None:
+                raise ValueError(f"--algo {self.config.algo} on a plain Gymnasium env needs "
+                                 f"--sources FILE [FILE ...]")
+            paths = default_source_paths(domain)
+        for p in paths:
+            load_source(p, env)  # fails early, with one line, on a missing or unfit file
+        return paths
+
+
+class Supervisor(RunBase):
     def __init__(self, config: Config, resume: str | None = None, quiet: bool = False):
         self.quiet = quiet
         self.mp = mp.get_context("spawn")
@@ -183,26 +219,12 @@ class Supervisor:
         self._hurry = False  # a second signal: do not wait for the children
 
     # ------------------------------------------------------------------------------------
-    def say(self, line: str) -> None:
-        if not self.quiet:
-            print(line, flush=True)
-
     def worker_names(self) -> list[str]:
         return [f"worker-{rank}" for rank in range(self.config.workers)]
 
     def child_names(self) -> list[str]:
         """Every child process's name; each one is a lane of the metrics queue."""
         return (["option-learner"] if self.config.uses_options else []) + self.worker_names()
-
-    def _check_spaces(self, checkpoint: dict, path: Path) -> None:
-        """A checkpoint only resumes on an env with the spaces it was trained on."""
-        for what, space in (("observation", self.observation_space),
-                            ("action", self.action_space)):
-            desc = checkpoint.get(f"{what}_space")
-            why = desc and space_mismatch(desc, space)
-            if why:
-                raise LoadError(f"{path}: its {what} space does not match the env of this run "
-                                f"({why})")
 
     def _load_state(self, checkpoint, path, actor, critic, optimizer, counters, net) -> None:
         """Copy a checkpoint into the fresh models; any misfit is one line (a LoadError)."""
@@ -217,21 +239,6 @@ class Supervisor:
             first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
             raise LoadError(f"{path}: does not fit this run's networks ({type(e).__name__}: "
                             f"{first})") from None
-
-    def _source_paths(self, env) -> list[Path]:
-        if not self.config.uses_options:
-            return []
-        if self.config.sources:
-            paths = [Path(p) for p in self.config.sources]
-        else:
-            domain = domain_of(self.config)
-            if domain is None:
-                raise ValueError(f"--algo {self.config.algo} on a plain Gymnasium env needs "
-                                 f"--sources FILE [FILE ...]")
-            paths = default_source_paths(domain)
-        for p in paths:
-            load_source(p, env)  # fails early, with one line, on a missing or unfit file
-        return paths
 
     def _start(self, child: Child) -> None:
         child.process = self.mp.Process(target=child_main, name=child.name, daemon=True,
