@@ -191,12 +191,7 @@ class ActorWorker:
                           beta=float(beta.mean()), transfer_weight=float(weights.mean()),
                           epsilon=self.options.epsilon)
 
-        if not torch.isfinite(loss):
-            bad = [k for k, v in report.items() if not np.isfinite(v)] or ["loss"]
-            seams.send({"kind": "fatal", "who": f"worker {self.rank}",
-                        "error": f"non-finite {', '.join(bad)} at env step "
-                                 f"{seams.counter('env_steps')}"})
-            seams.request_stop()
+        if self.stop_if_not_finite(loss, report):
             return
         for p in self.params:
             p.grad = None
@@ -217,6 +212,17 @@ class ActorWorker:
             self.episode.reset()
             if self.ptf:
                 self.options.begin_episode(self.obs)
+
+    def stop_if_not_finite(self, loss: torch.Tensor, report: dict) -> bool:
+        """A NaN / inf loss stops the run, naming the loss and the step (the update is skipped)."""
+        if torch.isfinite(loss):
+            return False
+        bad = [k for k, v in report.items() if not np.isfinite(v)] or ["loss"]
+        self.seams.send({"kind": "fatal", "who": f"worker {self.rank}",
+                         "error": f"non-finite {', '.join(bad)} at env step "
+                                  f"{self.seams.counter('env_steps')}"})
+        self.seams.request_stop()
+        return True
 
     def clip_gradients(self) -> float:
         """Clip the actor's and the critic's gradients each to norm ``max_grad_norm``.

@@ -332,16 +332,7 @@ class RayRun(RunBase):
                     signal.signal(s, h)
                 if started:
                     self.ray.shutdown()
-        if self.fatal:
-            where = (f"the last good checkpoint is in {self.run_dir}"
-                     if (self.run_dir / CHECKPOINT_NAME).exists() else "no checkpoint was written")
-            print(f"error: {self.fatal}; {where}", file=sys.stderr, flush=True)
-            return 1
-        if self.signal_received is not None:
-            self.say(f"stopped by {signal.Signals(self.signal_received).name}; "
-                     f"checkpoint in {self.run_dir}")
-            return 128 + self.signal_received
-        return 0
+        return self.exit_status()
 
     def _loop(self) -> None:
         last_checkpoint = time.monotonic()

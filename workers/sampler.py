@@ -144,12 +144,7 @@ class PPOWorker(ActorWorker):
                     l_transfer = transfer_loss(dist, tuple(p[idx] for p in source), weights[idx])
                     loss = loss + cfg.imitation_coef * l_transfer
                     report.update(transfer_loss=float(l_transfer.detach()), **extra)
-                if not torch.isfinite(loss):
-                    bad = [k for k, v in report.items() if not np.isfinite(v)] or ["loss"]
-                    seams.send({"kind": "fatal", "who": f"worker {self.rank}",
-                                "error": f"non-finite {', '.join(bad)} at env step "
-                                         f"{seams.counter('env_steps')}"})
-                    seams.request_stop()
+                if self.stop_if_not_finite(loss, report):
                     return None
                 for p in self.params:
                     p.grad = None

@@ -122,12 +122,26 @@ class Child:
 class RunBase:
     """What every backend's driver shares: talking to the user, resuming, finding the sources.
 
-    Needs ``config``, ``quiet``, ``observation_space`` and ``action_space``.
+    Needs ``config``, ``quiet``, ``observation_space``, ``action_space``, ``run_dir``,
+    ``fatal`` and ``signal_received``.
     """
 
     def say(self, line: str) -> None:
         if not self.quiet:
             print(line, flush=True)
+
+    def exit_status(self) -> int:
+        """Say how the run ended; 1 after a fatal error, 128 + signal after a signal, else 0."""
+        if self.fatal:
+            where = (f"the last good checkpoint is in {self.run_dir}"
+                     if (self.run_dir / CHECKPOINT_NAME).exists() else "no checkpoint was written")
+            print(f"error: {self.fatal}; {where}", file=sys.stderr, flush=True)
+            return 1
+        if self.signal_received is not None:
+            self.say(f"stopped by {signal.Signals(self.signal_received).name}; "
+                     f"checkpoint in {self.run_dir}")
+            return 128 + self.signal_received
+        return 0
 
     def _check_spaces(self, checkpoint: dict, path: Path) -> None:
         """A checkpoint only resumes on an env with the spaces it was trained on."""
@@ -318,16 +332,7 @@ class Supervisor(RunBase):
             finally:
                 for s, h in old.items():
                     signal.signal(s, h)
-        if self.fatal:
-            where = (f"the last good checkpoint is in {self.run_dir}"
-                     if (self.run_dir / CHECKPOINT_NAME).exists() else "no checkpoint was written")
-            print(f"error: {self.fatal}; {where}", file=sys.stderr, flush=True)
-            return 1
-        if self.signal_received is not None:
-            self.say(f"stopped by {signal.Signals(self.signal_received).name}; "
-                     f"checkpoint in {self.run_dir}")
-            return 128 + self.signal_received
-        return 0
+        return self.exit_status()
 
     def _shut_down(self) -> None:
         """Stop every child, then the final checkpoint (unless non-finite) and TensorBoard."""
