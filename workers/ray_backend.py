@@ -38,9 +38,9 @@ from a3c_ptf.config import Config
 from a3c_ptf.networks import OptionNetwork
 from a3c_ptf.shared import SharedAdam
 from a3c_ptf.sources import describe_space, save_source
-from workers.common import build_models, make_env, obs_dim, resolve_task
+from workers.common import build_models, obs_dim, resolve_task
 from workers.metrics import MetricsBoard
-from workers.supervisor import RunBase, run_name
+from workers.supervisor import RunBase
 
 INSTALL_HINT = "pip install -r requirements-ray.txt"
 #: The algorithms whose workers run over these seams.
@@ -135,17 +135,7 @@ class RayRun(RunBase):
         self.ray = import_ray(config.ray_address)
         from workers.ray_actors import initial_counters
 
-        probe = make_env(config)
-        self.observation_space, self.action_space = probe.observation_space, probe.action_space
-        if checkpoint is not None:
-            self._check_spaces(checkpoint, path)
-        self.source_paths = self._source_paths(probe)
-        probe.close()
-        if resume is None:
-            self.run_dir = Path(config.logdir) / (config.run_name or run_name(config))
-        self.run_dir.mkdir(parents=True, exist_ok=True)
-        for stale in self.run_dir.glob("*.pt.*.tmp"):  # a save cut short by a kill -9
-            stale.unlink(missing_ok=True)
+        self._prepare_run(checkpoint, path if checkpoint is not None else None, resume)
 
         torch.manual_seed(config.seed)
         self.actor, self.critic = build_models(config, self.observation_space, self.action_space)

@@ -130,6 +130,21 @@ class RunBase:
         if not self.quiet:
             print(line, flush=True)
 
+    def _prepare_run(self, checkpoint: dict | None, path, resume: str | None) -> None:
+        """Probe the env's spaces, check a resumed checkpoint and the sources, make the folder."""
+        config = self.config
+        probe = make_env(config)
+        self.observation_space, self.action_space = probe.observation_space, probe.action_space
+        if checkpoint is not None:
+            self._check_spaces(checkpoint, path)
+        self.source_paths = self._source_paths(probe)
+        probe.close()
+        if resume is None:
+            self.run_dir = Path(config.logdir) / (config.run_name or run_name(config))
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        for stale in self.run_dir.glob("*.pt.*.tmp"):  # a save cut short by a kill -9
+            stale.unlink(missing_ok=True)
+
     def exit_status(self) -> int:
         """Say how the run ended; 1 after a fatal error, 128 + signal after a signal, else 0."""
         if self.fatal:
@@ -181,17 +196,7 @@ class Supervisor(RunBase):
         # Everything below that can fail on bad input does so before any child process exists.
         config.validate()
         self.config = config
-        probe = make_env(config)
-        self.observation_space, self.action_space = probe.observation_space, probe.action_space
-        if checkpoint is not None:
-            self._check_spaces(checkpoint, path)
-        self.source_paths = self._source_paths(probe)
-        probe.close()
-        if resume is None:
-            self.run_dir = Path(config.logdir) / (config.run_name or run_name(config))
-        self.run_dir.mkdir(parents=True, exist_ok=True)
-        for stale in self.run_dir.glob("*.pt.*.tmp"):  # a save cut short by a kill -9
-            stale.unlink(missing_ok=True)
+        self._prepare_run(checkpoint, path if checkpoint is not None else None, resume)
 
         actor, critic = build_models(config, self.observation_space, self.action_space)
         actor.share_memory()
