@@ -9,7 +9,8 @@ from a3c_ptf.config import Config
 from a3c_ptf.sources import load_source
 from envs.tasks import get_task
 from tests.tb import scalars
-from tests.test_ppo import FakeSeams, fake_sources
+from tests.fakes import fake_sources
+from tests.test_ppo import FakeSeams
 from workers.caps import CapsWorker
 from workers.supervisor import n_options, train
 

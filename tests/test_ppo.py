@@ -8,10 +8,10 @@ import numpy as np
 import torch
 
 from a3c_ptf.config import Config
-from a3c_ptf.networks import Actor, OptionNetwork
+from a3c_ptf.networks import OptionNetwork
 from a3c_ptf.ppo import value_loss
 from a3c_ptf.shared import copy_parameters_, hand_over_gradients
-from a3c_ptf.sources import save_source
+from tests.fakes import fake_sources  # noqa: F401  (test_caps imports it from here too)
 from envs.tasks import get_task
 from tests.tb import scalars
 from workers.common import build_models
@@ -68,19 +68,6 @@ class FakeSeams:
 
     def request_stop(self):
         self.stop = True
-
-
-def fake_sources(tmp_path, task="grid-G1", n=2):
-    """Fresh, untrained actors saved as source files (no dependency on sources/*.pt)."""
-    env = get_task(task).make()
-    paths = []
-    for i in range(n):
-        torch.manual_seed(100 + i)
-        actor = Actor(env.observation_space.shape[0], env.action_space)
-        paths.append(save_source(tmp_path / f"fake{i}.pt", actor, env.observation_space,
-                                 env.action_space, task=f"fake-{task}-{i}", hidden=64,
-                                 activation="relu"))
-    return [str(p) for p in paths]
 
 
 def _worker(algo="ppo", sources=(), lr=None, **kw):

@@ -6,7 +6,7 @@ import torch.multiprocessing as mp
 from a3c_ptf.config import Config
 from a3c_ptf.networks import Actor, Critic, OptionNetwork
 from a3c_ptf.shared import ParameterStore, SharedAdam
-from a3c_ptf.sources import save_source
+from tests.fakes import fake_sources
 from tests.tb import scalars
 from workers.common import RunContext, SharedCounters
 from workers.option_learner import OptionLearner
@@ -98,13 +98,7 @@ PTF_TAGS = {"losses/transfer_loss", "ptf/f", "ptf/beta", "ptf/option_switch_freq
 
 
 def test_ptf_a3c_run_writes_every_ptf_and_option_tag(tmp_path):
-    env = gym.make("ptf/GridWorld-v0")
-    paths = []
-    for name, seed in (("a", 0), ("b", 1)):
-        torch.manual_seed(seed)
-        paths.append(str(save_source(tmp_path / f"{name}.pt", Actor(OBS, env.action_space),
-                                     env.observation_space, env.action_space, task=name,
-                                     hidden=64, activation="relu")))
+    paths = fake_sources(tmp_path, names=("a", "b"))
     cfg = Config(algo="ptf-a3c", task="grid-gprime", workers=2, total_steps=6000,
                  logdir=str(tmp_path), run_name="run", log_every=0.3, sources=paths,
                  learning_starts=300, seed=5)

@@ -33,9 +33,8 @@ except ImportError:  # a failure, never a skip: the backend is part of the proje
 
 from a3c_ptf.checkpoint import load_checkpoint  # noqa: E402
 from a3c_ptf.config import Config  # noqa: E402
-from a3c_ptf.networks import Actor  # noqa: E402
 from a3c_ptf.shared import SharedAdam  # noqa: E402
-from a3c_ptf.sources import save_source  # noqa: E402
+from tests.fakes import fake_sources  # noqa: E402
 from tests.tb import scalars  # noqa: E402
 from tests.test_ptf_processes import PTF_TAGS  # noqa: E402
 from tests.test_training import A3C_TAGS  # noqa: E402
@@ -69,18 +68,6 @@ def local_ray():
         ray.init(num_cpus=4, include_dashboard=False, object_store_memory=128 << 20,
                  log_to_driver=False, logging_level="WARNING")
     return ray
-
-
-def _sources(tmp_path):
-    """Two fake grid sources (fresh random actors) in the source-policy format."""
-    env = gym.make("ptf/GridWorld-v0")
-    paths = []
-    for name, seed in (("a", 0), ("b", 1)):
-        torch.manual_seed(seed)
-        paths.append(str(save_source(tmp_path / f"{name}.pt", Actor(OBS, env.action_space),
-                                     env.observation_space, env.action_space, task=name,
-                                     hidden=64, activation="relu")))
-    return paths
 
 
 def _config(tmp_path, **kw):
@@ -178,7 +165,7 @@ def test_without_ray_the_backend_says_how_to_install_it(monkeypatch):
 def test_a_cluster_too_small_for_the_run_is_one_clear_line(tmp_path, local_ray):
     from workers.ray_backend import train_ray
 
-    cfg = _config(tmp_path, algo="ptf-a3c", workers=3, sources=_sources(tmp_path))
+    cfg = _config(tmp_path, algo="ptf-a3c", workers=3, sources=fake_sources(tmp_path, names=("a", "b")))
     with pytest.raises(ValueError, match="has 4 CPUs; this run needs 5"):
         train_ray(cfg, quiet=True)
     with pytest.raises(ValueError, match="runs a3c and ptf-a3c"):
@@ -193,7 +180,7 @@ def test_a_cluster_too_small_for_the_run_is_one_clear_line(tmp_path, local_ray):
 def test_ptf_a3c_on_ray_writes_the_local_tags_and_counts_every_step(tmp_path, local_ray):
     from workers.ray_backend import train_ray
 
-    cfg = _config(tmp_path, algo="ptf-a3c", total_steps=8000, sources=_sources(tmp_path),
+    cfg = _config(tmp_path, algo="ptf-a3c", total_steps=8000, sources=fake_sources(tmp_path, names=("a", "b")),
                   learning_starts=300, seed=5)
     assert train_ray(cfg, quiet=True) == 0
     run = tmp_path / "run"

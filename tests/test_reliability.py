@@ -22,9 +22,9 @@ import torch.multiprocessing as mp
 
 from a3c_ptf.checkpoint import load_checkpoint
 from a3c_ptf.config import Config
-from a3c_ptf.networks import Actor, OptionNetwork
+from a3c_ptf.networks import OptionNetwork
 from a3c_ptf.shared import ParameterStore
-from a3c_ptf.sources import save_source
+from tests.fakes import fake_sources
 from workers.channels import LaneQueue, StopFlag, release_orphaned_lock
 from workers.common import SharedCounters
 
@@ -156,21 +156,6 @@ def test_parameter_store_recover_after_a_writer_died_inside_publish():
 
 
 # --- whole runs, as the user starts them --------------------------------------------------------
-def _grid_sources(folder: Path, n: int = 2) -> list[str]:
-    """Fresh (untrained) source files for the grid, so no test depends on sources/*.pt."""
-    from envs.tasks import make_task
-
-    env = make_task("grid-gprime")
-    paths = []
-    for i in range(n):
-        torch.manual_seed(i)
-        path = folder / f"source{i}.pt"
-        save_source(path, Actor(53, env.action_space), env.observation_space, env.action_space,
-                    task=f"grid-G{i + 1}", hidden=64, activation="relu")
-        paths.append(str(path))
-    return paths
-
-
 class Run:
     """``launch.py`` in its own session (so a test can signal or kill the whole group)."""
 
@@ -251,7 +236,7 @@ def _alive(pid: int) -> bool:
 def test_killed_worker_and_learner_are_replaced_then_sigint_stops_everything(tmp_path):
     run = Run(tmp_path, "--algo", "ptf-a3c", "--task", "grid-gprime", "--workers", "2",
               "--total-steps", "10**9", "--learning-starts", "100",
-              "--sources", *_grid_sources(tmp_path))
+              "--sources", *fake_sources(tmp_path))
     try:
         first = run.wait(lambda: run.steps() > 0 and run.children(), 120, "first steps")
 
@@ -421,7 +406,7 @@ def test_a_dead_learner_is_restarted_after_its_half_publication_is_ended(tmp_pat
     from workers.supervisor import MAX_RAPID_RESTARTS, Child, Supervisor
 
     sup = Supervisor(Config(algo="ptf-a3c", task="grid-gprime", workers=1, logdir=str(tmp_path),
-                            run_name="run", sources=_grid_sources(tmp_path)), quiet=True)
+                            run_name="run", sources=fake_sources(tmp_path)), quiet=True)
     started = []
     monkeypatch.setattr(sup, "_start", lambda c: (started.append(c.name),
                                                   setattr(c, "process", _DeadProcess())))
