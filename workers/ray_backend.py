@@ -37,8 +37,8 @@ from a3c_ptf.checkpoint import CHECKPOINT_NAME, LoadError, load_checkpoint, save
 from a3c_ptf.config import Config
 from a3c_ptf.networks import OptionNetwork
 from a3c_ptf.shared import SharedAdam
-from a3c_ptf.sources import describe_space, save_source
-from workers.common import build_models, obs_dim, resolve_task
+from a3c_ptf.sources import describe_space
+from workers.common import build_models, obs_dim
 from workers.metrics import MetricsBoard
 from workers.supervisor import RunBase
 
@@ -547,25 +547,12 @@ class RayRun(RunBase):
                    for k, v in (state.get(part) or {}).items()}
         for i, st in state["optimizer"]["state"].items():
             tensors.update({f"optimizer.state.{i}.{k}": v for k, v in st.items()})
-        bad = [k for k, v in tensors.items() if isinstance(v, torch.Tensor)
-               and v.is_floating_point() and not bool(torch.isfinite(v).all())]
-        if not bad:
-            return True
-        self.nonfinite = True
-        self.fatal = self.fatal or (
-            f"non-finite values (NaN or inf) in the parameters {', '.join(bad[:4])}"
-            f"{' …' if len(bad) > 4 else ''} at env step {state['counters']['env_steps']:,}; "
-            f"the checkpoint on disk was not overwritten")
-        return False
+        return self.all_finite(tensors, state["counters"]["env_steps"])
 
     def save_policy(self, path: Path) -> Path:
         """The latest copy of the global actor as a source-policy file (SPEC §7)."""
         self.actor.load_state_dict(self.last_state["actor"])
-        label, task = resolve_task(self.config)
-        return save_source(path, self.actor, self.observation_space, self.action_space,
-                           task=task or label, hidden=self.config.hidden,
-                           activation=self.config.activation,
-                           env_steps=int(self.last_state["counters"]["env_steps"]))
+        return self.save_actor(path, self.actor, self.last_state["counters"]["env_steps"])
 
 
 def _check_reachable(address: str, timeout_s: float = 5.0) -> None:

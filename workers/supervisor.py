@@ -145,6 +145,27 @@ class RunBase:
         for stale in self.run_dir.glob("*.pt.*.tmp"):  # a save cut short by a kill -9
             stale.unlink(missing_ok=True)
 
+    def all_finite(self, tensors: dict, env_steps: int, what: str = "parameters") -> bool:
+        """False (and a fatal, naming the tensors and the step) if any value is NaN or inf."""
+        bad = [k for k, v in tensors.items()
+               if isinstance(v, torch.Tensor) and v.is_floating_point()
+               and not bool(torch.isfinite(v).all())]
+        if not bad:
+            return True
+        self.nonfinite = True
+        self.fatal = self.fatal or (
+            f"non-finite values (NaN or inf) in the {what} "
+            f"{', '.join(bad[:4])}{' …' if len(bad) > 4 else ''} at env step "
+            f"{env_steps:,}; the checkpoint on disk was not overwritten")
+        return False
+
+    def save_actor(self, path: Path, actor, env_steps: int) -> Path:
+        """``actor`` as a source-policy file (SPEC §7), labelled with this run's task."""
+        label, task = resolve_task(self.config)
+        return save_source(path, actor, self.observation_space, self.action_space,
+                           task=task or label, hidden=self.config.hidden,
+                           activation=self.config.activation, env_steps=int(env_steps))
+
     def exit_status(self) -> int:
         """Say how the run ended; 1 after a fatal error, 128 + signal after a signal, else 0."""
         if self.fatal:
@@ -481,26 +502,11 @@ class Supervisor(RunBase):
 
     def _finite(self, tensors: dict) -> bool:
         """False (and a fatal, naming the tensors and the step) if any value is NaN or inf."""
-        bad = [k for k, v in tensors.items()
-               if isinstance(v, torch.Tensor) and v.is_floating_point()
-               and not bool(torch.isfinite(v).all())]
-        if not bad:
-            return True
-        self.nonfinite = True
-        self.fatal = self.fatal or (
-            f"non-finite values (NaN or inf) in the shared parameters "
-            f"{', '.join(bad[:4])}{' …' if len(bad) > 4 else ''} at env step "
-            f"{self.ctx.counters.get('env_steps'):,}; the checkpoint on disk was not overwritten")
-        return False
+        return self.all_finite(tensors, self.ctx.counters.get("env_steps"), "shared parameters")
 
     def save_policy(self, path: Path) -> Path:
         """The current global actor as a source-policy file (SPEC §7)."""
-        label, task = resolve_task(self.config)
-        return save_source(path, self.ctx.actor, self.observation_space, self.action_space,
-                           task=task or label, hidden=self.config.hidden,
-                           activation=self.config.activation,
-                           env_steps=int(self.ctx.counters.get("env_steps")))
-
+        return self.save_actor(path, self.ctx.actor, self.ctx.counters.get("env_steps"))
 
 def train(config: Config, resume: str | None = None, quiet: bool = False) -> int:
     """Build everything, train, and return the exit status (0, 1, 130 or 143)."""
