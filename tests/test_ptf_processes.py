@@ -82,6 +82,24 @@ def test_a_pushed_batch_arrives_in_the_buffer_and_an_update_reaches_a_worker():
         np.testing.assert_array_equal(a, b.numpy())
 
 
+def test_a_learner_stopped_before_it_ran_still_learns_from_the_queue_and_reports():
+    # A short run can end while the spawned learner is still importing torch: what the workers
+    # pushed must still be learned from and reported, not silently lost with the report.
+    spawn = mp.get_context("spawn")
+    ctx = _context(spawn)
+    for i in range(3):  # from a child, as in a run: its exit flushes the queue's feeder thread
+        p = spawn.Process(target=_worker_pushes, args=(ctx, i))
+        p.start()
+        p.join(30)
+    learner = OptionLearner(ctx, obs_dim=OBS, action_shape=(), action_dtype=np.int64)
+    ctx.stop.set()
+    learner.run()
+    assert learner.buffer.size == 15 and learner.updates == 15  # ratio 1, the first batch counts
+    report = ctx.metrics.get(timeout=5)
+    assert report["kind"] == "option" and report["q_loss"] is not None
+    assert ctx.option_store.version > 0
+
+
 def test_a_full_queue_drops_the_batch_and_counts_it():
     spawn = mp.get_context("spawn")
     ctx = _context(spawn)

@@ -29,6 +29,8 @@ from workers.common import RunContext
 REPORT_EVERY = 1.0
 #: Option-value updates between two looks at the queue, so arriving batches are never left long.
 UPDATES_PER_DRAIN = 16
+#: How long a stopping learner may keep learning from the queue: well inside ``STOP_GRACE_S``.
+FINISH_S = 0.5
 
 
 class ReplayBuffer:
@@ -132,6 +134,16 @@ class OptionLearner:
             elif self.learning:
                 self.drain(timeout=0.01)  # caught up: wait for work instead of spinning
             self.report_if_due()
+        self.finish()
+
+    def finish(self, seconds: float = FINISH_S) -> None:
+        """On stop: learn from what is still queued (briefly), so a short run's report is real."""
+        deadline = time.monotonic() + seconds
+        self.drain(timeout=0.05)  # a batch still in a queue's feeder thread
+        while self.drain() or self.update_values(UPDATES_PER_DRAIN):
+            if time.monotonic() > deadline:
+                break
+        self.ctx.option_store.publish(self.net)
         self.report_if_due(force=True)  # what a short run learned still reaches the board
 
     def drain(self, timeout: float = 0.0) -> int:
