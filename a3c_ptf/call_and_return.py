@@ -10,8 +10,9 @@ from __future__ import annotations
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 
-from a3c_ptf.networks import OptionNetwork
+from a3c_ptf.networks import _FUNCTIONAL, MIN_STD, OptionNetwork
 from a3c_ptf.options import (EpsilonSchedule, applicability_mask_continuous,
                              applicability_mask_discrete, epsilon_greedy)
 
@@ -63,11 +64,33 @@ class CallAndReturn:
     def after_step(self, next_obs: np.ndarray) -> int:
         """Sample termination from β(s′, o); choose again at s′ if it terminated."""
         q, beta = self._q_beta(next_obs)
+        return self._terminate_or_continue(q, beta, self.epsilon)
+
+    def _terminate_or_continue(self, q: np.ndarray, beta: np.ndarray, epsilon: float) -> int:
         if self.rng.random() < beta[self.option]:
-            new = epsilon_greedy(q, self.epsilon, self.rng)
+            new = epsilon_greedy(q, epsilon, self.rng)
             self.episode_switches += new != self.option
             self.option = new
         return self.option
+
+    def play_rollout(self, states: np.ndarray, episode_ended: bool) -> tuple[np.ndarray, np.ndarray]:
+        """Call-and-return over a finished rollout ``states = s_0 … s_T`` of one episode.
+
+        PTF acts with π, never with the option, so the options of a rollout do not steer it and
+        can be played after it from one batched forward instead of one per step. Returns the
+        option active at each step ``o_0 … o_{T−1}`` and ``β(s_t, o_t)`` (Eq. 6's weight). After
+        the last step the option may terminate at ``s_T`` as usual, unless the episode ended there.
+        """
+        q, beta = self._forward(states)
+        steps = len(states) - 1
+        options = np.empty(steps, np.int64)
+        epsilon = self.epsilon
+        for t in range(steps):
+            options[t] = self.option
+            self.episode_option_steps[self.option] += 1
+            if t + 1 < steps or not episode_ended:
+                self._terminate_or_continue(q[t + 1], beta[t + 1], epsilon)
+        return options, beta[np.arange(steps), options]
 
     @torch.no_grad()
     def active_beta(self, obs: torch.Tensor, options: torch.Tensor) -> torch.Tensor:
@@ -82,6 +105,50 @@ def evaluate_sources(sources, obs: torch.Tensor) -> tuple[torch.Tensor, ...]:
     per_source = [s.dist_params(obs) for s in sources]
     return tuple(torch.stack([p[i] for p in per_source], dim=1)
                  for i in range(len(per_source[0])))
+
+
+class SourceStack:
+    """All sources as one batched MLP: ``evaluate_sources`` in a few ``baddbmm`` calls.
+
+    The sources are fixed, so their weights are stacked once, ``[n, in, out]`` per layer; a
+    rollout batch then costs one call per layer for all sources instead of one per source. Sources
+    of different shapes (user-supplied files) fall back to :func:`evaluate_sources`.
+    """
+
+    def __init__(self, sources):
+        self.sources = list(sources)
+        actors = [s.actor for s in self.sources]
+        self.stacked = bool(actors) and all(_same_shape(actors[0], a) for a in actors[1:])
+        if not self.stacked:
+            return
+        first = actors[0]
+        self.discrete, self.act_fn = first.discrete, _FUNCTIONAL[first.activation]
+        heads = ("logits_head",) if first.discrete else ("mean_head", "std_head")
+
+        def stack(get):
+            return (torch.stack([get(a).weight.detach().T for a in actors]).contiguous(),
+                    torch.stack([get(a).bias.detach()[None] for a in actors]).contiguous())
+
+        self.layers = [stack(lambda a, i=i: a._linears[i]) for i in range(len(first._linears))]
+        self.heads = [stack(lambda a, h=h: getattr(a, h)) for h in heads]
+
+    @torch.no_grad()
+    def __call__(self, obs: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """``(probs[T,n,A],)`` or ``(μ, σ)[T,n,D]``, as :func:`evaluate_sources`."""
+        if not self.stacked:
+            return evaluate_sources(self.sources, obs)
+        h = obs.unsqueeze(0).expand(len(self.sources), *obs.shape)
+        for w, b in self.layers:
+            h = self.act_fn(torch.baddbmm(b, h, w))
+        out = [torch.baddbmm(b, h, w).transpose(0, 1) for w, b in self.heads]
+        if self.discrete:
+            return (torch.softmax(out[0], dim=-1),)
+        return torch.tanh(out[0]), F.softplus(out[1]) + MIN_STD
+
+
+def _same_shape(a, b) -> bool:
+    pa, pb = [p.shape for p in a.parameters()], [p.shape for p in b.parameters()]
+    return a.discrete == b.discrete and a.activation == b.activation and pa == pb
 
 
 def active_source_params(stacked: tuple[torch.Tensor, ...], options: torch.Tensor):

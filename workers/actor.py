@@ -16,8 +16,8 @@ import numpy as np
 import torch
 
 from a3c_ptf.a3c import a3c_loss, clip_grad_norm
-from a3c_ptf.call_and_return import (active_source_params, applicability_mask,
-                                     build_call_and_return, evaluate_sources, transition_batch)
+from a3c_ptf.call_and_return import (SourceStack, active_source_params, applicability_mask,
+                                     build_call_and_return, transition_batch)
 from a3c_ptf.returns import n_step_returns
 from a3c_ptf.sources import load_source
 from a3c_ptf.transfer import f_time, transfer_loss, transfer_weight
@@ -115,12 +115,14 @@ class ActorWorker:
                                                self.env.action_space)
         self.discrete = self.actor.discrete
         self.sample = self.actor.numpy_sampler()  # reads the local actor's parameters live
-        self.params = list(self.actor.parameters()) + list(self.critic.parameters())
+        self.actor_params, self.critic_params = list(self.actor.parameters()), list(self.critic.parameters())
+        self.params = self.actor_params + self.critic_params
         self.episode = EpisodeTracker(self.cfg.gamma)
         self.losses = LossAverager()
         self.ptf = self.cfg.algo in ("ptf-a3c", "ptf-ppo")
         if self.ptf:
             self.sources = [load_source(p, self.env) for p in source_paths]
+            self.evaluate_sources = SourceStack(self.sources)
             self.options = build_call_and_return(self.cfg, self.obs.shape[0], len(self.sources),
                                                  seams, self.rng)
             self.options.begin_episode(self.obs)
@@ -135,9 +137,9 @@ class ActorWorker:
         seams.pull_parameters(self.actor, self.critic)
         if self.ptf:
             self.options.refresh()
-        obs_buf, act_buf, rew_buf, next_buf, opt_buf = [], [], [], [], []
+        obs_buf, act_buf, rew_buf, next_buf = [], [], [], []
         terminated = truncated = False
-        next_obs = self.obs
+        next_obs, info = self.obs, {}
         for _ in range(cfg.t_max):
             action = self.sample(self.obs, self.rng)
             env_action = action if self.discrete else np.clip(action, -1.0, 1.0)
@@ -148,18 +150,19 @@ class ActorWorker:
             rew_buf.append(reward)
             next_buf.append(next_obs)
             self.episode.step(reward)
-            if self.ptf:
-                opt_buf.append(self.options.option)
-                self.options.count_step()
-                if not (terminated or truncated):
-                    self.options.after_step(next_obs)
             if terminated or truncated:
-                self._finish_episode(info.get("is_success"))
                 break
             self.obs = next_obs
 
         steps = len(rew_buf)
-        obs_t = torch.as_tensor(np.asarray(obs_buf, dtype=np.float32))
+        finished = terminated or truncated
+        obs_np = np.asarray(obs_buf, dtype=np.float32)
+        if self.ptf:  # the options of the rollout, played after it (they never steer π)
+            opt_np, beta_np = self.options.play_rollout(
+                np.concatenate([obs_np[:1], np.asarray(next_buf, dtype=np.float32)]), finished)
+        if finished:
+            self._finish_episode(info.get("is_success"))
+        obs_t = torch.as_tensor(obs_np)
         act_t = torch.as_tensor(np.asarray(act_buf))
         if terminated:
             bootstrap = 0.0
@@ -179,11 +182,11 @@ class ActorWorker:
         report = {"policy_loss": float(policy_loss.detach()), "value_loss": float(value_loss.detach()),
                   "entropy": float(entropy)}
         if self.ptf:
-            opt_t = torch.as_tensor(opt_buf, dtype=torch.long)
-            stacked = evaluate_sources(self.sources, obs_t)
+            opt_t = torch.as_tensor(opt_np)
+            stacked = self.evaluate_sources(obs_t)
             t_clock = seams.counter("episodes" if cfg.transfer_clock == "episodes"
                                     else "updates")
-            beta = self.options.active_beta(obs_t, opt_t)
+            beta = torch.as_tensor(beta_np)
             weights = transfer_weight(beta, t_clock, cfg.transfer_weight, cfg.f_decay)
             l_transfer = transfer_loss(dist, active_source_params(stacked, opt_t), weights)
             loss = loss + cfg.imitation_coef * l_transfer
@@ -199,8 +202,7 @@ class ActorWorker:
         report["grad_norm"] = self.clip_gradients()
         seams.push_gradients(self.actor, self.critic)
 
-        finished = int(terminated or truncated)
-        seams.add_counters(env_steps=steps, episodes=finished, updates=1)
+        seams.add_counters(env_steps=steps, episodes=int(finished), updates=1)
         if self.ptf:
             self._push_transitions(obs_t, act_t, rew_buf, next_buf, terminated, opt_t, stacked)
         self.losses.add(report)
@@ -231,8 +233,8 @@ class ActorWorker:
         would otherwise shrink the actor's step whenever the value error is large.
         Returns the actor's pre-clip norm.
         """
-        norm = clip_grad_norm(self.actor.parameters(), self.cfg.max_grad_norm)
-        clip_grad_norm(self.critic.parameters(), self.cfg.max_grad_norm)
+        norm = clip_grad_norm(self.actor_params, self.cfg.max_grad_norm)
+        clip_grad_norm(self.critic_params, self.cfg.max_grad_norm)
         return norm
 
     def _finish_episode(self, success: bool | None) -> None:

@@ -15,7 +15,7 @@ import time
 import numpy as np
 import torch
 
-from a3c_ptf.call_and_return import build_call_and_return, evaluate_sources, transition_batch
+from a3c_ptf.call_and_return import SourceStack, build_call_and_return, transition_batch
 from a3c_ptf.caps import caps_applicability_mask, option_action, primitive_actions
 from a3c_ptf.sources import load_source
 from workers.actor import EpisodeTracker, LossAverager, episode_message, run_worker
@@ -46,6 +46,7 @@ class CapsWorker:
         self.obs, _ = self.env.reset(seed=seed)
         self.discrete = hasattr(self.env.action_space, "n")
         self.sources = [load_source(p, self.env) for p in source_paths]
+        self.evaluate_sources = SourceStack(self.sources)
         self.primitives = primitive_actions(self.env.action_space)
         self.episode = EpisodeTracker(config.gamma)
         self.losses = LossAverager()
@@ -124,7 +125,7 @@ class CapsWorker:
         obs_t = torch.as_tensor(np.asarray(obs_buf, dtype=np.float32))
         act_t = torch.as_tensor(np.asarray(act_buf, dtype=np.int64 if self.discrete else np.float32))
         opt_t = torch.as_tensor(opt_buf, dtype=torch.long)
-        stacked = evaluate_sources(self.sources, obs_t) if self.sources else None
+        stacked = self.evaluate_sources(obs_t) if self.sources else None
         mask = caps_applicability_mask(stacked, self.primitives, act_t, opt_t, cfg.mask_k)
         seams.push_transitions(transition_batch(obs_t, act_t, rew_buf, next_buf, term_buf,
                                                 opt_t, mask))

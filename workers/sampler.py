@@ -16,8 +16,7 @@ import math
 import numpy as np
 import torch
 
-from a3c_ptf.call_and_return import (active_source_params, applicability_mask,
-                                     evaluate_sources, transition_batch)
+from a3c_ptf.call_and_return import active_source_params, applicability_mask, transition_batch
 from a3c_ptf.ppo import minibatches, ppo_loss, value_loss as ppo_value_loss
 from a3c_ptf.returns import gae
 from a3c_ptf.transfer import f_time, transfer_loss, transfer_weight
@@ -120,7 +119,7 @@ class PPOWorker(ActorWorker):
         extra = {}
         if self.ptf:  # sources and β once per rollout, indexed per minibatch
             options = ro["options"]
-            ro["stacked"] = stacked = evaluate_sources(self.sources, obs)
+            ro["stacked"] = stacked = self.evaluate_sources(obs)
             t_clock = seams.counter("episodes" if cfg.transfer_clock == "episodes" else "updates")
             beta = self.options.active_beta(obs, options)
             weights = transfer_weight(beta, t_clock, cfg.transfer_weight, cfg.f_decay)

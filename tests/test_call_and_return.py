@@ -1,0 +1,105 @@
+"""The worker's side of the option module: a rollout's call-and-return played after it, and all
+sources evaluated as one batched network."""
+import numpy as np
+import pytest
+import torch
+
+from a3c_ptf.call_and_return import SourceStack, evaluate_sources
+from a3c_ptf.networks import Actor, OptionNetwork
+from a3c_ptf.options import EpsilonSchedule
+from a3c_ptf.call_and_return import CallAndReturn
+from a3c_ptf.sources import load_source
+from tests.fakes import fake_sources
+
+OBS, N = 6, 3
+
+
+class Counters:
+    """Just the counters CallAndReturn reads (ε): option learning started at episode 0."""
+
+    def __init__(self, episodes=0):
+        self.values = {"learning_start_episode": 0, "episodes": episodes}
+
+    def counter(self, name):
+        return self.values[name]
+
+    def option_version(self):
+        return 0
+
+    def pull_option_network(self, net):
+        return 0
+
+
+def _options(seed, epsilon=0.3):
+    torch.manual_seed(seed)
+    net = OptionNetwork(OBS, N, hidden=(8, 8))
+    with torch.no_grad():  # β spread over (0, 1) so that some options terminate and some do not
+        net.beta_head.weight.mul_(8.0)
+    return CallAndReturn(net, Counters(), EpsilonSchedule(epsilon, epsilon, 0.0),
+                         np.random.default_rng(seed))
+
+
+@pytest.mark.parametrize("episode_ended", [False, True])
+def test_a_rollout_played_after_it_is_the_step_by_step_call_and_return(episode_ended):
+    # Same seed, same draws in the same order: the batched path must give the very options,
+    # terminations and counts that calling after_step after every step gives.
+    states = np.random.default_rng(0).random((33, OBS), dtype=np.float32)  # s_0 … s_32
+    batch, stepwise = _options(1), _options(1)
+    batch.begin_episode(states[0])
+    stepwise.begin_episode(states[0])
+
+    got, got_beta = batch.play_rollout(states, episode_ended)
+
+    want = []
+    for t in range(32):
+        want.append(stepwise.option)
+        stepwise.count_step()
+        if t < 31 or not episode_ended:
+            stepwise.after_step(states[t + 1])
+    np.testing.assert_array_equal(got, want)
+    assert batch.option == stepwise.option  # the option the next rollout starts with
+    assert batch.episode_switches == stepwise.episode_switches > 0
+    np.testing.assert_array_equal(batch.episode_option_steps, stepwise.episode_option_steps)
+    assert batch.episode_option_steps.sum() == 32
+    # β(s_t, o_t) for Eq. 6, as the torch network gives it on the rollout batch
+    want_beta = batch.active_beta(torch.as_tensor(states[:32]), torch.as_tensor(got))
+    np.testing.assert_allclose(got_beta, want_beta.numpy(), rtol=1e-5, atol=1e-6)
+
+
+def test_an_option_that_never_terminates_stays_for_the_whole_rollout():
+    options = _options(2, epsilon=1.0)
+    with torch.no_grad():
+        options.net.beta_head.weight.zero_()
+        options.net.beta_head.bias.fill_(-30.0)  # β ≈ 1e-13
+    states = np.random.default_rng(1).random((11, OBS), dtype=np.float32)
+    first = options.begin_episode(states[0])
+    got, beta = options.play_rollout(states, episode_ended=False)
+    assert (got == first).all() and options.episode_switches == 0
+    assert (beta < 1e-12).all()
+
+
+def test_a_stack_of_sources_gives_what_each_source_gives(tmp_path):
+    discrete = [load_source(p) for p in fake_sources(tmp_path / "d", "grid-G1", n=4)]
+    continuous = [load_source(p) for p in fake_sources(tmp_path / "c", "pinball-G1", n=3)]
+    for sources, dim in ((discrete, 53), (continuous, 4)):
+        stack = SourceStack(sources)
+        assert stack.stacked
+        obs = torch.randn(32, dim)
+        want, got = evaluate_sources(sources, obs), stack(obs)
+        assert len(got) == len(want)
+        for w, g in zip(want, got):
+            assert g.shape == w.shape
+            torch.testing.assert_close(g, w)
+
+
+def test_sources_of_different_shapes_fall_back_to_one_call_each(tmp_path):
+    import gymnasium as gym
+    from a3c_ptf.sources import SourcePolicy
+
+    space = gym.spaces.Discrete(4)
+    sources = [SourcePolicy(Actor(53, space, hidden=(64, 64)), {}),
+               SourcePolicy(Actor(53, space, hidden=(32, 32)), {})]
+    stack = SourceStack(sources)
+    assert not stack.stacked
+    obs = torch.randn(5, 53)
+    torch.testing.assert_close(stack(obs)[0], evaluate_sources(sources, obs)[0])
