@@ -12,6 +12,9 @@ from typing import Any
 import torch
 from torch import Tensor, nn
 
+#: A module, or the list of its parameters (cached by the caller in hot loops).
+Params = nn.Module | list[Tensor]
+
 
 class SharedAdam(torch.optim.Adam):
     """Adam whose moments and step counts live in shared memory, the A3C paper's shared statistics (SPEC §3).
@@ -73,22 +76,29 @@ class SharedAdam(torch.optim.Adam):
         self._share_state()
 
 
-def hand_over_gradients(local: nn.Module, shared: nn.Module) -> None:
+def hand_over_gradients(local: Params, shared: Params) -> None:
     """Make each shared parameter's ``.grad`` this update's local gradient (SPEC §3 Hogwild step).
 
     The shared ``.grad`` is rebound to the local gradient tensor (no copy, no accumulation): the
     classic "set only if None" aliasing piles gradients up across updates on torch ≥ 2.0, whose
     ``zero_grad()`` sets gradients to None. A local gradient that is None makes the shared one None.
     """
-    for local_p, shared_p in zip(local.parameters(), shared.parameters(), strict=True):
+    for local_p, shared_p in zip(_params(local), _params(shared), strict=True):
         shared_p.grad = local_p.grad
 
 
 @torch.no_grad()
-def copy_parameters_(dst: nn.Module, src: nn.Module) -> None:
+def copy_parameters_(dst: Params, src: Params) -> None:
     """In place ``dst ← src`` parameter by parameter (Algorithm 1 line 4: θ′ = θ); cheap in hot loops."""
-    for dst_p, src_p in zip(dst.parameters(), src.parameters(), strict=True):
-        dst_p.copy_(src_p)
+    dst, src = _params(dst), _params(src)
+    if len(dst) != len(src):
+        raise ValueError(f"copy_parameters_: {len(dst)} parameters vs {len(src)}")
+    torch._foreach_copy_(dst, src)
+
+
+def _params(x: Params) -> list[Tensor]:
+    # Hot loops pass cached lists: nn.Module.parameters() walks the module tree (~10 µs a call).
+    return list(x.parameters()) if isinstance(x, nn.Module) else x
 
 
 class ParameterStore:

@@ -23,17 +23,26 @@ class LocalSeams:
     def __init__(self, ctx: RunContext):
         self.ctx = ctx
         self._parent = os.getppid()
+        self._param_lists: dict[nn.Module, list] = {}
 
     # --- parameters -------------------------------------------------------------------
+    def _params(self, module: nn.Module) -> list:
+        got = self._param_lists.get(module)
+        if got is None:
+            got = self._param_lists[module] = list(module.parameters())
+        return got
+
     def pull_parameters(self, actor: nn.Module, critic: nn.Module) -> None:
         """Algorithm 1 line 4: θ′ = θ, θ′_v = θ_v (in place)."""
-        copy_parameters_(actor, self.ctx.actor)
-        copy_parameters_(critic, self.ctx.critic)
+        p = self._params
+        copy_parameters_(p(actor), p(self.ctx.actor))
+        copy_parameters_(p(critic), p(self.ctx.critic))
 
     def push_gradients(self, actor: nn.Module, critic: nn.Module) -> None:
         """Algorithm 1 line 22: apply this update's local gradients to θ, θ_v without a lock."""
-        hand_over_gradients(actor, self.ctx.actor)
-        hand_over_gradients(critic, self.ctx.critic)
+        p = self._params
+        hand_over_gradients(p(actor), p(self.ctx.actor))
+        hand_over_gradients(p(critic), p(self.ctx.critic))
         self.ctx.optimizer.step()
 
     # --- transitions ------------------------------------------------------------------
