@@ -116,6 +116,7 @@ class OptionLearner:
         self.received_at_start = None
         self.updates = 0
         self.stats = {"q_loss": 0.0, "termination_loss": 0.0, "n_q": 0, "n_term": 0}
+        self.changed = False  # updated since the last publication
         self.last_report = time.monotonic()
         self.updates_at_report = 0
         self.received_at_report = 0
@@ -129,9 +130,8 @@ class OptionLearner:
         while not self.ctx.stop.is_set() and os.getppid() == parent:
             got = self.drain(timeout=0.0 if self.learning else 0.05)
             did = self.update_values(UPDATES_PER_DRAIN)
-            if got or did:
-                self.ctx.option_store.publish(self.net)
-            elif self.learning:
+            self.publish_if_changed()  # not per batch: every new version costs each worker a pull
+            if not (got or did) and self.learning:
                 self.drain(timeout=0.01)  # caught up: wait for work instead of spinning
             self.report_if_due()
         self.finish()
@@ -143,7 +143,7 @@ class OptionLearner:
         while self.drain() or self.update_values(UPDATES_PER_DRAIN):
             if time.monotonic() > deadline:
                 break
-        self.ctx.option_store.publish(self.net)
+        self.publish_if_changed()
         self.report_if_due(force=True)  # what a short run learned still reaches the board
 
     def drain(self, timeout: float = 0.0) -> int:
@@ -170,6 +170,17 @@ class OptionLearner:
         if self.learning:
             self.update_termination(next_obs, terminated, options)
 
+    def _step(self, loss: torch.Tensor) -> None:
+        self.optimizer.zero_grad()
+        loss.backward()
+        self.optimizer.step()
+        self.changed = True
+
+    def publish_if_changed(self) -> None:
+        if self.changed:
+            self.ctx.option_store.publish(self.net)
+            self.changed = False
+
     def update_termination(self, next_obs, terminated, options) -> None:
         """Eq. 3 on the arriving non-terminal transitions (one gradient step on the batch)."""
         keep = terminated < 0.5
@@ -181,9 +192,7 @@ class OptionLearner:
         q_next = q_next.detach()
         xi = adaptive_xi(q_next) if self.cfg.xi_value is None else self.cfg.xi_value
         loss = termination_loss(beta_next.gather(1, o.unsqueeze(1)).squeeze(1), q_next, o, xi)
-        self.optimizer.zero_grad()
-        loss.backward()
-        self.optimizer.step()
+        self._step(loss)
         self.stats["termination_loss"] += float(loss.detach())
         self.stats["n_term"] += 1
 
@@ -206,9 +215,7 @@ class OptionLearner:
                 u = option_value_upon_arrival(q_target_next, beta_next, q_next_online,
                                               cfg.double_max)
             loss = option_value_loss(q, b["rewards"], b["terminated"], b["masks"], u, cfg.gamma)
-            self.optimizer.zero_grad()
-            loss.backward()
-            self.optimizer.step()
+            self._step(loss)
             self.updates += 1
             done += 1
             self.stats["q_loss"] += float(loss.detach())
