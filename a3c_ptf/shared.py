@@ -22,12 +22,21 @@ class SharedAdam(torch.optim.Adam):
     The state is created eagerly (``step`` a float32 scalar tensor, ``exp_avg`` / ``exp_avg_sq``
     zeros) and ``share_memory_()``'d, so every worker that received this object updates the same
     tensors in place, without locks. The parameters themselves must be shared by the caller
-    (``module.share_memory()``). ``foreach=True`` by default: the multi-tensor path updates
-    every state tensor in place too (what shared memory needs), bit-identical to the single-tensor
-    one (tested) and ~80 µs faster per step for the 53-dim actor + critic, once the per-step
-    inference is in numpy a sizeable share of a rollout. Concurrent workers may lose an
-    increment of ``step`` (Hogwild).
+    (``module.share_memory()``). Concurrent workers may lose an increment of ``step`` or of a
+    moment (Hogwild).
+
+    ``step`` is Adam's update computed from one snapshot of the moments, not torch's in-place
+    sequence: that one reads ``exp_avg`` again after taking ``√exp_avg_sq``, so a second worker's
+    first gradient for a coordinate could land in m but not yet in v, and the step was then
+    ``lr·m/eps`` — a jump of thousands that diverged the critic (seen on CartPole with 2 workers).
+    For the same reason (a torn snapshot) the normalised step ``m̂/(√v̂ + eps)`` is clipped to
+    ±``MAX_NORMALISED_STEP``: for moments from one history it never exceeds (1 − β1)/√(1 − β2) ·
+    (1 − β1²/β2)^−½ ≈ 7.3, so the clip changes nothing else. Same numbers as ``torch.optim.Adam``
+    otherwise (tested).
     """
+
+    #: Above the largest normalised step a consistent Adam state can produce (≈ 7.3, see above).
+    MAX_NORMALISED_STEP = 10.0
 
     def __init__(
         self,
@@ -35,10 +44,41 @@ class SharedAdam(torch.optim.Adam):
         lr: float = 3e-4,
         betas: tuple[float, float] = (0.9, 0.999),
         eps: float = 1e-8,
-        foreach: bool = True,
     ) -> None:
-        super().__init__(params, lr=lr, betas=betas, eps=eps, foreach=foreach)
+        super().__init__(params, lr=lr, betas=betas, eps=eps)
         self._share_state()
+
+    @torch.no_grad()
+    def step(self, closure=None):
+        """One Adam step from a snapshot of the shared moments (lock-free, Hogwild-safe)."""
+        if closure is not None:
+            raise ValueError("SharedAdam.step takes no closure")
+        for group in self.param_groups:
+            params = [p for p in group["params"] if p.grad is not None]
+            if not params:
+                continue
+            (beta1, beta2), lr, eps = group["betas"], group["lr"], group["eps"]
+            grads = [p.grad for p in params]
+            states = [self.state[p] for p in params]
+            shared_m = [st["exp_avg"] for st in states]
+            shared_v = [st["exp_avg_sq"] for st in states]
+            steps = [st["step"] for st in states]
+            torch._foreach_add_(steps, 1.0)
+            m = torch._foreach_lerp(shared_m, grads, 1 - beta1)  # out of place: our snapshot
+            v = torch._foreach_mul(shared_v, beta2)
+            torch._foreach_addcmul_(v, grads, grads, 1 - beta2)
+            torch._foreach_copy_(shared_m, m)
+            torch._foreach_copy_(shared_v, v)
+            t = [float(x) for x in steps]
+            denom = torch._foreach_sqrt(v)
+            torch._foreach_div_(denom, [(1 - beta2 ** k) ** 0.5 for k in t])
+            torch._foreach_add_(denom, eps)
+            ratio = torch._foreach_div(m, denom)
+            torch._foreach_mul_(ratio, [1 / (1 - beta1 ** k) for k in t])  # m̂/(√v̂ + eps)
+            torch._foreach_clamp_min_(ratio, -self.MAX_NORMALISED_STEP)
+            torch._foreach_clamp_max_(ratio, self.MAX_NORMALISED_STEP)
+            torch._foreach_add_(params, ratio, alpha=-lr)
+        return None
 
     def _share_state(self) -> None:
         """Create any missing state and move every state tensor to shared memory."""

@@ -30,22 +30,40 @@ def test_shared_adam_state_is_eager_shared_and_tensor_valued():
 
 
 @pytest.mark.parametrize("foreach", [False, True])
-def test_shared_adam_matches_torch_adam_exactly(foreach: bool):
+def test_shared_adam_matches_torch_adam(foreach: bool):
     torch.manual_seed(0)
     a = nn.Sequential(nn.Linear(5, 8), nn.ReLU(), nn.Linear(8, 3))
     b = copy.deepcopy(a)
-    opt_a = SharedAdam(a.parameters(), lr=1e-2, foreach=foreach)
-    opt_b = torch.optim.Adam(b.parameters(), lr=1e-2, foreach=False)
+    opt_a = SharedAdam(a.parameters(), lr=1e-2)
+    opt_b = torch.optim.Adam(b.parameters(), lr=1e-2, foreach=foreach)
     x = torch.randn(16, 5)
-    for _ in range(3):
+    for _ in range(20):
         for net, opt in ((a, opt_a), (b, opt_b)):
             opt.zero_grad()
             net(x).pow(2).mean().backward()
             opt.step()
     for pa, pb in zip(a.parameters(), b.parameters()):
-        assert torch.equal(pa, pb)
-    assert float(opt_a.state[a[0].weight]["step"]) == 3.0
+        torch.testing.assert_close(pa, pb, rtol=1e-6, atol=1e-7)
+    for p in a.parameters():
+        torch.testing.assert_close(opt_a.state[p]["exp_avg_sq"], opt_b.state[dict(
+            zip(a.parameters(), b.parameters()))[p]]["exp_avg_sq"], rtol=1e-6, atol=1e-12)
+    assert float(opt_a.state[a[0].weight]["step"]) == 20.0
     assert all(t.is_shared() for st in opt_a.state.values() for t in st.values())  # updated in place
+
+
+def test_a_torn_hogwild_snapshot_cannot_make_a_huge_step():
+    # Another worker's first gradient already in m but not yet in v (v = 0): torch's Adam would
+    # step lr·m̂/eps = 1e-3·(0.9·0.1/0.1)/1e-8 ≈ 1e5; the normalised step is clipped to 10.
+    p = nn.Parameter(torch.zeros(3))
+    opt = SharedAdam([p], lr=1e-3)
+    state = opt.state[p]
+    state["exp_avg"].copy_(torch.tensor([0.1, 0.0, 0.0]))  # another worker's m, v not yet written
+    p.grad = torch.tensor([0.0, 1.0, 0.0])
+    opt.step()
+    with torch.no_grad():
+        assert float(p[0]) == pytest.approx(-0.01)  # lr·10: clipped at the bound, not −1e5
+        assert float(p[1]) == pytest.approx(-1e-3, rel=1e-4)  # a consistent coordinate: lr·1
+        assert float(p[2]) == 0.0
 
 
 def test_state_dict_round_trip_keeps_the_shared_tensors():
