@@ -36,3 +36,15 @@ def test_two_worker_run_writes_tags_and_a_checkpoint_that_resume_continues(tmp_p
     assert float(step) >= 0.9 * ckpt2["counters"]["updates"]  # Hogwild may lose a few
     steps = [s for s, _ in scalars(run)["charts/SPS"]]
     assert max(steps) >= 8000 and min(s for s in steps if s > first["env_steps"]) > first["env_steps"]
+
+
+def test_one_worker_runs_with_the_same_seed_end_with_the_same_weights(tmp_path):
+    # With one worker nothing races: the seed fixes the initial weights, the env, the actions.
+    def final_actor(name, seed):
+        assert train(_config(tmp_path, workers=1, total_steps=1500, run_name=name, seed=seed),
+                     quiet=True) == 0
+        return load_checkpoint(tmp_path / name)[0]["actor"]
+
+    a, b, c = final_actor("a", 5), final_actor("b", 5), final_actor("c", 6)
+    assert all(a[k].equal(b[k]) for k in a)
+    assert not all(a[k].equal(c[k]) for k in a)

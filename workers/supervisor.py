@@ -219,6 +219,7 @@ class Supervisor(RunBase):
         self.config = config
         self._prepare_run(checkpoint, path if checkpoint is not None else None, resume)
 
+        torch.manual_seed(config.seed)  # the initial weights are the seed's too
         actor, critic = build_models(config, self.observation_space, self.action_space)
         actor.share_memory()
         critic.share_memory()
