@@ -61,12 +61,13 @@ class LossAverager:
             self.sums[k] = self.sums.get(k, 0.0) + v
         self.count += 1
 
-    def pop_due(self) -> dict[str, float] | None:
-        if self.count == 0 or time.monotonic() - self.last < REPORT_EVERY:
-            return None
+    def send_due(self, seams, who, force: bool = False) -> None:
+        """The means to the supervisor, once a second (``force``: now — the last ones of a run)."""
+        if self.count == 0 or (not force and time.monotonic() - self.last < REPORT_EVERY):
+            return
         out = {k: v / self.count for k, v in self.sums.items()}
         self.sums, self.count, self.last = {}, 0, time.monotonic()
-        return out
+        seams.send({"kind": "losses", "who": who, **out})
 
 
 def episode_message(who, episode: EpisodeTracker, success: bool | None, options=None) -> dict:
@@ -131,6 +132,7 @@ class ActorWorker:
     def run(self) -> None:
         while not self.seams.should_stop():
             self.rollout_and_update()
+        self.losses.send_due(self.seams, self.rank, force=True)  # a short run's too
 
     def rollout_and_update(self) -> None:
         cfg, seams = self.cfg, self.seams
@@ -206,9 +208,7 @@ class ActorWorker:
         if self.ptf:
             self._push_transitions(obs_t, act_t, rew_buf, next_buf, terminated, opt_t, stacked)
         self.losses.add(report)
-        due = self.losses.pop_due()
-        if due is not None:
-            seams.send({"kind": "losses", "who": self.rank, **due})
+        self.losses.send_due(seams, self.rank)
         if finished:
             self.obs, _ = self.env.reset()
             self.episode.reset()

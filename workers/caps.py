@@ -60,6 +60,7 @@ class CapsWorker:
         while not self.seams.should_stop():
             self.pace()
             self.rollout()
+        self.losses.send_due(self.seams, self.rank, force=True)
 
     def processed(self) -> float:
         """Env steps the option learner has caught up with: ingested, and updated on at its ratio."""
@@ -131,6 +132,4 @@ class CapsWorker:
                                                 opt_t, mask))
         seams.add_counters(env_steps=len(rew_buf), episodes=finished)
         self.losses.add({"epsilon": self.options.epsilon})
-        due = self.losses.pop_due()
-        if due is not None:
-            seams.send({"kind": "losses", "who": self.rank, **due})
+        self.losses.send_due(seams, self.rank)

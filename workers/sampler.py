@@ -102,9 +102,7 @@ class PPOWorker(ActorWorker):
                                                     ro["options"], mask))
         for r in reports:
             self.losses.add(r)
-        due = self.losses.pop_due()
-        if due is not None:
-            seams.send({"kind": "losses", "who": self.rank, **due})
+        self.losses.send_due(seams, self.rank)
 
     def update(self, ro: dict) -> list[dict] | None:
         """GAE, then ``epochs`` × ``minibatches`` clipped steps; one report per step (None: non-finite)."""
