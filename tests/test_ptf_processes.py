@@ -127,3 +127,16 @@ def test_ptf_a3c_run_writes_every_ptf_and_option_tag(tmp_path):
     assert all(0.9 < v <= 0.9976 for v in f_values)  # f(t) = (1 + tanh(3 - t/1000)) / 2, t ≤ 100
     shares = [tags[f"ptf/option_share/{n}"][-1][1] for n in "ab"]
     assert abs(sum(shares) - 1) < 1e-5
+
+
+def test_the_replay_ring_wraps_around_and_keeps_the_newest():
+    from workers.option_learner import ReplayBuffer
+    buf = ReplayBuffer(5, OBS, (), N, np.int64)
+    for start, n in ((0, 3), (3, 4)):  # 3 rows, then 4 more: two of them wrap to the front
+        rows = np.arange(start, start + n)
+        buf.add(np.repeat(rows[:, None], OBS, 1).astype(np.float32), rows, rows.astype(np.float32),
+                np.zeros((n, OBS), np.float32), np.zeros(n, np.float32), rows % N,
+                np.ones((n, N), np.float32))
+    assert buf.size == 5 and buf.cursor == 2
+    np.testing.assert_array_equal(buf.actions, [5, 6, 2, 3, 4])
+    np.testing.assert_array_equal(buf.obs[:, 0], [5, 6, 2, 3, 4])

@@ -22,13 +22,15 @@ import numpy as np
 import torch
 
 from a3c_ptf.networks import OptionNetwork
-from a3c_ptf.options import (adaptive_xi, option_value_loss, option_value_upon_arrival,
-                             termination_loss)
+from a3c_ptf.option_steps import OptionSteps
 from workers.common import RunContext
 
 REPORT_EVERY = 1.0
 #: Option-value updates between two looks at the queue, so arriving batches are never left long.
 UPDATES_PER_DRAIN = 16
+#: The nap of a learner that has caught up. No worker ever waits for it, so a few ms of latency
+#: cost nothing, while polling every 0.1 ms took ~15 % of a core in wake-ups on 2 cores.
+IDLE_S = 0.003
 #: How long a stopping learner may keep learning from the queue: well inside ``STOP_GRACE_S``.
 FINISH_S = 0.5
 
@@ -51,7 +53,10 @@ class ReplayBuffer:
 
     def add(self, obs, actions, rewards, next_obs, terminated, options, masks) -> None:
         n = len(rewards)
-        idx = (self.cursor + np.arange(n)) % self.capacity
+        if self.cursor + n <= self.capacity:  # the usual case: a slice, not a fancy index
+            idx = slice(self.cursor, self.cursor + n)
+        else:
+            idx = (self.cursor + np.arange(n)) % self.capacity
         self.obs[idx] = obs
         self.actions[idx] = actions
         self.rewards[idx] = rewards
@@ -62,9 +67,9 @@ class ReplayBuffer:
         self.cursor = (self.cursor + n) % self.capacity
         self.size = min(self.size + n, self.capacity)
 
-    def sample(self, batch: int, rng: np.random.Generator) -> dict[str, torch.Tensor]:
+    def sample(self, batch: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
         idx = rng.integers(0, self.size, batch)
-        return {k: torch.as_tensor(getattr(self, k)[idx]) for k in
+        return {k: getattr(self, k)[idx] for k in
                 ("obs", "rewards", "next_obs", "terminated", "options", "masks")}
 
 
@@ -107,8 +112,7 @@ class OptionLearner:
         for p in self.target.parameters():
             p.requires_grad_(False)
         caps = cfg.algo == "caps"  # Deep-CAPS has its own option hyper-parameters (SPEC §6)
-        self.optimizer = torch.optim.Adam(self.net.parameters(), foreach=True,
-                                          lr=cfg.caps_lr if caps else cfg.option_lr)
+        self.steps = OptionSteps(self.net, self.target, lr=cfg.caps_lr if caps else cfg.option_lr)
         capacity = cfg.caps_replay_capacity if caps else cfg.replay_capacity
         self.buffer = ReplayBuffer(capacity, obs_dim, tuple(action_shape),
                                    ctx.n_options, action_dtype)
@@ -128,11 +132,11 @@ class OptionLearner:
     def run(self) -> None:
         parent = os.getppid()
         while not self.ctx.stop.is_set() and os.getppid() == parent:
-            got = self.drain(timeout=0.0 if self.learning else 0.05)
+            got = self.drain()
             did = self.update_values(UPDATES_PER_DRAIN)
             self.publish_if_changed()  # not per batch: every new version costs each worker a pull
-            if not (got or did) and self.learning:
-                self.drain(timeout=0.01)  # caught up: wait for work instead of spinning
+            if not (got or did):
+                time.sleep(IDLE_S)
             self.report_if_due()
         self.finish()
 
@@ -170,12 +174,6 @@ class OptionLearner:
         if self.learning:
             self.update_termination(next_obs, terminated, options)
 
-    def _step(self, loss: torch.Tensor) -> None:
-        self.optimizer.zero_grad()
-        loss.backward()
-        self.optimizer.step()
-        self.changed = True
-
     def publish_if_changed(self) -> None:
         if self.changed:
             self.ctx.option_store.publish(self.net)
@@ -186,14 +184,10 @@ class OptionLearner:
         keep = terminated < 0.5
         if not keep.any():
             return
-        s_next = torch.as_tensor(next_obs[keep])
-        o = torch.as_tensor(options[keep])
-        q_next, beta_next = self.net(s_next)
-        q_next = q_next.detach()
-        xi = adaptive_xi(q_next) if self.cfg.xi_value is None else self.cfg.xi_value
-        loss = termination_loss(beta_next.gather(1, o.unsqueeze(1)).squeeze(1), q_next, o, xi)
-        self._step(loss)
-        self.stats["termination_loss"] += float(loss.detach())
+        loss = self.steps.termination_step(np.asarray(next_obs[keep], np.float32),
+                                           np.asarray(options[keep]), self.cfg.xi_value)
+        self.changed = True
+        self.stats["termination_loss"] += loss
         self.stats["n_term"] += 1
 
     def update_values(self, max_updates: int) -> int:
@@ -205,20 +199,12 @@ class OptionLearner:
         cfg = self.cfg
         while done < max_updates and self.updates < budget:
             b = self.buffer.sample(cfg.option_batch, self.rng)
-            n = cfg.option_batch
-            # s and s′ through the online network in one call; only Q(s, ·) keeps its graph.
-            q_both, beta_both = self.net(torch.cat([b["obs"], b["next_obs"]]))
-            q = q_both[:n]
-            q_next_online, beta_next = q_both[n:].detach(), beta_both[n:].detach()
-            with torch.no_grad():
-                q_target_next, _ = self.target(b["next_obs"])
-                u = option_value_upon_arrival(q_target_next, beta_next, q_next_online,
-                                              cfg.double_max)
-            loss = option_value_loss(q, b["rewards"], b["terminated"], b["masks"], u, cfg.gamma)
-            self._step(loss)
+            loss = self.steps.value_step(b["obs"], b["rewards"], b["next_obs"], b["terminated"],
+                                         b["masks"], cfg.gamma, cfg.double_max)
+            self.changed = True
             self.updates += 1
             done += 1
-            self.stats["q_loss"] += float(loss.detach())
+            self.stats["q_loss"] += loss
             self.stats["n_q"] += 1
             if self.updates % cfg.target_update == 0:
                 self.target.load_state_dict(self.net.state_dict())
