@@ -84,12 +84,24 @@ class CallAndReturn:
         q, beta = self._forward(states)
         steps = len(states) - 1
         options = np.empty(steps, np.int64)
-        epsilon = self.epsilon
+        epsilon, rng = self.epsilon, self.rng
+        # epsilon_greedy's argmax for every row at once; its draws stay the same, in order.
+        greedy = q.argmax(1)
+        unique = (q == q[np.arange(len(q)), greedy][:, None]).sum(1) == 1
+        option = self.option
         for t in range(steps):
-            options[t] = self.option
-            self.episode_option_steps[self.option] += 1
-            if t + 1 < steps or not episode_ended:
-                self._terminate_or_continue(q[t + 1], beta[t + 1], epsilon)
+            options[t] = option
+            if (t + 1 < steps or not episode_ended) and rng.random() < beta[t + 1, option]:
+                if rng.random() < epsilon:
+                    new = int(rng.integers(self.n))
+                elif unique[t + 1]:
+                    new = int(greedy[t + 1])
+                else:  # a tie, as epsilon_greedy breaks it
+                    new = int(rng.choice(np.flatnonzero(q[t + 1] == q[t + 1].max())))
+                self.episode_switches += new != option
+                option = new
+        self.option = option
+        np.add.at(self.episode_option_steps, options, 1)
         return options, beta[np.arange(steps), options]
 
     @torch.no_grad()

@@ -39,12 +39,17 @@ def _options(seed, epsilon=0.3):
                          np.random.default_rng(seed))
 
 
-@pytest.mark.parametrize("episode_ended", [False, True])
-def test_a_rollout_played_after_it_is_the_step_by_step_call_and_return(episode_ended):
+@pytest.mark.parametrize("episode_ended,ties", [(False, False), (True, False), (False, True)])
+def test_a_rollout_played_after_it_is_the_step_by_step_call_and_return(episode_ended, ties):
     # Same seed, same draws in the same order: the batched path must give the very options,
     # terminations and counts that calling after_step after every step gives.
     states = np.random.default_rng(0).random((33, OBS), dtype=np.float32)  # s_0 … s_32
     batch, stepwise = _options(1), _options(1)
+    if ties:  # every Q(s, ·) equal: the greedy choice is a random tie-break each time
+        for opts in (batch, stepwise):
+            with torch.no_grad():
+                opts.net.q_head.weight.zero_()
+                opts.net.q_head.bias.zero_()
     batch.begin_episode(states[0])
     stepwise.begin_episode(states[0])
 
