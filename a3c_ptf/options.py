@@ -1,4 +1,9 @@
-"""The option module: U (Eq. 1), option values (Algorithm 2), termination (Eq. 3), ε-greedy, masks (SPEC §4)."""
+"""The option module: U (Eq. 1), option values (Algorithm 2), termination (Eq. 3), ε-greedy, masks (SPEC §4).
+
+These torch functions are the reference, checked by hand in the tests; the option learner runs
+their numpy translation with a hand-written backward (``a3c_ptf/option_steps.py``), which a test
+holds equal to autograd on these.
+"""
 from __future__ import annotations
 
 import numpy as np

@@ -7,7 +7,8 @@ never blocks a worker: a full queue makes the worker drop its batch (counted).
 
 Per arriving batch: the termination update of Eq. 3 on its non-terminal transitions. Then
 option-value updates of Algorithm 2 on uniform minibatches, at most ``option_update_ratio`` per
-transition received since learning started (Algorithm 1 does one per step).
+transition received since learning started (Algorithm 1 does one per step). The steps are numpy
+(``a3c_ptf/option_steps.py``): on 2 cores the learner's CPU comes out of the workers' share.
 """
 from __future__ import annotations
 
