@@ -64,11 +64,8 @@ class CallAndReturn:
     def after_step(self, next_obs: np.ndarray) -> int:
         """Sample termination from β(s′, o); choose again at s′ if it terminated."""
         q, beta = self._q_beta(next_obs)
-        return self._terminate_or_continue(q, beta, self.epsilon)
-
-    def _terminate_or_continue(self, q: np.ndarray, beta: np.ndarray, epsilon: float) -> int:
         if self.rng.random() < beta[self.option]:
-            new = epsilon_greedy(q, epsilon, self.rng)
+            new = epsilon_greedy(q, self.epsilon, self.rng)
             self.episode_switches += new != self.option
             self.option = new
         return self.option
