@@ -116,7 +116,8 @@ class ActorWorker:
                                                self.env.action_space)
         self.discrete = self.actor.discrete
         self.sample = self.actor.numpy_sampler()  # reads the local actor's parameters live
-        self.actor_params, self.critic_params = list(self.actor.parameters()), list(self.critic.parameters())
+        self.actor_params = list(self.actor.parameters())
+        self.critic_params = list(self.critic.parameters())
         self.params = self.actor_params + self.critic_params
         self.episode = EpisodeTracker(self.cfg.gamma)
         self.losses = LossAverager()
