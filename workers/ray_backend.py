@@ -28,16 +28,14 @@ import sys
 import threading
 import time
 from dataclasses import dataclass, field
-from datetime import datetime
 from pathlib import Path
 
 import torch
 
-from a3c_ptf.checkpoint import CHECKPOINT_NAME, LoadError, load_checkpoint, save_atomic
+from a3c_ptf.checkpoint import LoadError, load_checkpoint
 from a3c_ptf.config import Config
 from a3c_ptf.networks import OptionNetwork
 from a3c_ptf.shared import SharedAdam
-from a3c_ptf.sources import describe_space
 from workers.common import build_models, obs_dim
 from workers.metrics import MetricsBoard
 from workers.supervisor import RunBase
@@ -335,7 +333,9 @@ class RayRun(RunBase):
             steps = self.counters.get("env_steps")
             if next_snapshot is not None and steps >= next_snapshot and not self.ps_lost:
                 self._copy_state()
-                if self._finite_state(self.last_state):
+                s = self.last_state
+                if self.finite_state(s["actor"], s["critic"], s["optimizer"],
+                                     s["counters"]["env_steps"]):
                     self.save_policy(self.run_dir / "snapshots" / f"policy_{next_snapshot}.pt")
                 next_snapshot += every
             if self.fatal or self.stop_seen or self.signal_received is not None:
@@ -521,33 +521,9 @@ class RayRun(RunBase):
         """The same file as the local backend's: model, optimizer, counters, option network."""
         self._copy_state()
         s = self.last_state
-        state = {
-            "format": "a3c_ptf.checkpoint/1",
-            "config": self.config.to_dict(),
-            "actor": s["actor"],
-            "critic": s["critic"],
-            "optimizer": s["optimizer"],
-            "counters": dict(s["counters"]),
-            "source_paths": [str(p) for p in self.source_paths],
-            "observation_space": describe_space(self.observation_space),
-            "action_space": describe_space(self.action_space),
-            "saved_at": datetime.now().isoformat(timespec="seconds"),
-        }
-        if self.ptf and self.last_option is not None:
-            state["option_network"] = self.last_option
-        if not self._finite_state(state):
-            return None
-        path = save_atomic(state, self.run_dir / CHECKPOINT_NAME, keep_previous=True)
-        self.save_policy(self.run_dir / "policy.pt")
-        return path
-
-    def _finite_state(self, state: dict) -> bool:
-        """False (and a fatal naming the tensors) if any parameter or Adam moment is NaN or inf."""
-        tensors = {f"{part}.{k}": v for part in ("actor", "critic", "option_network")
-                   for k, v in (state.get(part) or {}).items()}
-        for i, st in state["optimizer"]["state"].items():
-            tensors.update({f"optimizer.state.{i}.{k}": v for k, v in st.items()})
-        return self.all_finite(tensors, state["counters"]["env_steps"])
+        option = self.last_option if self.ptf else None
+        return self.write_checkpoint(s["actor"], s["critic"], s["optimizer"], dict(s["counters"]),
+                                     option)
 
     def save_policy(self, path: Path) -> Path:
         """The latest copy of the global actor as a source-policy file (SPEC §7)."""

@@ -159,6 +159,37 @@ class RunBase:
             f"{env_steps:,}; the checkpoint on disk was not overwritten")
         return False
 
+    def finite_state(self, actor: dict, critic: dict, optimizer: dict, env_steps: int,
+                     option_network: dict | None = None, what: str = "parameters") -> bool:
+        """:meth:`all_finite` over every parameter and Adam moment of a checkpoint's parts."""
+        parts = {"actor": actor, "critic": critic, "option_network": option_network or {}}
+        tensors = {f"{part}.{k}": v for part, d in parts.items() for k, v in d.items()}
+        for i, st in optimizer["state"].items():
+            tensors.update({f"optimizer.state.{i}.{k}": v for k, v in st.items()})
+        return self.all_finite(tensors, env_steps, what)
+
+    def write_checkpoint(self, actor: dict, critic: dict, optimizer: dict, counters: dict,
+                         option_network: dict | None, what: str = "parameters") -> Path | None:
+        """The checkpoint both drivers write (atomically, the last one kept as ``.prev``) and
+        ``policy.pt`` beside it; nothing is written if any value is NaN or inf (returns None)."""
+        state = {
+            "format": "a3c_ptf.checkpoint/1",
+            "config": self.config.to_dict(),
+            "actor": actor, "critic": critic, "optimizer": optimizer, "counters": counters,
+            "source_paths": [str(p) for p in self.source_paths],
+            "observation_space": describe_space(self.observation_space),
+            "action_space": describe_space(self.action_space),
+            "saved_at": datetime.now().isoformat(timespec="seconds"),
+        }
+        if option_network is not None:
+            state["option_network"] = option_network
+        if not self.finite_state(actor, critic, optimizer, counters["env_steps"], option_network,
+                                 what):
+            return None
+        path = save_atomic(state, self.run_dir / CHECKPOINT_NAME, keep_previous=True)
+        self.save_policy(self.run_dir / "policy.pt")
+        return path
+
     def save_actor(self, path: Path, actor, env_steps: int) -> Path:
         """``actor`` as a source-policy file (SPEC §7), labelled with this run's task."""
         label, task = resolve_task(self.config)
@@ -471,39 +502,19 @@ class Supervisor(RunBase):
         stays the last good one. Returns its path, or None if nothing was written.
         """
         ctx = self.ctx
-        state = {
-            "format": "a3c_ptf.checkpoint/1",
-            "config": self.config.to_dict(),
-            "actor": {k: v.detach().clone() for k, v in ctx.actor.state_dict().items()},
-            "critic": {k: v.detach().clone() for k, v in ctx.critic.state_dict().items()},
-            "optimizer": ctx.optimizer.state_dict(),
-            "counters": ctx.counters.snapshot(),
-            "source_paths": [str(p) for p in self.source_paths],
-            "observation_space": describe_space(self.observation_space),
-            "action_space": describe_space(self.action_space),
-            "saved_at": datetime.now().isoformat(timespec="seconds"),
-        }
+        option_network = None
         if ctx.option_store is not None:
             try:
                 ctx.option_store.pull_into(self._option_net, timeout_s=2.0)
             except TimeoutError:  # the learner is stuck mid-publication; the next try may work
                 self.say("checkpoint postponed: the option network is being written")
                 return None
-            state["option_network"] = {k: v.clone() for k, v in
-                                       self._option_net.state_dict().items()}
-        tensors = {f"{part}.{k}": v for part in ("actor", "critic", "option_network")
-                   for k, v in state.get(part, {}).items()}
-        for i, s in state["optimizer"]["state"].items():
-            tensors.update({f"optimizer.state.{i}.{k}": v for k, v in s.items()})
-        if not self._finite(tensors):
-            return None
-        path = save_atomic(state, self.run_dir / CHECKPOINT_NAME, keep_previous=True)
-        self.save_policy(self.run_dir / "policy.pt")
-        return path
-
-    def _finite(self, tensors: dict) -> bool:
-        """False (and a fatal, naming the tensors and the step) if any value is NaN or inf."""
-        return self.all_finite(tensors, self.ctx.counters.get("env_steps"), "shared parameters")
+            option_network = {k: v.clone() for k, v in self._option_net.state_dict().items()}
+        return self.write_checkpoint(
+            {k: v.detach().clone() for k, v in ctx.actor.state_dict().items()},
+            {k: v.detach().clone() for k, v in ctx.critic.state_dict().items()},
+            ctx.optimizer.state_dict(), ctx.counters.snapshot(), option_network,
+            "shared parameters")
 
     def save_policy(self, path: Path) -> Path:
         """The current global actor as a source-policy file (SPEC §7)."""
