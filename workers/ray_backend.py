@@ -145,7 +145,9 @@ class RayRun(RunBase):
             net = OptionNetwork(obs_dim(self.observation_space), len(self.source_paths),
                                 hidden=(config.option_hidden,) * 2, activation=config.activation)
         if checkpoint is not None:
-            self._load_state(checkpoint, path, optimizer, counters, net)
+            self.load_state(checkpoint, path, self.actor, self.critic, optimizer,
+                            lambda saved: counters.update({k: int(v) for k, v in saved.items()
+                                                           if k in counters}), net)
             self.say(f"resuming {self.run_dir} from {path.name} at env step "
                      f"{counters['env_steps']:,}")
         # The starting state, and the driver's copy of the latest one (what a final checkpoint
@@ -172,21 +174,6 @@ class RayRun(RunBase):
         self._hurry = False
 
     # ------------------------------------------------------------------------------------
-    def _load_state(self, checkpoint, path, optimizer, counters, net) -> None:
-        """Check the checkpoint fits (one-line LoadError) by loading it into the driver's copies."""
-        try:
-            self.actor.load_state_dict(checkpoint["actor"])
-            self.critic.load_state_dict(checkpoint["critic"])
-            optimizer.load_state_dict(checkpoint["optimizer"])
-            counters.update({k: int(v) for k, v in checkpoint["counters"].items()
-                             if k in counters})
-            if net is not None and checkpoint.get("option_network"):
-                net.load_state_dict(checkpoint["option_network"])
-        except (KeyError, TypeError, ValueError, RuntimeError) as e:
-            first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
-            raise LoadError(f"{path}: does not fit this run's networks ({type(e).__name__}: "
-                            f"{first})") from None
-
     @property
     def cpus_needed(self) -> int:
         """One CPU per worker, one for the parameter server, one for the option learner."""

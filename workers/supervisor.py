@@ -159,6 +159,21 @@ class RunBase:
             f"{env_steps:,}; the checkpoint on disk was not overwritten")
         return False
 
+    @staticmethod
+    def load_state(checkpoint: dict, path, actor, critic, optimizer, load_counters, net) -> None:
+        """Copy a checkpoint into the fresh models; any misfit is one line (a LoadError)."""
+        try:
+            actor.load_state_dict(checkpoint["actor"])
+            critic.load_state_dict(checkpoint["critic"])
+            optimizer.load_state_dict(checkpoint["optimizer"])
+            load_counters(checkpoint["counters"])
+            if net is not None and checkpoint.get("option_network"):
+                net.load_state_dict(checkpoint["option_network"])
+        except (KeyError, TypeError, ValueError, RuntimeError) as e:
+            first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+            raise LoadError(f"{path}: does not fit this run's networks ({type(e).__name__}: "
+                            f"{first})") from None
+
     def finite_state(self, actor: dict, critic: dict, optimizer: dict, env_steps: int,
                      option_network: dict | None = None, what: str = "parameters") -> bool:
         """:meth:`all_finite` over every parameter and Adam moment of a checkpoint's parts."""
@@ -262,7 +277,7 @@ class Supervisor(RunBase):
             net = OptionNetwork(obs_dim(self.observation_space), n_opt,
                                 hidden=(config.option_hidden,) * 2, activation=config.activation)
         if checkpoint is not None:
-            self._load_state(checkpoint, path, actor, critic, optimizer, counters, net)
+            self.load_state(checkpoint, path, actor, critic, optimizer, counters.load, net)
             self.say(f"resuming {self.run_dir} from {path.name} at env step "
                      f"{checkpoint['counters']['env_steps']:,}")
         self.ctx = RunContext(config, actor, critic, optimizer, counters,
@@ -297,20 +312,6 @@ class Supervisor(RunBase):
     def child_names(self) -> list[str]:
         """Every child process's name; each one is a lane of the metrics queue."""
         return (["option-learner"] if self.config.uses_options else []) + self.worker_names()
-
-    def _load_state(self, checkpoint, path, actor, critic, optimizer, counters, net) -> None:
-        """Copy a checkpoint into the fresh models; any misfit is one line (a LoadError)."""
-        try:
-            actor.load_state_dict(checkpoint["actor"])
-            critic.load_state_dict(checkpoint["critic"])
-            optimizer.load_state_dict(checkpoint["optimizer"])
-            counters.load(checkpoint["counters"])
-            if net is not None and checkpoint.get("option_network"):
-                net.load_state_dict(checkpoint["option_network"])
-        except (KeyError, TypeError, ValueError, RuntimeError) as e:
-            first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
-            raise LoadError(f"{path}: does not fit this run's networks ({type(e).__name__}: "
-                            f"{first})") from None
 
     def _start(self, child: Child) -> None:
         child.process = self.mp.Process(target=child_main, name=child.name, daemon=True,
