@@ -205,31 +205,39 @@ def test_ptf_a3c_on_ray_writes_the_local_tags_and_counts_every_step(tmp_path, lo
     assert float(next(iter(ckpt["optimizer"]["state"].values()))["step"]) == counters["updates"]
 
 
-def test_a_killed_worker_actor_is_replaced_and_its_successor_takes_the_steps_on(tmp_path,
-                                                                                 local_ray):
+def _run_and_kill_at(cfg, steps: int, kill, join_s: float) -> tuple[int | None, int]:
+    """``train_ray(cfg)`` in a thread; once the parameter server counts ``steps`` env steps,
+    ``kill(parameter_server)``. Returns (the run's exit code, the steps seen at the kill)."""
     from workers.ray_backend import train_ray
 
-    cfg = _config(tmp_path, workers=1, total_steps=20000)
     result = {}
     thread = threading.Thread(target=lambda: result.update(rc=train_ray(cfg, quiet=True)))
     thread.start()
     try:
         deadline = time.monotonic() + 120
-        steps_at_kill = None
-        while steps_at_kill is None and time.monotonic() < deadline and thread.is_alive():
+        seen = None
+        while seen is None and time.monotonic() < deadline and thread.is_alive():
             try:
                 ps = ray.get_actor("run/parameter-server")
                 counters, _ = ray.get(ps.snapshot.remote(), timeout=10)
             except (ValueError, ray.exceptions.GetTimeoutError):  # not (yet) started
                 counters = {"env_steps": 0}
-            if counters["env_steps"] >= 500:
-                ray.kill(ray.get_actor("run/worker-0.0"))
-                steps_at_kill = counters["env_steps"]
+            if counters["env_steps"] >= steps:
+                kill(ps)
+                seen = counters["env_steps"]
             time.sleep(0.05)
-        assert steps_at_kill is not None and steps_at_kill < 20000, "never saw the run going"
+        assert seen is not None, "never saw the run going"
     finally:
-        thread.join(180)
-    assert result.get("rc") == 0
+        thread.join(join_s)
+    return result.get("rc"), seen
+
+
+def test_a_killed_worker_actor_is_replaced_and_its_successor_takes_the_steps_on(tmp_path,
+                                                                                 local_ray):
+    cfg = _config(tmp_path, workers=1, total_steps=20000)
+    rc, steps_at_kill = _run_and_kill_at(
+        cfg, 500, lambda ps: ray.kill(ray.get_actor("run/worker-0.0")), join_s=180)
+    assert rc == 0 and steps_at_kill < 20000
     run = tmp_path / "run"
     assert [v for _, v in scalars(run)["system/worker_restarts"]] == [1]
     workers = _actors(run)["workers"]
@@ -244,29 +252,9 @@ def test_a_killed_worker_actor_is_replaced_and_its_successor_takes_the_steps_on(
 
 
 def test_a_lost_parameter_server_ends_the_run_with_the_drivers_last_copy(tmp_path, local_ray):
-    from workers.ray_backend import train_ray
-
     cfg = _config(tmp_path, workers=1, total_steps=10**7, log_every=0.2)
-    result = {}
-    thread = threading.Thread(target=lambda: result.update(rc=train_ray(cfg, quiet=True)))
-    thread.start()
-    try:
-        deadline = time.monotonic() + 120
-        killed_at = None
-        while killed_at is None and time.monotonic() < deadline and thread.is_alive():
-            try:
-                ps = ray.get_actor("run/parameter-server")
-                counters, _ = ray.get(ps.snapshot.remote(), timeout=10)
-            except (ValueError, ray.exceptions.GetTimeoutError):
-                counters = {"env_steps": 0}
-            if counters["env_steps"] >= 3000:
-                ray.kill(ps)
-                killed_at = counters["env_steps"]
-            time.sleep(0.05)
-        assert killed_at is not None, "never saw the run going"
-    finally:
-        thread.join(120)
-    assert result.get("rc") == 1
+    rc, killed_at = _run_and_kill_at(cfg, 3000, ray.kill, join_s=120)
+    assert rc == 1
     ckpt, _ = load_checkpoint(tmp_path / "run")
     # The driver's copy, taken at a log point (every 0.2 s) before the loss.
     assert 0 < ckpt["counters"]["env_steps"] <= killed_at + 1000
