@@ -42,13 +42,16 @@ class ReplayBuffer:
     def __init__(self, capacity: int, obs_dim: int, action_shape: tuple, n_options: int,
                  action_dtype=np.float32):
         self.capacity = capacity
-        self.obs = np.zeros((capacity, obs_dim), np.float32)
-        self.next_obs = np.zeros((capacity, obs_dim), np.float32)
-        self.actions = np.zeros((capacity, *action_shape), action_dtype)
-        self.rewards = np.zeros(capacity, np.float32)
-        self.terminated = np.zeros(capacity, np.float32)
-        self.options = np.zeros(capacity, np.int64)
-        self.masks = np.zeros((capacity, n_options), np.float32)
+        # np.full, not np.zeros: zeros are pages the kernel commits only when first written, so
+        # the learner's memory would creep up for the whole first pass over the ring and a run
+        # too big for the machine would fail hours in; this way it is all taken at the start.
+        self.obs = np.full((capacity, obs_dim), 0.0, np.float32)
+        self.next_obs = np.full((capacity, obs_dim), 0.0, np.float32)
+        self.actions = np.full((capacity, *action_shape), 0, action_dtype)
+        self.rewards = np.full(capacity, 0.0, np.float32)
+        self.terminated = np.full(capacity, 0.0, np.float32)
+        self.options = np.full(capacity, 0, np.int64)
+        self.masks = np.full((capacity, n_options), 0.0, np.float32)
         self.size = 0
         self.cursor = 0
 
