@@ -22,11 +22,21 @@ from experiments.stats import (CONFIDENCE, FINAL_FRACTION, GRID_POINTS, SMOOTH_W
 
 RESULTS_MD = ROOT / "docs" / "RESULTS.md"
 PENDING = "_pending — holds / does not hold / mixed, with the numbers_"
+SCALING_DEFAULT = "python -m experiments scaling --workers 1 2 4 8"
 VERDICT = re.compile(r"\*\*Verdict:\*\* (.*) <!-- verdict:(\S+) -->\s*$")
 
 
-def regenerate_command(figure: Figure) -> str:
-    return (f"python -m experiments run {figure.name} --seeds {figure.seeds} && "
+def sweep_command(figure: Figure, records: list[dict], budget: int) -> str:
+    """The recorded command of the sweep at ``budget`` with the most seeds, else the default."""
+    at_budget = [r for r in records if r.get("command") and int(r["budget"]) == budget]
+    if at_budget:
+        return max(at_budget, key=lambda r: r.get("seeds", 0))["command"]
+    return f"python -m experiments run {figure.name} --seeds {figure.seeds}"
+
+
+def regenerate_command(figure: Figure, records: list[dict] = (), budget: int = 0) -> str:
+    """One line that reruns the sweep behind the numbers shown, then plots and reports."""
+    return (f"{sweep_command(figure, list(records), budget)} && "
             f"python -m experiments plot {figure.name} && python -m experiments report")
 
 
@@ -143,7 +153,7 @@ def figure_section(figure: Figure, out: Path, verdicts: dict, doc: Path = RESULT
     head = [f"## {name} — {figure.title}", "",
             f"Task `{figure.task}`; methods: "
             + "; ".join(f"{m} (`{_flags(o)}`)" for m, o in figure.methods.items()) + ".",
-            f"Regenerate: `{regenerate_command(figure)}`"]
+            f"Regenerate: `{regenerate_command(figure, sweeps(out, figure), budget)}`"]
     if figure.notes:
         head.append(figure.notes)
     body = []
@@ -192,12 +202,15 @@ def scaling_section(out: Path, doc: Path = RESULTS_MD, image_dir: Path = IMAGE_D
             "steps over wall time after the first 10 % of the steps (progress.csv); wall time "
             "to 90 % of the optimum from the run's start (includes start-up); option "
             "updates/s = the learner's `option_updates` counter / the run's wall time.",
-            "Regenerate: `python -m experiments scaling --workers 1 2 4 8 && "
-            "python -m experiments report`", ""]
+            ""]
     if not workers:
-        return "\n".join(head + ["_Not run yet._"]) + "\n"
+        return "\n".join(head + [f"Regenerate: `{SCALING_DEFAULT} && python -m experiments "
+                                  "report`", "", "_Not run yet._"]) + "\n"
     fig = scaling.scaling_figure(workers)
     budget = effective_budget(fig, out)
+    records = [r for r in sweeps(out, fig) if int(r["budget"]) == budget and r.get("command")]
+    command = records[-1]["command"] if records else SCALING_DEFAULT
+    head.insert(-1, f"Regenerate: `{command} && python -m experiments report`")
     fig = scaling.scaling_figure(workers, budget)
     rows = scaling.measure(fig, out, budget)
     cores = max((r.get("cores", 0) for r in sweeps(out, fig)), default=0) or available_cores()

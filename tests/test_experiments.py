@@ -16,7 +16,7 @@ from experiments.__main__ import main as cli
 from experiments.data import completed, read_json, run_dir
 from experiments.figures import FIGURES, Figure, slug
 from experiments.plots import plot_figure
-from experiments.report import PENDING, write_report
+from experiments.report import PENDING, regenerate_command, write_report
 from envs.tasks import TASKS
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -342,6 +342,19 @@ def test_plot_and_report_from_synthetic_runs(tmp_path):
                       methods=fig.methods, panels=(("a", ("PTF-A3C",)),), budget=1000, seeds=3,
                       metric="option_switch_frequency")
     assert plot_figure(switches, tmp_path, image_dir=tmp_path / "img2").exists()
+
+
+def test_regenerate_command_is_the_recorded_sweep_behind_the_numbers():
+    fig = _tiny(budget=1000)
+    tail = " && python -m experiments plot t && python -m experiments report"
+    assert regenerate_command(fig) == f"python -m experiments run t --seeds {fig.seeds}" + tail
+    records = [{"budget": 1000, "seeds": 5, "command": "python -m experiments run t --seeds 5"},
+               {"budget": 1000, "seeds": 2, "command": "python -m experiments run t --seeds 2"},
+               {"budget": 500, "seeds": 9, "command": "python -m experiments run t --seeds 9 "
+                                                      "--budget 500"}]
+    assert regenerate_command(fig, records, 1000) == "python -m experiments run t --seeds 5" + tail
+    assert regenerate_command(fig, records, 500).startswith("python -m experiments run t "
+                                                            "--seeds 9 --budget 500 && ")
 
 
 def test_scaling_measures_throughput_time_to_threshold_and_learner_rate(tmp_path):
