@@ -77,7 +77,8 @@ def _mean(values) -> float:
 
 
 def saturation_note(rows: list[dict], cores: int) -> str:
-    """Where adding workers stops paying (SPS gains under 10 %), in words."""
+    """Where adding workers stops paying (SPS gains under 10 %), in words; with an option
+    learner, whether the later gains only came from the learner's share of the cores."""
     notes = []
     for algo in ALGOS:
         rs = sorted((r for r in rows if r["method"] == algo and math.isfinite(r["sps"])),
@@ -89,9 +90,17 @@ def saturation_note(rows: list[dict], cores: int) -> str:
             if r["sps"] < 1.1 * best["sps"]:
                 break
             best = r
-        notes.append(f"{algo}: steps/s stop rising beyond {best['workers']} worker(s) "
-                     f"({best['processes']} CPU-bound processes on {cores} cores; "
-                     f"{best['sps']:,.0f} steps/s)")
+        where = (f"rise up to {best['workers']} workers, the most measured" if best is rs[-1]
+                 else f"stop rising beyond {best['workers']} worker(s)")
+        note = (f"{algo}: steps/s {where} ({best['processes']} CPU-bound processes on {cores} "
+                f"cores; {best['sps']:,.0f} steps/s)")
+        first_upd = rs[0].get("option_updates_per_s", math.nan)
+        best_upd = best.get("option_updates_per_s", math.nan)
+        if best is not rs[0] and math.isfinite(first_upd) and math.isfinite(best_upd) \
+                and best_upd < 0.75 * first_upd:
+            note += (f", but past {cores - 1} worker(s) the gain is the option learner's share "
+                     f"of the cores: its updates/s fall from {first_upd:,.0f} to {best_upd:,.0f}")
+        notes.append(note)
     return "; ".join(notes) or "not measured yet"
 
 
