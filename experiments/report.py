@@ -193,7 +193,11 @@ def _ranges(seeds: list[int]) -> str:
     return ", ".join(map(str, seeds))
 
 
-def scaling_section(out: Path, doc: Path = RESULTS_MD, image_dir: Path = IMAGE_DIR) -> str:
+SCALING_CLAIMS = ("Where the 2 cores saturate, and what more workers do to PTF-A3C",)
+
+
+def scaling_section(out: Path, doc: Path = RESULTS_MD, image_dir: Path = IMAGE_DIR,
+                    verdicts: dict | None = None) -> str:
     base = figure_dir(out, "scaling")
     workers = sorted({int(p.name.rsplit("-w", 1)[1]) for p in base.glob("*-w*")
                       if p.name.rsplit("-w", 1)[1].isdigit()})
@@ -219,7 +223,11 @@ def scaling_section(out: Path, doc: Path = RESULTS_MD, image_dir: Path = IMAGE_D
     return "\n".join(head + [f"![scaling]({_link(image, doc)})",
                              "", f"Budget {budget:,} env steps. {sweep_text(fig, out)}", "",
                              scaling.table(rows, cores), "",
-                             f"Saturation: {scaling.saturation_note(rows, cores)}."]) + "\n"
+                             f"Saturation: {scaling.saturation_note(rows, cores)}.", "",
+                             "Reading of the study:"]
+                     + [f"- {claim}. **Verdict:** {(verdicts or {}).get(f'scaling:{i}', PENDING)}"
+                        f" <!-- verdict:scaling:{i} -->" for i, claim in
+                        enumerate(SCALING_CLAIMS, 1)]) + "\n"
 
 
 CONVENTIONS = f"""\
@@ -249,7 +257,7 @@ def write_report(out: Path, path: Path = RESULTS_MD, figures=None,
              "&& python -m experiments plot fig4 && python -m experiments report` "
              "(an interrupted `run` resumes where it stopped).", ""]
     parts += [figure_section(f, out, verdicts, path, image_dir) for f in figures]
-    parts.append(scaling_section(out, path, image_dir))
+    parts.append(scaling_section(out, path, image_dir, verdicts))
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("\n".join(parts))
     return path

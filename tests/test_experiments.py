@@ -375,11 +375,22 @@ def test_scaling_measures_throughput_time_to_threshold_and_learner_rate(tmp_path
     assert rows["PTF-A3C"]["processes"] == 2 and "| PTF-A3C | 1 | 2 / 2 |" in \
         scaling.table(list(rows.values()), 2)
 
+    doc = tmp_path / "RESULTS.md"
+    write_report(tmp_path, doc, figures=[], image_dir=tmp_path / "img")
+    assert "**Verdict:** " + PENDING + " <!-- verdict:scaling:1 -->" in doc.read_text()
+    doc.write_text(doc.read_text().replace(PENDING, "saturates at 2"))
+    write_report(tmp_path, doc, figures=[], image_dir=tmp_path / "img")
+    assert "**Verdict:** saturates at 2 <!-- verdict:scaling:1 -->" in doc.read_text()
+
 
 def test_scaling_rows_and_saturation_note():
     rows = [{"method": "A3C", "workers": w, "processes": w, "sps": s}
             for w, s in ((1, 1000.0), (2, 1900.0), (4, 1950.0))]
     assert "beyond 2 worker(s)" in scaling.saturation_note(rows, 2)
+    ptf = [{"method": "PTF-A3C", "workers": w, "processes": w + 1, "sps": s,
+            "option_updates_per_s": u} for w, s, u in ((1, 700.0, 4000.0), (2, 1000.0, 500.0))]
+    note = scaling.saturation_note(ptf, 2)
+    assert "rise up to 2 workers, the most measured" in note and "fall from 4,000 to 500" in note
     fig = scaling.scaling_figure((1, 2), budget=1000)
     assert {m: c["workers"] for m, c in fig.methods.items()} == \
         {"A3C w1": 1, "A3C w2": 2, "PTF-A3C w1": 1, "PTF-A3C w2": 2}
