@@ -49,18 +49,19 @@ EPISODES = {"pinball": 100, "reacher": 50}
 IMPERFECT = (0.40, 0.70)
 
 
-def measure(path: Path, task_name: str, seed: int = 12345) -> float:
-    """SPEC §7's success rate of a source file on its own task."""
+def measure(path: Path, task_name: str, seed: int = 12345, layout: str | None = None) -> float:
+    """SPEC §7's success rate of a source file on its own task (grid: on ``layout`` if given)."""
     task = get_task(task_name)
     env = task.make()
     policy = load_source(path, env)
     if task.domain == "grid":
         goal = tuple(task.kwargs["goal"])
-        cells = [c for c in free_cells(task.kwargs["layout"]) if c != goal]
+        layout = layout or task.kwargs["layout"]
+        cells = [c for c in free_cells(layout) if c != goal]
         # Reset options are not part of the env API, so each start gets its own env.
         ok = 0
         for cell in cells:
-            e = task.make(start=cell)
+            e = task.make(start=cell, layout=layout)
             ok += evaluate(policy, e, 1, seed=seed)["success"]
         return ok / len(cells)
     return evaluate(policy, env, EPISODES[task.domain], greedy=False, seed=seed)["success"]
@@ -144,9 +145,17 @@ def main() -> int:
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--logdir", default=str(ROOT / "runs" / "sources"))
+    p.add_argument("--measure-on", metavar="LAYOUT", choices=("W", "W_prime"),
+                   help="train nothing: print the shipped grid sources' success with their own "
+                        "goals on this map (W_prime: how much of them fig5 can use)")
     ns = p.parse_args()
     torch.set_num_threads(1)
     names = ns.tasks or [t for d in SOURCE_TASKS.values() for t in d]
+    if ns.measure_on:
+        for name in (n for n in names if get_task(n).domain == "grid"):
+            rate = measure(ROOT / "sources" / f"{name}.pt", name, layout=ns.measure_on)
+            print(f"{name} on {ns.measure_on}: success {rate:.1%}", flush=True)
+        return 0
     rows = []
     for name in names:
         get_task(name)
