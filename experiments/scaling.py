@@ -49,12 +49,13 @@ def measure(figure: Figure, out: Path, budget: int) -> list[dict]:
             if not method.startswith(algo + " "):
                 continue
             runs = by_method.get(method, {})
-            sps, walls, upd, upt = [], [], [], []
+            sps, walls, needed, upd, upt = [], [], [], [], []
             for seed, progress in runs.items():
                 sps.append(sps_after_warmup(progress))
                 x, y = curve(progress)
                 steps = steps_to_threshold(grid, smooth(resample(x, y, grid)), thr)
                 walls.append(math.nan if steps is None else wall_at_step(progress, steps))
+                needed.append(math.nan if steps is None else float(steps))
                 counters = dones[method][seed].get("counters", {})
                 wall = dones[method][seed].get("wall_s") or math.nan
                 if counters.get("option_updates"):
@@ -65,7 +66,7 @@ def measure(figure: Figure, out: Path, budget: int) -> list[dict]:
             reached = [v for v in walls if math.isfinite(v)]
             rows.append({
                 "method": algo, "workers": w, "processes": w + (algo != "A3C"),
-                "seeds": len(runs), "sps": _mean(sps),
+                "seeds": len(runs), "sps": _mean(sps), "steps_to_threshold": _mean(needed),
                 "wall_to_threshold": _mean(reached), "reached": len(reached),
                 "option_updates_per_s": _mean(upd), "option_updates_per_transition": _mean(upt)})
     return rows
@@ -116,16 +117,21 @@ def write_csv(rows: list[dict], out: Path) -> Path:
 
 def table(rows: list[dict], cores: int) -> str:
     """The markdown table for docs/RESULTS.md."""
-    head = ("| method | workers | processes / cores | seeds | env steps/s | wall s to 90 % "
-            "(reached) | option updates/s | option updates / transition |\n"
-            "|---|---|---|---|---|---|---|---|")
+    head = ("| method | workers | processes / cores | seeds | env steps/s | env steps to 90 % | "
+            "wall s to 90 % (reached) | option updates/s | option updates / transition |\n"
+            "|---|---|---|---|---|---|---|---|---|")
     lines = [head]
     for r in rows:
         lines.append(
             f"| {r['method']} | {r['workers']} | {r['processes']} / {cores} | {r['seeds']} | "
-            f"{_f(r['sps'], 0)} | {_f(r['wall_to_threshold'], 0)} ({r['reached']}/{r['seeds']})"
+            f"{_f(r['sps'], 0)} | {_k(r.get('steps_to_threshold', math.nan))} | "
+            f"{_f(r['wall_to_threshold'], 0)} ({r['reached']}/{r['seeds']})"
             f" | {_f(r['option_updates_per_s'], 0)} | {_f(r['option_updates_per_transition'], 2)} |")
     return "\n".join(lines)
+
+
+def _k(v: float) -> str:
+    return f"{v / 1000:,.0f}k" if isinstance(v, (int, float)) and math.isfinite(v) else "–"
 
 
 def _f(v: float, digits: int) -> str:

@@ -370,9 +370,10 @@ def test_scaling_measures_throughput_time_to_threshold_and_learner_rate(tmp_path
     rows = {r["method"]: r for r in scaling.measure(fig, tmp_path, 1000)}
     assert rows["A3C"]["sps"] == pytest.approx(100.0)
     assert rows["A3C"]["wall_to_threshold"] == pytest.approx(2 + 9.0)  # 90 % at step 900
+    assert rows["A3C"]["steps_to_threshold"] == pytest.approx(900.0, abs=5)
     assert rows["PTF-A3C"]["option_updates_per_s"] == pytest.approx(500.0)  # 6000 / 12 s
     assert rows["PTF-A3C"]["option_updates_per_transition"] == pytest.approx(6.0)
-    assert rows["PTF-A3C"]["processes"] == 2 and "| PTF-A3C | 1 | 2 / 2 |" in \
+    assert rows["PTF-A3C"]["processes"] == 2 and "| PTF-A3C | 1 | 2 / 2 | 1 | 100 | 1k | 11 (1/1) |" in \
         scaling.table(list(rows.values()), 2)
 
     doc = tmp_path / "RESULTS.md"
