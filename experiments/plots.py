@@ -88,6 +88,8 @@ def plot_scaling(rows: list[dict], cores: int, image_dir: Path = IMAGE_DIR) -> P
         ax.set_xlabel("workers per run")
         ax.set_ylabel(label)
         ax.set_xscale("log", base=2)
+        counts = sorted({r["workers"] for r in rows})
+        ax.set_xticks(counts, [str(c) for c in counts])
         ax.axvline(cores, color="k", ls=":", lw=1)
         ax.grid(alpha=0.3)
         if ax.get_legend_handles_labels()[0]:
