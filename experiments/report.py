@@ -212,8 +212,8 @@ def scaling_section(out: Path, doc: Path = RESULTS_MD, image_dir: Path = IMAGE_D
                                   "report`", "", "_Not run yet._"]) + "\n"
     fig = scaling.scaling_figure(workers)
     budget = effective_budget(fig, out)
-    records = [r for r in sweeps(out, fig) if int(r["budget"]) == budget and r.get("command")]
-    command = records[-1]["command"] if records else SCALING_DEFAULT
+    records = sweeps(out, fig)
+    command = sweep_command(fig, records, budget) if records else SCALING_DEFAULT
     head.insert(-1, f"Regenerate: `{command} && python -m experiments report`")
     fig = scaling.scaling_figure(workers, budget)
     rows = scaling.measure(fig, out, budget)
