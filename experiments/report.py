@@ -244,6 +244,45 @@ curve's mean over the last {_pct(FINAL_FRACTION)} of the budget. The paper avera
 default budgets and seed counts fit a 2-core machine (see each figure)."""
 
 
+DIFFERENCES = """\
+What differs from the paper's setting (SPEC settles each; the sensitivity panel measures four):
+- Seeds: the paper averages 20; the seed counts here are the ones each figure states (the
+  budget of one 2-core machine), so the intervals are wide and a verdict on a small gap is weak.
+- Workers: the paper's A3C runs 8 processes; every run here has 1 worker (+ the option learner
+  for PTF and Deep-CAPS), so two runs share the 2 cores without competing. More workers on 2
+  cores only make gradients staler and starve the option learner (scaling section).
+- The option learner runs in its own process and learns as fast as it can, never blocking the
+  workers (Algorithm 1 interleaves one update per step); with 1 worker it makes about 0.7
+  updates per transition here.
+- Budgets: the paper's figures are not in its source, so their x-axes are unknown; the budgets
+  are the ones each figure states (grid 300k steps, pinball 1M; reacher's is given there).
+- Paper over authors' code where they part: λ = 1, ξ = 0.001, the plain max in U, t counted in
+  finished episodes, option learning from 1,000 transitions (the authors': 10,000).
+- Rewards as SPEC §1: pinball's normalised paper reward, reacher's sparse +1 at the target."""
+
+
+def suite_section(out: Path, figures) -> str:
+    """The wall time of every sweep on this machine, per figure and in all."""
+    lines = ["## The suite on this machine", "",
+             "| figure | seeds | budget | sweeps | wall time |", "|---|---|---|---|---|"]
+    total = 0.0
+    entries = [(f.name, f) for f in figures] + [("scaling", scaling.scaling_figure())]
+    for name, fig in entries:
+        records = sweeps(out, fig)
+        if not records:
+            lines.append(f"| {name} | – | – | not run yet | – |")
+            continue
+        wall = sum(r.get("wall_s", 0) for r in records)
+        total += wall
+        budget = effective_budget(fig, out)
+        seeds = max((r.get("seeds", 0) for r in records if int(r["budget"]) == budget), default=0)
+        lines.append(f"| {name} | {seeds} | {budget:,} | {len(records)} | {fmt_duration(wall)} |")
+    lines += ["", f"In all: {fmt_duration(total)} of sweeps on {available_cores()} cores (runs "
+              "shared between figures are counted once, in the sweep that ran them).", "",
+              DIFFERENCES, ""]
+    return "\n".join(lines)
+
+
 def write_report(out: Path, path: Path = RESULTS_MD, figures=None,
                  image_dir: Path = IMAGE_DIR) -> Path:
     """Rewrite docs/RESULTS.md from the results folder (keeping written verdicts)."""
@@ -255,7 +294,8 @@ def write_report(out: Path, path: Path = RESULTS_MD, figures=None,
              CONVENTIONS, "",
              "Reproduce one figure from a fresh clone: `python -m experiments run fig4 --seeds 10 "
              "&& python -m experiments plot fig4 && python -m experiments report` "
-             "(an interrupted `run` resumes where it stopped).", ""]
+             "(an interrupted `run` resumes where it stopped).", "",
+             suite_section(out, figures)]
     parts += [figure_section(f, out, verdicts, path, image_dir) for f in figures]
     parts.append(scaling_section(out, path, image_dir, verdicts))
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -333,6 +333,7 @@ def test_plot_and_report_from_synthetic_runs(tmp_path):
     text = doc.read_text()
     assert "![t](../img/t.png)" in text and "| PTF-A3C | 3 |" in text and PENDING in text
     assert "Threshold: 90 % of the optimal return 4.25 = 3.825" in text
+    assert "| t | – | – | not run yet | – |" in text and "In all: 0m00s of sweeps" in text
     assert "(3/3)" not in text and "| 0/3 |" in text  # A3C never gets there
     doc.write_text(text.replace(f"**Verdict:** {PENDING}", "**Verdict:** holds (n=3)"))
     write_report(tmp_path, doc, figures=[fig], image_dir=tmp_path / "img")
