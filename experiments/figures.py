@@ -64,17 +64,29 @@ def slug(name: str) -> str:
     return re.sub(r"[^a-z0-9.]+", "-", text).strip("-")
 
 
-def _three_pairs(name, paper, title, task, domain, optimum=None, claims_extra=(), notes=""):
+def _three_pairs(name, paper, title, task, domain, optimum=None, claims_extra=(), notes="",
+                 extra_methods=None, extra_panels=()):
     return Figure(
         name=name, paper=paper, title=title, task=task,
         methods={"A3C": A3C, "PTF-A3C": PTF_A3C, "PPO": PPO, "PTF-PPO": PTF_PPO,
-                 "Deep-CAPS": CAPS},
-        panels=(PAIRS_A3C, PAIRS_PPO, PAIRS_CAPS),
+                 "Deep-CAPS": CAPS, **(extra_methods or {})},
+        panels=(PAIRS_A3C, PAIRS_PPO, PAIRS_CAPS) + tuple(extra_panels),
         budget=BUDGET[domain], seeds=SEEDS[domain], optimum=optimum,
         claims=("PTF-A3C learns faster than A3C",
                 "PTF-PPO learns faster than PPO",
                 "PTF-A3C learns faster than Deep-CAPS and ends above it") + tuple(claims_extra),
         notes=notes)
+
+
+#: Pinball's paper reward is normalised by 10,000, so its policy loss is ~1e-3 while the Gaussian
+#: transfer loss is ~1: with λ = 1 the imitation swamps the return. An extra panel shows the
+#: authors' λ = 0.01 beside the paper's λ = 1.
+LAMBDA_CLAIM = "(not the paper's) With the authors' λ = 0.01 PTF-A3C learns faster than A3C"
+PINBALL_AUTHORS_LAMBDA = dict(
+    extra_methods={"PTF-A3C λ=0.01": {**PTF_A3C, "imitation_coef": 0.01}},
+    extra_panels=(("A3C vs PTF-A3C with the authors' λ = 0.01",
+                   ("A3C", "PTF-A3C", "PTF-A3C λ=0.01")),),
+    notes="Extra panel: PTF-A3C with the authors' λ = 0.01 (the paper's λ = 1 elsewhere).")
 
 
 def _sensitivity() -> Figure:
@@ -120,10 +132,13 @@ FIGURES: dict[str, Figure] = {f.name: f for f in [
               "for the no-negative-transfer claim (its runs are shared with fig3)."),
     _three_pairs("fig8", "Figure 8", "Average discounted return on task g, pinball",
                  "pinball-g", "pinball",
-                 claims_extra=("Deep-CAPS ends above A3C and PPO (target close to a source)",)),
+                 claims_extra=("Deep-CAPS ends above A3C and PPO (target close to a source)",
+                               LAMBDA_CLAIM),
+                 **PINBALL_AUTHORS_LAMBDA),
     _three_pairs("fig9", "Figure 9", "Average discounted return on task g′, pinball",
                  "pinball-gprime", "pinball",
-                 claims_extra=("Deep-CAPS fails (target far from every source)",)),
+                 claims_extra=("Deep-CAPS fails (target far from every source)", LAMBDA_CLAIM),
+                 **PINBALL_AUTHORS_LAMBDA),
     Figure(
         name="fig10", paper="Figure 10", task="reacher-T", title="PTF on reacher (task T)",
         methods={"A3C": A3C, "PTF-A3C": PTF_A3C, "PPO": PPO, "PTF-PPO": PTF_PPO},
