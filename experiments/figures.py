@@ -79,14 +79,18 @@ def _three_pairs(name, paper, title, task, domain, optimum=None, claims_extra=()
 
 
 #: Pinball's paper reward is normalised by 10,000, so its policy loss is ~1e-3 while the Gaussian
-#: transfer loss is ~1: with λ = 1 the imitation swamps the return. An extra panel shows the
-#: authors' λ = 0.01 beside the paper's λ = 1.
-LAMBDA_CLAIM = "(not the paper's) With the authors' λ = 0.01 PTF-A3C learns faster than A3C"
-PINBALL_AUTHORS_LAMBDA = dict(
-    extra_methods={"PTF-A3C λ=0.01": {**PTF_A3C, "imitation_coef": 0.01}},
-    extra_panels=(("A3C vs PTF-A3C with the authors' λ = 0.01",
-                   ("A3C", "PTF-A3C", "PTF-A3C λ=0.01")),),
-    notes="Extra panel: PTF-A3C with the authors' λ = 0.01 (the paper's λ = 1 elsewhere).")
+#: transfer loss is ~1: with λ = 1 the imitation swamps the return, and with 500-step episodes
+#: f(t), counted in episodes, hardly decays within the budget. Two extra variants show each
+#: cause: the authors' λ = 0.01, and t counted in updates (f halves after ≈ 96k steps).
+PINBALL_CLAIMS = ("(not the paper's) With the authors' λ = 0.01 PTF-A3C learns faster than A3C",
+                  "(not the paper's) With t counted in updates PTF-A3C learns faster than A3C")
+PINBALL_EXTRAS = dict(
+    extra_methods={"PTF-A3C λ=0.01": {**PTF_A3C, "imitation_coef": 0.01},
+                   "PTF-A3C t in updates": {**PTF_A3C, "transfer_clock": "updates"}},
+    extra_panels=(("A3C vs PTF-A3C with the authors' λ = 0.01, or t in updates",
+                   ("A3C", "PTF-A3C", "PTF-A3C λ=0.01", "PTF-A3C t in updates")),),
+    notes="Extra panel: PTF-A3C with the authors' λ = 0.01, and with t counted in updates "
+          "(the paper's λ = 1 and t in episodes elsewhere).")
 
 
 def _sensitivity() -> Figure:
@@ -133,12 +137,13 @@ FIGURES: dict[str, Figure] = {f.name: f for f in [
     _three_pairs("fig8", "Figure 8", "Average discounted return on task g, pinball",
                  "pinball-g", "pinball",
                  claims_extra=("Deep-CAPS ends above A3C and PPO (target close to a source)",
-                               LAMBDA_CLAIM),
-                 **PINBALL_AUTHORS_LAMBDA),
+                               *PINBALL_CLAIMS),
+                 **PINBALL_EXTRAS),
     _three_pairs("fig9", "Figure 9", "Average discounted return on task g′, pinball",
                  "pinball-gprime", "pinball",
-                 claims_extra=("Deep-CAPS fails (target far from every source)", LAMBDA_CLAIM),
-                 **PINBALL_AUTHORS_LAMBDA),
+                 claims_extra=("Deep-CAPS fails (target far from every source)",
+                               *PINBALL_CLAIMS),
+                 **PINBALL_EXTRAS),
     Figure(
         name="fig10", paper="Figure 10", task="reacher-T", title="PTF on reacher (task T)",
         methods={"A3C": A3C, "PTF-A3C": PTF_A3C, "PPO": PPO, "PTF-PPO": PTF_PPO},
