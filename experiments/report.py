@@ -169,8 +169,8 @@ def figure_section(figure: Figure, out: Path, verdicts: dict, doc: Path = RESULT
                  f"{_workers(figure)} worker(s) per run. {sweep_text(figure, out)}",
                  threshold_text(figure, summaries, thr), "",
                  figure_table(figure, summaries, thr, budget)]
-    claims = ["", "Claims, each with a verdict written from the numbers above (kept when regenerated):"] \
-        if figure.claims else []
+    claims = ["", "Claims, each with a verdict written from the numbers above (kept when "
+              "regenerated):"] if figure.claims else []
     for i, claim in enumerate(figure.claims, 1):
         cid = f"{figure.name}:{i}"
         claims.append(f"- {claim}. **Verdict:** {verdicts.get(cid, PENDING)} <!-- verdict:{cid} -->")
