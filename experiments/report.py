@@ -26,17 +26,16 @@ SCALING_DEFAULT = "python -m experiments scaling --workers 1 2 4 8"
 VERDICT = re.compile(r"\*\*Verdict:\*\* (.*) <!-- verdict:(\S+) -->\s*$")
 
 
-def sweep_command(figure: Figure, records: list[dict], budget: int) -> str:
-    """The recorded command of the sweep at ``budget`` with the most seeds, else the default."""
+def sweep_command(records, budget: int, default: str) -> str:
+    """The recorded command of the sweep at ``budget`` with the most seeds, else ``default``."""
     at_budget = [r for r in records if r.get("command") and int(r["budget"]) == budget]
-    if at_budget:
-        return max(at_budget, key=lambda r: r.get("seeds", 0))["command"]
-    return f"python -m experiments run {figure.name} --seeds {figure.seeds}"
+    return max(at_budget, key=lambda r: r.get("seeds", 0))["command"] if at_budget else default
 
 
-def regenerate_command(figure: Figure, records: list[dict] = (), budget: int = 0) -> str:
+def regenerate_command(figure: Figure, records=(), budget: int = 0) -> str:
     """One line that reruns the sweep behind the numbers shown, then plots and reports."""
-    return (f"{sweep_command(figure, list(records), budget)} && "
+    default = f"python -m experiments run {figure.name} --seeds {figure.seeds}"
+    return (f"{sweep_command(records, budget, default)} && "
             f"python -m experiments plot {figure.name} && python -m experiments report")
 
 
@@ -212,8 +211,7 @@ def scaling_section(out: Path, doc: Path = RESULTS_MD, image_dir: Path = IMAGE_D
                                   "report`", "", "_Not run yet._"]) + "\n"
     fig = scaling.scaling_figure(workers)
     budget = effective_budget(fig, out)
-    records = sweeps(out, fig)
-    command = sweep_command(fig, records, budget) if records else SCALING_DEFAULT
+    command = sweep_command(sweeps(out, fig), budget, SCALING_DEFAULT)
     head.insert(-1, f"Regenerate: `{command} && python -m experiments report`")
     fig = scaling.scaling_figure(workers, budget)
     rows = scaling.measure(fig, out, budget)
