@@ -99,8 +99,9 @@ def saturation_note(rows: list[dict], cores: int) -> str:
         best_upd = best.get("option_updates_per_s", math.nan)
         if best is not rs[0] and math.isfinite(first_upd) and math.isfinite(best_upd) \
                 and best_upd < 0.75 * first_upd:
-            note += (f", but past {cores - 1} worker(s) the gain is the option learner's share "
-                     f"of the cores: its updates/s fall from {first_upd:,.0f} to {best_upd:,.0f}")
+            note += (f", but the gain is the option learner's share of the cores: its "
+                     f"updates/s fall from {first_upd:,.0f} to {best_upd:,.0f} "
+                     f"({rs[0]['workers']} → {best['workers']} workers)")
         notes.append(note)
     return "; ".join(notes) or "not measured yet"
 
