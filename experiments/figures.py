@@ -12,7 +12,7 @@ from dataclasses import dataclass
 #: Default env-step budgets per domain (overridable with --budget).
 BUDGET = {"grid": 300_000, "pinball": 1_000_000, "reacher": 2_000_000}
 #: Default seeds per domain (the paper used 20).
-SEEDS = {"grid": 10, "pinball": 5, "reacher": 5}
+SEEDS = {"grid": 10, "pinball": 10, "reacher": 10}
 #: Optimal average discounted return of the grid targets (SPEC §1.1): the curves' ceiling.
 GRID_OPTIMUM = {"W": 4.25, "W_prime": 4.26}
 
