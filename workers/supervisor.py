@@ -372,8 +372,9 @@ class Supervisor(RunBase):
                 self._pump()
                 if next_snapshot is not None and \
                         self.ctx.counters.get("env_steps") >= next_snapshot:
-                    if self._finite({f"actor.{k}": v for k, v in
-                                     self.ctx.actor.state_dict().items()}):
+                    if self.all_finite({f"actor.{k}": v for k, v in
+                                        self.ctx.actor.state_dict().items()},
+                                       self.ctx.counters.get("env_steps"), "actor"):
                         self.save_policy(self.run_dir / "snapshots" / f"policy_{next_snapshot}.pt")
                     next_snapshot += every
                 if self.fatal or self.ctx.stop.is_set():
@@ -384,7 +385,7 @@ class Supervisor(RunBase):
                 if time.monotonic() - last_checkpoint >= self.config.checkpoint_every:
                     self.checkpoint()
                     last_checkpoint = time.monotonic()
-                time.sleep(0.05)
+                time.sleep(self.board.poll_interval())
         finally:
             try:
                 self._shut_down()
