@@ -45,6 +45,10 @@ class Config:
     checkpoint_every: float = _f(60.0, "seconds between checkpoints (a final one is always "
                                  "written)", "run")
     log_every: float = _f(2.0, "seconds between TensorBoard points and progress lines", "run")
+    log_every_steps: int = _f(0, "log a progress row and the TensorBoard points every N env "
+                              "steps, all workers together, instead of every --log-every "
+                              "seconds (0: by wall time); curves then have the same resolution "
+                              "whatever the run's speed", "run")
     policy_snapshot_every: int = _f(0, "also save the policy as a source file every N env "
                                     "steps (0: only with each checkpoint)", "run")
     sources: list[str] | None = _f(None, "source-policy files for ptf-*/caps; default: the "
@@ -152,7 +156,7 @@ class Config:
                                  f"(got {getattr(self, name)})")
         for name in ("entropy_coef", "imitation_coef", "f_decay", "learning_starts",
                      "option_update_ratio", "epsilon_decay", "mask_k", "ppo_entropy_coef",
-                     "policy_snapshot_every"):
+                     "policy_snapshot_every", "log_every_steps"):
             if getattr(self, name) < 0:
                 raise ValueError(f"--{name.replace('_', '-')} must be ≥ 0 "
                                  f"(got {getattr(self, name)})")

@@ -48,3 +48,50 @@ def test_one_worker_runs_with_the_same_seed_end_with_the_same_weights(tmp_path):
     a, b, c = final_actor("a", 5), final_actor("b", 5), final_actor("c", 6)
     assert all(a[k].equal(b[k]) for k in a)
     assert not all(a[k].equal(c[k]) for k in a)
+
+
+def _rows(path):
+    import csv
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def test_rows_by_env_steps_land_within_one_rollout_of_each_multiple(tmp_path):
+    """--log-every-steps 2000: a row (and TensorBoard point) per 2000 env steps of all workers."""
+    config = _config(tmp_path, total_steps=20000, log_every_steps=2000, log_every=1e9)
+    assert train(config, quiet=True) == 0
+    rows = _rows(tmp_path / "run" / "progress.csv")
+    steps = [int(r["env_steps"]) for r in rows]
+    assert len(rows) >= 10, steps
+    for k in range(1, 11):  # each multiple has a row at most one rollout per worker after it
+        assert any(0 <= s - 2000 * k <= 2 * config.t_max for s in steps), (k, steps)
+    sps_points = [s for s, _ in scalars(tmp_path / "run")["charts/SPS"]]
+    assert sps_points == steps
+
+
+def test_progress_rows_keep_the_ptf_diagnostics(tmp_path):
+    """Every diagnostic a verdict may need is a progress.csv column, filled for a PTF run."""
+    config = _config(tmp_path, algo="ptf-a3c", task="grid-g", workers=1, total_steps=6000,
+                     learning_starts=500, log_every_steps=1500, log_every=1e9)
+    assert train(config, quiet=True) == 0
+    rows = _rows(tmp_path / "run" / "progress.csv")
+    filled = {k for r in rows for k, v in r.items() if v != ""}
+    wanted = {"policy_loss", "value_loss", "transfer_loss", "entropy", "grad_norm", "f", "beta",
+              "transfer_weight", "epsilon", "option_switch_frequency", "batches_dropped",
+              "transitions_received"} | {f"option_share_grid-G{i}" for i in range(1, 5)}
+    assert wanted <= filled, wanted - filled
+    shares = [sum(float(r[f"option_share_grid-G{i}"]) for i in range(1, 5))
+              for r in rows if r["option_share_grid-G1"]]
+    assert shares and all(abs(s - 1) < 1e-4 for s in shares)
+
+
+def test_policy_snapshots_are_written_every_n_steps(tmp_path):
+    """--policy-snapshot-every N writes loadable source files (sources/train.py depends on it)."""
+    from a3c_ptf.sources import load_source
+    from workers.common import make_env
+
+    config = _config(tmp_path, workers=1, total_steps=3000, policy_snapshot_every=1000)
+    assert train(config, quiet=True) == 0
+    snaps = sorted((tmp_path / "run" / "snapshots").glob("policy_*.pt"))
+    assert [p.name for p in snaps] == [f"policy_{n}.pt" for n in (1000, 2000, 3000)]
+    load_source(snaps[0], make_env(config))

@@ -1,8 +1,13 @@
 """The supervisor's board: children's messages in, TensorBoard tags, a CSV and a progress line out.
 
-One writer for the whole run (SPEC §8 tags, CleanRL-style names). Every ``log_every`` seconds
-the means of what arrived since the last point are written at the current global env step, a
-row goes to ``progress.csv`` (what the experiment runner reads), and one line is printed.
+One writer for the whole run (CleanRL-style tag names, README "Using it"). Every ``log_every``
+seconds, or every ``log_every_steps`` env steps of all workers together, the means of what
+arrived since the last point are written at the current global env step, a row goes to
+``progress.csv`` (what the experiment runner reads), and one line is printed.
+
+Each progress row keeps the run's diagnostics beside its curve (the loss terms, the transfer
+weight's parts, the option learner's state), so a figure's verdict can be re-read from the
+stored runs alone: ``python -m experiments plot FIG --metric NAME`` plots any column.
 """
 from __future__ import annotations
 
@@ -17,8 +22,31 @@ from torch.utils.tensorboard import SummaryWriter
 
 from a3c_ptf.config import Config
 
-CSV_FIELDS = ("env_steps", "wall_s", "episodes", "discounted_return", "episodic_return",
-              "episodic_length", "success_rate", "sps", "option_switch_frequency")
+#: The learning curve's columns (the experiment runner's; unchanged across versions).
+CURVE_FIELDS = ("env_steps", "wall_s", "episodes", "discounted_return", "episodic_return",
+                "episodic_length", "success_rate", "sps", "option_switch_frequency")
+#: Diagnostics: the workers' loss terms (means over the row's updates) ...
+LOSS_FIELDS = ("policy_loss", "value_loss", "entropy", "transfer_loss", "grad_norm",
+               "approx_kl", "clipfrac", "f", "beta", "transfer_weight", "epsilon")
+#: ... and the option learner's (means over the row; the counters as they stand).
+OPTION_FIELDS = ("q_loss", "termination_loss", "updates_per_s", "updates_per_transition",
+                 "queue_backlog", "batches_dropped", "transitions_received")
+#: Older name, kept for callers that only need the curve.
+CSV_FIELDS = CURVE_FIELDS
+#: TensorBoard tags of the workers' loss terms (the rest go under ``losses/``).
+LOSS_TAGS = {"policy_loss": "losses/policy_loss", "value_loss": "losses/value_loss",
+             "entropy": "losses/entropy", "transfer_loss": "losses/transfer_loss",
+             "grad_norm": "losses/grad_norm", "approx_kl": "losses/approx_kl",
+             "clipfrac": "losses/clipfrac", "f": "ptf/f", "beta": "ptf/beta",
+             "transfer_weight": "ptf/transfer_weight", "epsilon": "ptf/epsilon"}
+#: Option-learner values that are states, not rates: the row takes the last one, not the mean.
+LAST_VALUE = ("queue_backlog", "buffer_size", "version")
+
+
+def progress_fields(option_names: list[str]) -> tuple[str, ...]:
+    """progress.csv's header: the curve, the diagnostics, one share column per option."""
+    shares = tuple(f"option_share_{name}" for name in option_names)
+    return CURVE_FIELDS + LOSS_FIELDS + OPTION_FIELDS + shares
 
 
 class MetricsBoard:
@@ -29,18 +57,25 @@ class MetricsBoard:
         self.quiet = quiet
         # purge_step drops any points a crashed run wrote past its last checkpoint.
         self.writer = SummaryWriter(str(run_dir), purge_step=start_step or None)
-        new_csv = not (run_dir / "progress.csv").exists()
-        self._csv_file = open(run_dir / "progress.csv", "a", newline="")
+        path = run_dir / "progress.csv"
+        # A resumed run keeps the header its file began with (runs made before the diagnostic
+        # columns existed go on without them), so every row lines up with it.
+        self.fields = _existing_header(path) or progress_fields(option_names)
+        new_csv = not path.exists() or path.stat().st_size == 0
+        self._csv_file = open(path, "a", newline="")
         self._csv = csv.writer(self._csv_file)
         if new_csv:
-            self._csv.writerow(CSV_FIELDS)
+            self._csv.writerow(self.fields)
         self.t0 = time.monotonic()
         self.last_log = self.t0
         self.last_steps = start_step
+        every = config.log_every_steps
+        self.next_log_step = (start_step // every + 1) * every if every else None
         self.recent = deque(maxlen=100)  # discounted returns of the last 100 episodes
         self.recent_success = deque(maxlen=100)
         self.recent_undiscounted = deque(maxlen=100)
         self.restarts = 0
+        self.last_sps = 0.0
         self._reset_interval()
 
     def _reset_interval(self) -> None:
@@ -82,10 +117,30 @@ class MetricsBoard:
                     if k not in ("kind", "who") and v is not None:
                         target.setdefault(k, []).append(v)
 
+    def due(self) -> bool:
+        """Whether the next row is due: by env steps with ``log_every_steps``, else by wall time."""
+        if self.next_log_step is not None:
+            return self.counters.get("env_steps") >= self.next_log_step
+        return time.monotonic() - self.last_log >= self.config.log_every
+
+    def poll_interval(self, longest: float = 0.05) -> float:
+        """How long the supervisor may sleep before it looks again.
+
+        Logging by steps, it wakes about when the next multiple is due (from the current step
+        rate), so a row is written within about one rollout of it; by wall time, ``longest``.
+        """
+        if self.next_log_step is None:
+            return longest
+        step = self.counters.get("env_steps")
+        remaining = self.next_log_step - step
+        since = time.monotonic() - self.last_log  # the rate right now, also before the first row
+        rate = max(self.last_sps, (step - self.last_steps) / since if since > 0 else 0.0, 1.0)
+        return float(min(longest, max(5e-4, 0.5 * remaining / rate)))
+
     def log_if_due(self, force: bool = False) -> None:
-        now = time.monotonic()
-        if not force and now - self.last_log < self.config.log_every:
+        if not force and not self.due():
             return
+        now = time.monotonic()
         snap = self.counters.snapshot()
         step = snap["env_steps"]
         sps = (step - self.last_steps) / max(now - self.last_log, 1e-9)
@@ -110,24 +165,25 @@ class MetricsBoard:
                 total = max(int(steps.sum()), 1)
                 for name, s in zip(self.option_names, steps):
                     w.add_scalar(f"ptf/option_share/{name}", s / total, step)
-        names = {"policy_loss": "losses/policy_loss", "value_loss": "losses/value_loss",
-                 "entropy": "losses/entropy", "transfer_loss": "losses/transfer_loss",
-                 "grad_norm": "losses/grad_norm", "approx_kl": "losses/approx_kl",
-                 "clipfrac": "losses/clipfrac", "f": "ptf/f", "beta": "ptf/beta",
-                 "transfer_weight": "ptf/transfer_weight", "epsilon": "ptf/epsilon"}
+                    row[f"option_share_{name}"] = s / total
         for k, values in self.losses.items():
-            w.add_scalar(names.get(k, f"losses/{k}"), float(np.mean(values)), step)
+            row[k] = float(np.mean(values))
+            w.add_scalar(LOSS_TAGS.get(k, f"losses/{k}"), row[k], step)
         for k, values in self.option.items():
-            agg = values[-1] if k in ("queue_backlog", "buffer_size", "version") else np.mean(values)
-            w.add_scalar(f"option/{k}", float(agg), step)
+            row[k] = float(values[-1] if k in LAST_VALUE else np.mean(values))
+            w.add_scalar(f"option/{k}", row[k], step)
         if self.config.uses_options:
-            w.add_scalar("option/batches_dropped", snap["batches_dropped"], step)
-            w.add_scalar("option/transitions_received", snap["transitions_received"], step)
-        self._csv.writerow([row.get(k, "") for k in CSV_FIELDS])
+            for k in ("batches_dropped", "transitions_received"):
+                row[k] = snap[k]
+                w.add_scalar(f"option/{k}", snap[k], step)
+        self._csv.writerow([_cell(row.get(k)) for k in self.fields])
         self._csv_file.flush()
         if not self.quiet:
             print(self._progress_line(step, sps, snap), flush=True)
-        self.last_log, self.last_steps = now, step
+        self.last_log, self.last_steps, self.last_sps = now, step, sps
+        if self.next_log_step is not None:
+            every = self.config.log_every_steps
+            self.next_log_step = (step // every + 1) * every
         self._reset_interval()
 
     def _progress_line(self, step: int, sps: float, snap: dict) -> str:
@@ -155,3 +211,22 @@ class MetricsBoard:
         self.writer.close()
         self._csv_file.close()
 
+
+
+def _existing_header(path: Path) -> tuple[str, ...] | None:
+    """The header row of an existing, non-empty progress.csv, else None."""
+    try:
+        with open(path, newline="") as f:
+            header = next(csv.reader(f), None)
+    except OSError:
+        return None
+    return tuple(header) if header else None
+
+
+def _cell(value) -> str:
+    """A CSV cell: blank for nothing logged, floats to 6 significant digits (the file stays small)."""
+    if value is None:
+        return ""
+    if isinstance(value, float):
+        return f"{value:.6g}"
+    return str(value)
