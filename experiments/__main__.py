@@ -88,6 +88,9 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("figures", nargs="+", help="figure names or 'all'")
     sp.add_argument("--budget", type=_positive, help="analyse this budget (default: the last "
                     "sweep's)")
+    sp.add_argument("--metric", metavar="NAME", help="plot this progress.csv column instead of "
+                    "the figure's curve, e.g. transfer_loss, beta, f, epsilon, q_loss, "
+                    "grad_norm (into docs/images/results/<figure>-<NAME>.png)")
     common(sp)
 
     sp = sub.add_parser("report", help="write docs/RESULTS.md (tables, images, verdicts)")
@@ -138,7 +141,7 @@ def cmd_plot(args) -> int:
     from experiments.plots import plot_figure
 
     for f in _figures(args.figures):
-        print(plot_figure(f, args.out, args.budget))
+        print(plot_figure(f, args.out, args.budget, metric=args.metric))
     return 0
 
 

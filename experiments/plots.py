@@ -1,6 +1,7 @@
 """The figures' PNGs: one panel per comparison, mean curve and 95 % bootstrap band per method."""
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 
@@ -9,7 +10,7 @@ import matplotlib
 matplotlib.use("Agg")  # files only, no display
 import matplotlib.pyplot as plt  # noqa: E402
 
-from experiments.data import IMAGE_DIR, effective_budget, load_curves  # noqa: E402
+from experiments.data import IMAGE_DIR, effective_budget, load_curves, load_progress  # noqa: E402
 from experiments.figures import Figure  # noqa: E402
 from experiments.stats import smooth, summarize  # noqa: E402
 
@@ -29,11 +30,27 @@ def method_colours(figure: Figure) -> dict[str, str]:
 
 
 def plot_figure(figure: Figure, out: Path, budget: int | None = None,
-                image_dir: Path = IMAGE_DIR, summaries=None) -> Path:
-    """Draw the figure from its completed runs into ``image_dir/<figure>.png``; return the path."""
+                image_dir: Path = IMAGE_DIR, summaries=None, metric: str | None = None) -> Path:
+    """Draw the figure from its completed runs into ``image_dir/<figure>.png``; return the path.
+
+    ``metric``: any progress.csv column (a diagnostic such as ``transfer_loss`` or ``beta``)
+    instead of the figure's own, drawn into ``<figure>-<metric>.png``.
+    """
     budget = effective_budget(figure, out, budget)
+    name = figure.name
+    if metric is not None and metric != figure.metric:
+        name = f"{figure.name}-{metric}"
+        figure = dataclasses.replace(figure, metric=metric, optimum=None)
+        summaries = None
     if summaries is None:
-        summaries, _ = summarize(load_curves(figure, out, budget), budget, figure.optimum)
+        curves = load_curves(figure, out, budget)
+        if metric is not None and not any(len(x) for by_seed in curves.values()
+                                          for x, _ in by_seed.values()):
+            known = sorted({k for by_seed in load_progress(figure, out, budget).values()
+                            for p in by_seed.values() for k in p})
+            raise ValueError(f"no completed run of {figure.name} logged {metric!r}; its "
+                             f"progress columns: {', '.join(known) or 'none (no runs yet)'}")
+        summaries, _ = summarize(curves, budget, figure.optimum)
     colours = method_colours(figure)
     n = len(figure.panels)
     fig, axes = plt.subplots(1, n, figsize=(4.6 * n, 3.6), squeeze=False, sharey=True)
@@ -63,7 +80,7 @@ def plot_figure(figure: Figure, out: Path, budget: int | None = None,
     fig.tight_layout()
     image_dir = Path(image_dir)
     image_dir.mkdir(parents=True, exist_ok=True)
-    path = image_dir / f"{figure.name}.png"
+    path = image_dir / f"{name}.png"
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path

@@ -66,7 +66,7 @@ def _k(steps: float) -> str:
 
 
 def _pct(fraction: float) -> str:
-    return f"{100 * fraction:.0f} %"
+    return f"{100 * fraction:.3g} %"
 
 
 def figure_table(figure: Figure, summaries: dict, thr: float, budget: int) -> str:
@@ -125,6 +125,16 @@ def threshold_text(figure: Figure, summaries: dict, thr: float) -> str:
             f"return ({name}, {best.final.value:.3f}) = {thr:.3f}." if best else "")
 
 
+def resolution_text(summaries: dict) -> str:
+    """The curves' resolution: env steps between progress rows, per method (median over seeds)."""
+    parts = [f"{m} {s.resolution:,.0f}" for m, s in summaries.items()
+             if s.seeds and math.isfinite(s.resolution)]
+    if not parts:
+        return ""
+    return ("Curve resolution (env steps between progress rows, median over seeds; steps to "
+            "threshold are read off these rows): " + ", ".join(parts) + ".")
+
+
 def sweep_text(figure: Figure, out: Path) -> str:
     records = sweeps(out, figure)
     if not records:
@@ -166,7 +176,7 @@ def figure_section(figure: Figure, out: Path, verdicts: dict, doc: Path = RESULT
         body += [f"![{figure.name}]({_link(image, doc)})", "",
                  f"Runs: seeds {_ranges(seeds)}, budget {budget:,} env steps, "
                  f"{_workers(figure)} worker(s) per run. {sweep_text(figure, out)}",
-                 threshold_text(figure, summaries, thr), "",
+                 threshold_text(figure, summaries, thr), resolution_text(summaries), "",
                  figure_table(figure, summaries, thr, budget)]
     claims = ["", "Claims, each with a verdict written from the numbers above (kept when "
               "regenerated):"] if figure.claims else []
@@ -234,8 +244,8 @@ of the episodes that ended in each logging interval) is interpolated onto {GRID_
 env-step points from 0 to the budget. Bands and intervals are {_pct(CONFIDENCE)} percentile
 bootstraps over seeds (scipy, 2000 resamples, fixed seed); IQM is the interquartile mean across
 seeds (25 % trimmed each side; Agarwal et al. 2021). *Steps to threshold*: the first env step at
-which the seed's curve, smoothed by a centred {SMOOTH_WINDOW}-point running mean, reaches the
-threshold; a seed that never reaches it is **counted at the budget** (so that mean is a lower
+which the seed's own progress rows, smoothed by a centred running mean over {_pct(SMOOTH_WINDOW / GRID_POINTS)} of the
+budget, reach the threshold (linear between rows; each figure states its rows' spacing); a seed that never reaches it is **counted at the budget** (so that mean is a lower
 bound) and *reached* says how many did. *AUC / budget*: the area under the unsmoothed curve over
 [0, budget] divided by the budget (the mean return during training). *Final return*: the
 curve's mean over the last {_pct(FINAL_FRACTION)} of the budget. The paper averages 20 seeds; our

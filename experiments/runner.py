@@ -31,6 +31,9 @@ from experiments.figures import Figure
 from experiments.stats import curve, final_value, read_progress
 
 OPTION_ALGOS = ("ptf-a3c", "ptf-ppo", "caps")
+#: Progress rows each run writes (``--log-every-steps`` at budget / this): the curves' resolution
+#: is then the same for every method, fast or slow, and fine enough for the steps to threshold.
+ROWS_PER_RUN = 200
 
 
 def available_cores() -> int:
@@ -61,6 +64,11 @@ class RunSpec:
         return f"{self.figure} {self.method} seed {self.seed}"
 
     @property
+    def log_every_steps(self) -> int:
+        """A progress row every 1/``ROWS_PER_RUN`` of the budget, whatever the run's speed."""
+        return max(1, self.budget // ROWS_PER_RUN)
+
+    @property
     def uses_options(self) -> bool:
         return self.overrides.get("algo", "ptf-a3c") in OPTION_ALGOS
 
@@ -88,12 +96,13 @@ class RunSpec:
                "--workers", str(self.workers), "--total-steps", str(self.budget),
                "--seed", str(self.seed), "--logdir", str(self.run_dir.parent),
                "--run-name", self.run_dir.name, "--log-every", str(self.log_every),
-               "--checkpoint-every", str(self.checkpoint_every)]
+               "--checkpoint-every", str(self.checkpoint_every),
+               "--log-every-steps", str(self.log_every_steps)]
         return cmd + override_flags(self.overrides)
 
     def resume_command(self) -> list[str]:
         return [sys.executable, str(ROOT / "launch.py"), "--resume", str(self.run_dir),
-                "--total-steps", str(self.budget)]
+                "--total-steps", str(self.budget), "--log-every-steps", str(self.log_every_steps)]
 
 
 def default_sources(task: str) -> list[str]:

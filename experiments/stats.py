@@ -3,8 +3,10 @@
 Conventions (docs/RESULTS.md repeats them):
 - each seed's curve is linearly interpolated onto a common grid of env steps ``0..budget``
   (the first / last logged value is held before / after the logged range);
-- steps to the threshold use that curve smoothed by a centred running mean; AUC and the final
-  return use it unsmoothed;
+- steps to the threshold are read off the run's own progress rows (not the grid), smoothed by a
+  centred running mean over the same share of the budget as ``SMOOTH_WINDOW`` grid points, so
+  their resolution is the rows' (``--log-every-steps``); AUC and the final return use the grid
+  curve unsmoothed;
 - intervals are 95 % percentile bootstraps over seeds (``scipy.stats.bootstrap``, fixed seed);
 - IQM is the 25 %-trimmed mean across seeds (Agarwal et al. 2021; rliable's ``iqm``).
 """
@@ -135,6 +137,26 @@ def steps_to_threshold(x, y, threshold: float) -> float | None:
     return float(x0 + (threshold - y0) / (y1 - y0) * (x1 - x0))
 
 
+def row_spacing(x) -> float:
+    """Median env steps between a run's consecutive progress rows (its curve's resolution)."""
+    x = np.sort(np.asarray(x, float))
+    return float(np.median(np.diff(x))) if len(x) > 1 else math.nan
+
+
+def steps_to_threshold_rows(x, y, threshold: float, budget: float,
+                            window: int = SMOOTH_WINDOW, points: int = GRID_POINTS):
+    """:func:`steps_to_threshold` on a run's own rows, smoothed over ``window / points`` of the
+    budget (as many rows as span it at the rows' spacing, an odd count, at least 1)."""
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    if len(x) == 0:
+        return None
+    order = np.argsort(x, kind="stable")
+    x, y = x[order], y[order]
+    spacing = row_spacing(x)
+    rows = 1 if not spacing > 0 else max(1, int(round(window * budget / points / spacing)))
+    return steps_to_threshold(x, smooth(y, rows | 1), threshold)
+
+
 def auc(x, y, budget: float) -> float:
     """Area under the curve over [0, budget], divided by the budget (the mean return in training)."""
     x, y = np.asarray(x, float), np.asarray(y, float)
@@ -228,6 +250,7 @@ class MethodSummary:
     high: np.ndarray
     steps: list[float | None] = field(default_factory=list)  # per seed; None = not reached
     steps_est: Estimate | None = None  # not-reached seeds counted at the budget
+    resolution: float = math.nan  # median env steps between progress rows, over the seeds
     auc: Estimate | None = None
     auc_iqm: Estimate | None = None
     final: Estimate | None = None
@@ -257,6 +280,8 @@ def summarize(runs: dict[str, dict[int, tuple]], budget: float, optimum: float |
         else:
             mean = lo = hi = np.full(len(grid), np.nan)
         s = MethodSummary(seeds, grid, curves, np.asarray(mean), np.asarray(lo), np.asarray(hi))
+        spacings = [row_spacing(by_seed[seed][0]) for seed in seeds]
+        s.resolution = float(np.nanmedian(spacings)) if np.isfinite(spacings).any() else math.nan
         finals = [final_value(grid, c, budget) for c in curves]
         aucs = [auc(grid, c, budget) for c in curves]
         s.final, s.final_iqm = Estimate.of(finals), Estimate.of(finals, iqm)
@@ -272,7 +297,8 @@ def summarize(runs: dict[str, dict[int, tuple]], budget: float, optimum: float |
         return out, math.nan
     initial = min((float(s.mean[0]) for s in finite), default=0.0)
     thr = threshold(target, initial)
-    for s in out.values():
-        s.steps = [steps_to_threshold(grid, smooth(c, window), thr) for c in s.curves]
+    for method, s in out.items():
+        s.steps = [steps_to_threshold_rows(*runs[method][seed], thr, budget, window, points)
+                   for seed in s.seeds]
         s.steps_est = Estimate.of([budget if v is None else v for v in s.steps])
     return out, thr

@@ -114,6 +114,17 @@ def test_sps_after_warmup_and_wall_at_step():
     assert math.isnan(stats.wall_at_step(p, 5000))
 
 
+def test_steps_to_threshold_are_read_off_the_rows_not_the_grid():
+    """A crossing between two fine rows is found there, not on the 201-point grid."""
+    x = np.arange(0, 100_001, 500.0)  # rows every 0.5 % of the budget
+    y = np.where(x >= 41_250, 4.0, 0.0)
+    got = stats.steps_to_threshold_rows(x, y, 3.6, 100_000, window=1)
+    assert 41_000 < got <= 41_500  # between the two rows around the jump
+    assert stats.row_spacing(x) == 500.0
+    out, _ = stats.summarize({"m": {1: (x, y)}}, 100_000, optimum=4.0, window=1)
+    assert out["m"].steps == [got] and out["m"].resolution == 500.0
+
+
 def test_summarize_counts_unreached_seeds_at_the_budget():
     grid = np.linspace(0, 1000, 11)
     runs = {"fast": {1: (grid, grid / 250), 2: (grid, grid / 250)},  # reaches 3.6 at 900
@@ -155,6 +166,10 @@ def test_commands_parse_with_launch_py_into_the_intended_config(tmp_path):
     assert (c.algo, c.task, c.double_max, c.seed, c.total_steps, c.workers) == \
         ("ptf-a3c", "grid-gprime", True, 2, 5000, 1)
     assert Path(c.logdir) / c.run_name == run_dir(tmp_path, fig, spec.method, 2)
+    # Rows by env steps, at least 100 per run, for fresh and resumed runs alike.
+    assert c.log_every_steps == 5000 // runner.ROWS_PER_RUN and 5000 // c.log_every_steps >= 100
+    resumed = launch.build_parser().parse_args(spec.resume_command()[2:])
+    assert launch.config_from_args(resumed).log_every_steps == c.log_every_steps
     six = next(s for s in runner.plan(FIGURES["fig6"], tmp_path) if s.method == "Deep-CAPS")
     c = launch.config_from_args(launch.build_parser().parse_args(six.fresh_command()[2:]))
     assert c.algo == "caps" and len(c.sources) == 4 and "imperfect" in c.sources[0]
