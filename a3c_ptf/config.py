@@ -12,7 +12,9 @@ from dataclasses import MISSING, asdict, dataclass, field, fields
 
 ALGOS = ("a3c", "ptf-a3c", "ppo", "ptf-ppo", "caps")
 TRANSFER_WEIGHTS = ("ptf", "time", "constant", "none")
-TRANSFER_CLOCKS = ("episodes", "updates")
+TRANSFER_CLOCKS = ("episodes", "updates", "budget")
+TRANSFER_SCALES = ("absolute", "relative")
+TERMINATION_UPDATES = ("batch", "transition")
 ACTIVATIONS = ("relu", "relu6", "tanh")
 BACKENDS = ("local", "ray")
 
@@ -74,8 +76,18 @@ class Config:
                               "constant = 1, none = no transfer", "ptf", choices=TRANSFER_WEIGHTS)
     imitation_coef: float = _f(1.0, "λ on the transfer loss (paper 1; authors' code 0.01)", "ptf")
     f_decay: float = _f(0.001, "c in f(t) = (1 + tanh(3 - c t)) / 2", "ptf")
-    transfer_clock: str = _f("episodes", "what t in f(t) counts: finished episodes (authors) "
-                             "or updates", "ptf", choices=TRANSFER_CLOCKS)
+    transfer_clock: str = _f("episodes", "what t in f(t) counts: finished episodes (authors), "
+                             "updates, or budget (env steps, so that f halves at half of "
+                             "--total-steps)", "ptf", choices=TRANSFER_CLOCKS)
+    transfer_scale: str = _f("absolute", "absolute: λ·f·∇L_H as Algorithm 1 writes it; "
+                             "relative: the transfer gradient is λ·mean f(β,t) × the policy "
+                             "gradient's norm (a share independent of the reward scale)", "ptf",
+                             choices=TRANSFER_SCALES)
+    source_std_floor: float = _f(0.0, "continuous sources: σ of the source taken as at least "
+                                 "this in the cross-entropy (actions lie in [-1, 1])", "ptf")
+    termination_updates: str = _f("batch", "Eq. 5 steps: one per arriving rollout batch, or "
+                                  "one per transition (Algorithm 1 l. 19–20, the authors)", "ptf",
+                                  choices=TERMINATION_UPDATES)
     xi: str = _f("0.001", "ξ of Eq. 3: a number, or 'adaptive' (0.8 × gap of the two largest "
                  "option values, the authors' code)", "ptf")
     option_lr: float = _f(1e-3, "Adam learning rate of the option network", "ptf")
@@ -156,7 +168,7 @@ class Config:
                                  f"(got {getattr(self, name)})")
         for name in ("entropy_coef", "imitation_coef", "f_decay", "learning_starts",
                      "option_update_ratio", "epsilon_decay", "mask_k", "ppo_entropy_coef",
-                     "policy_snapshot_every", "log_every_steps"):
+                     "policy_snapshot_every", "log_every_steps", "source_std_floor"):
             if getattr(self, name) < 0:
                 raise ValueError(f"--{name.replace('_', '-')} must be ≥ 0 "
                                  f"(got {getattr(self, name)})")
@@ -179,7 +191,9 @@ class Config:
             except ValueError:
                 raise ValueError(f"--xi must be a number or 'adaptive' (got {self.xi!r})") from None
         for name, allowed in (("transfer_weight", TRANSFER_WEIGHTS),
-                              ("transfer_clock", TRANSFER_CLOCKS), ("activation", ACTIVATIONS)):
+                              ("transfer_clock", TRANSFER_CLOCKS), ("activation", ACTIVATIONS),
+                              ("transfer_scale", TRANSFER_SCALES),
+                              ("termination_updates", TERMINATION_UPDATES)):
             if getattr(self, name) not in allowed:
                 raise ValueError(f"--{name.replace('_', '-')} {getattr(self, name)!r} is "
                                  f"unknown; allowed: {', '.join(allowed)}")

@@ -9,6 +9,10 @@ from torch import Tensor
 from torch.distributions import Categorical, Distribution, Normal
 
 TRANSFER_WEIGHTS = ("ptf", "time", "constant", "none")
+#: How λ scales the transfer gradient: ``absolute`` adds λ·∇L_H as Algorithm 1 line 18 writes it;
+#: ``relative`` gives it λ × the weight × the policy gradient's norm, so the share imitation takes
+#: does not depend on the domain's reward scale (docs/TRANSFER.md).
+TRANSFER_SCALES = ("absolute", "relative")
 
 _HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
 
@@ -17,6 +21,14 @@ def f_time(t: float | np.ndarray, c: float = 0.001) -> float | np.ndarray:
     """f(t) = (1 + tanh(3 − c·t)) / 2, the slow decay of transfer (paper appendix, PTF table)."""
     value = (1.0 + np.tanh(3.0 - c * np.asarray(t, dtype=np.float64))) / 2.0
     return float(value) if np.ndim(value) == 0 else value
+
+
+def transfer_time(clock: str, counter, total_steps: int, c: float) -> float:
+    """The t of f(t): finished episodes or updates (global counts), or ``budget``: env steps
+    mapped so that f halves at half of ``total_steps``, whatever the episode length."""
+    if clock == "budget":
+        return counter("env_steps") / max(total_steps, 1) * 6.0 / c
+    return float(counter("episodes" if clock == "episodes" else "updates"))
 
 
 def transfer_weight(beta_active: Tensor, t: float, mode: str, c: float = 0.001) -> Tensor:
@@ -47,10 +59,13 @@ def cross_entropy_gaussian(source_mean: Tensor, source_std: Tensor, mean: Tensor
     return per_dim.sum(-1)
 
 
-def transfer_loss(actor_dist: Distribution, source_params: tuple[Tensor, ...], weights: Tensor) -> Tensor:
+def transfer_loss(actor_dist: Distribution, source_params: tuple[Tensor, ...], weights: Tensor,
+                  std_floor: float = 0.0) -> Tensor:
     """mean_t weight_t · H(π_o‖π)_t with the active option's source held fixed (Algorithm 1 line 18).
 
     ``source_params`` is ``(probs,)`` or ``(mean, std)`` of the source active at each step.
+    ``std_floor``: a Gaussian source's σ is taken as at least this, so a near-deterministic source
+    cannot pull π's σ towards 0, where the cross-entropy's gradient grows as 1/σ².
     """
     weights = weights.detach()
     if isinstance(actor_dist, Categorical):
@@ -58,7 +73,36 @@ def transfer_loss(actor_dist: Distribution, source_params: tuple[Tensor, ...], w
         h = cross_entropy_categorical(probs.detach(), actor_dist.logits)
     elif isinstance(actor_dist, Normal):
         source_mean, source_std = source_params
-        h = cross_entropy_gaussian(source_mean.detach(), source_std.detach(), actor_dist.loc, actor_dist.scale)
+        source_std = source_std.detach().clamp_min(std_floor) if std_floor else source_std.detach()
+        h = cross_entropy_gaussian(source_mean.detach(), source_std, actor_dist.loc, actor_dist.scale)
     else:
         raise TypeError(f"actor_dist of type {type(actor_dist).__name__} is unsupported; allowed: Categorical, Normal")
     return (weights * h).mean()
+
+
+def transfer_gradients(params: list[Tensor], l_transfer: Tensor,
+                       scale: str) -> tuple[Tensor, ...] | None:
+    """∇L_H for :func:`apply_transfer_gradient` (``relative`` only; ``absolute`` adds λ·L_H to
+    the loss instead and gets None). Call before the loss's backward (it keeps the graph)."""
+    if scale == "absolute" or not l_transfer.requires_grad:
+        return None
+    return torch.autograd.grad(l_transfer, params, retain_graph=True, allow_unused=True)
+
+
+def apply_transfer_gradient(params: list[Tensor], grads: tuple[Tensor, ...] | None, coef: float,
+                            weight_mean: float) -> float:
+    """``relative`` scale: after the policy loss's backward, add the transfer gradient rescaled to
+    ``coef × weight_mean × ‖∇L_PG‖`` (the mean f(β_o, t) keeps Eq. (7)'s schedule; the norm makes
+    λ a share of the policy gradient, not a number in the reward's units). Returns ‖∇L_PG‖."""
+    if grads is None:
+        return 0.0
+    pairs = [(p, g) for p, g in zip(params, grads) if g is not None and p.grad is not None]
+    if not pairs:
+        return 0.0
+    pg_norm = torch.sqrt(sum(p.grad.pow(2).sum() for p, _ in pairs))
+    tr_norm = torch.sqrt(sum(g.pow(2).sum() for _, g in pairs))
+    if tr_norm > 0:
+        alpha = float(coef * weight_mean * pg_norm / tr_norm)
+        for p, g in pairs:
+            p.grad.add_(g, alpha=alpha)
+    return float(pg_norm)

@@ -140,3 +140,15 @@ def test_the_replay_ring_wraps_around_and_keeps_the_newest():
     assert buf.size == 5 and buf.cursor == 2
     np.testing.assert_array_equal(buf.actions, [5, 6, 2, 3, 4])
     np.testing.assert_array_equal(buf.obs[:, 0], [5, 6, 2, 3, 4])
+
+
+def test_per_transition_termination_updates_step_once_per_non_terminal_transition():
+    """--termination-updates transition: Algorithm 1 l. 19–20, one Eq. (5) step per transition."""
+    spawn = mp.get_context("spawn")
+    steps = {}
+    for mode in ("batch", "transition"):
+        ctx = _context(spawn, termination_updates=mode)
+        learner = OptionLearner(ctx, obs_dim=OBS, action_shape=(), action_dtype=np.int64)
+        learner.receive(*_batch(3, t=6))
+        steps[mode] = learner.stats["n_term"]
+    assert steps == {"batch": 1, "transition": 5}  # 6 transitions, the last one terminated

@@ -97,3 +97,63 @@ def test_transfer_loss_gaussian_value():
     loss.backward()
     # ∂/∂μ of (μ_o − μ)²/(2σ²) = (μ − μ_o)/σ² = 1/4, times 1/B = 1/8
     torch.testing.assert_close(mean.grad, torch.tensor([[0.125], [0.0]]))
+
+
+# --- the scale-free variants (docs/TRANSFER.md) ----------------------------------------------
+def test_the_budget_clock_halves_f_at_half_the_budget_whatever_c():
+    from a3c_ptf.transfer import transfer_time
+
+    counts = {"env_steps": 250_000, "episodes": 7, "updates": 9}
+    for c in (0.001, 0.0005):
+        t = transfer_time("budget", counts.get, 500_000, c)
+        assert f_time(t, c) == pytest.approx(0.5)
+        assert f_time(transfer_time("budget", {"env_steps": 0}.get, 500_000, c), c) == \
+            pytest.approx(0.997527, abs=1e-6)
+    assert transfer_time("episodes", counts.get, 1, 0.001) == 7
+    assert transfer_time("updates", counts.get, 1, 0.001) == 9
+
+
+def test_a_source_std_floor_enters_the_cross_entropy_as_that_std():
+    mean, std = torch.zeros(3, 2), torch.full((3, 2), 0.5)
+    src_mean, src_std = torch.ones(3, 2), torch.tensor([[0.01, 0.3]] * 3)
+    w = torch.ones(3)
+    floored = transfer_loss(Normal(mean, std), (src_mean, src_std), w, std_floor=0.1)
+    by_hand = cross_entropy_gaussian(src_mean, torch.tensor([[0.1, 0.3]] * 3), mean, std).mean()
+    assert float(floored) == pytest.approx(float(by_hand))
+    assert float(transfer_loss(Normal(mean, std), (src_mean, src_std), w)) < float(floored)
+
+
+def _relative_step(reward_scale: float):
+    """Actor grads after the policy loss (× reward_scale) plus the relative transfer gradient."""
+    from a3c_ptf.transfer import apply_transfer_gradient, transfer_gradients
+
+    torch.manual_seed(0)
+    net = torch.nn.Linear(4, 3)
+    params = list(net.parameters())
+    obs = torch.randn(8, 4)
+    dist = Categorical(logits=net(obs))
+    actions = torch.tensor([0, 1, 2, 0, 1, 2, 0, 1])
+    advantages = torch.linspace(-1, 1, 8) * reward_scale
+    policy_loss = -(dist.log_prob(actions) * advantages).mean()
+    source = torch.softmax(torch.randn(8, 3), -1)
+    l_transfer = transfer_loss(dist, (source,), torch.full((8,), 0.5))
+    grads = transfer_gradients(params, l_transfer, "relative")
+    policy_loss.backward()
+    pg = [p.grad.clone() for p in params]
+    pg_norm = apply_transfer_gradient(params, grads, 0.3, 0.5)
+    added = [p.grad - g for p, g in zip(params, pg)]
+    return pg, pg_norm, added, [p.grad.clone() for p in params]
+
+
+def test_the_relative_transfer_gradient_is_a_share_of_the_policy_gradient():
+    pg, pg_norm, added, total = _relative_step(1.0)
+    norm = lambda gs: float(torch.sqrt(sum(g.pow(2).sum() for g in gs)))  # noqa: E731
+    assert pg_norm == pytest.approx(norm(pg), rel=1e-5)
+    assert norm(added) == pytest.approx(0.3 * 0.5 * norm(pg), rel=1e-5)  # λ · mean weight · ‖∇PG‖
+    # A reward 1000× larger scales the whole gradient, not the share imitation takes: under Adam
+    # (which divides out the scale) the step is the same.
+    _, _, _, total_big = _relative_step(1000.0)
+    for a, b in zip(total, total_big):
+        torch.testing.assert_close(b, 1000.0 * a, rtol=1e-4, atol=1e-7)
+    from a3c_ptf.transfer import transfer_gradients
+    assert transfer_gradients([], torch.tensor(1.0), "absolute") is None

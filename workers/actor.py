@@ -20,7 +20,8 @@ from a3c_ptf.call_and_return import (SourceStack, active_source_params, applicab
                                      build_call_and_return, transition_batch)
 from a3c_ptf.returns import n_step_returns
 from a3c_ptf.sources import load_source
-from a3c_ptf.transfer import f_time, transfer_loss, transfer_weight
+from a3c_ptf.transfer import (apply_transfer_gradient, f_time, transfer_gradients, transfer_loss,
+                              transfer_time, transfer_weight)
 from workers.common import RunContext, build_models, make_env, worker_seed
 from workers.seams import LocalSeams
 
@@ -184,15 +185,19 @@ class ActorWorker:
         loss = policy_loss + value_loss
         report = {"policy_loss": float(policy_loss.detach()), "value_loss": float(value_loss.detach()),
                   "entropy": float(entropy)}
+        transfer_grads = None
         if self.ptf:
             opt_t = torch.as_tensor(opt_np)
             stacked = self.evaluate_sources(obs_t)
-            t_clock = seams.counter("episodes" if cfg.transfer_clock == "episodes"
-                                    else "updates")
+            t_clock = transfer_time(cfg.transfer_clock, seams.counter, cfg.total_steps,
+                                    cfg.f_decay)
             beta = torch.as_tensor(beta_np)
             weights = transfer_weight(beta, t_clock, cfg.transfer_weight, cfg.f_decay)
-            l_transfer = transfer_loss(dist, active_source_params(stacked, opt_t), weights)
-            loss = loss + cfg.imitation_coef * l_transfer
+            l_transfer = transfer_loss(dist, active_source_params(stacked, opt_t), weights,
+                                       cfg.source_std_floor)
+            transfer_grads = transfer_gradients(self.actor_params, l_transfer, cfg.transfer_scale)
+            if transfer_grads is None:
+                loss = loss + cfg.imitation_coef * l_transfer
             report.update(transfer_loss=float(l_transfer.detach()), f=float(f_time(t_clock, cfg.f_decay)),
                           beta=float(beta.mean()), transfer_weight=float(weights.mean()),
                           epsilon=self.options.epsilon)
@@ -202,6 +207,9 @@ class ActorWorker:
         for p in self.params:
             p.grad = None
         loss.backward()
+        if transfer_grads is not None:
+            report["pg_grad_norm"] = apply_transfer_gradient(
+                self.actor_params, transfer_grads, cfg.imitation_coef, report["transfer_weight"])
         report["grad_norm"] = self.clip_gradients()
         seams.push_gradients(self.actor, self.critic)
 

@@ -26,7 +26,7 @@ from a3c_ptf.config import Config
 CURVE_FIELDS = ("env_steps", "wall_s", "episodes", "discounted_return", "episodic_return",
                 "episodic_length", "success_rate", "sps", "option_switch_frequency")
 #: Diagnostics: the workers' loss terms (means over the row's updates) ...
-LOSS_FIELDS = ("policy_loss", "value_loss", "entropy", "transfer_loss", "grad_norm",
+LOSS_FIELDS = ("policy_loss", "value_loss", "entropy", "transfer_loss", "grad_norm", "pg_grad_norm",
                "approx_kl", "clipfrac", "f", "beta", "transfer_weight", "epsilon")
 #: ... and the option learner's (means over the row; the counters as they stand).
 OPTION_FIELDS = ("q_loss", "termination_loss", "updates_per_s", "updates_per_transition",
@@ -36,7 +36,8 @@ CSV_FIELDS = CURVE_FIELDS
 #: TensorBoard tags of the workers' loss terms (the rest go under ``losses/``).
 LOSS_TAGS = {"policy_loss": "losses/policy_loss", "value_loss": "losses/value_loss",
              "entropy": "losses/entropy", "transfer_loss": "losses/transfer_loss",
-             "grad_norm": "losses/grad_norm", "approx_kl": "losses/approx_kl",
+             "grad_norm": "losses/grad_norm", "pg_grad_norm": "losses/pg_grad_norm",
+             "approx_kl": "losses/approx_kl",
              "clipfrac": "losses/clipfrac", "f": "ptf/f", "beta": "ptf/beta",
              "transfer_weight": "ptf/transfer_weight", "epsilon": "ptf/epsilon"}
 #: Option-learner values that are states, not rates: the row takes the last one, not the mean.

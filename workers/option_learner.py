@@ -184,15 +184,22 @@ class OptionLearner:
             self.changed = False
 
     def update_termination(self, next_obs, terminated, options) -> None:
-        """Eq. 3 on the arriving non-terminal transitions (one gradient step on the batch)."""
+        """Eq. (5) on the arriving non-terminal transitions: one gradient step on the batch, or
+        (``--termination-updates transition``) one per transition, as Algorithm 1 l. 19–20."""
         keep = terminated < 0.5
         if not keep.any():
             return
-        loss = self.steps.termination_step(np.asarray(next_obs[keep], np.float32),
-                                           np.asarray(options[keep]), self.cfg.xi_value)
+        next_obs = np.asarray(next_obs[keep], np.float32)
+        options = np.asarray(options[keep])
+        if self.cfg.termination_updates == "transition":
+            batches = [(next_obs[i:i + 1], options[i:i + 1]) for i in range(len(options))]
+        else:
+            batches = [(next_obs, options)]
+        for obs_b, opt_b in batches:
+            self.stats["termination_loss"] += self.steps.termination_step(obs_b, opt_b,
+                                                                          self.cfg.xi_value)
+            self.stats["n_term"] += 1
         self.changed = True
-        self.stats["termination_loss"] += loss
-        self.stats["n_term"] += 1
 
     def update_values(self, max_updates: int) -> int:
         """Algorithm 2 on uniform minibatches, within the update budget; returns updates done."""

@@ -19,7 +19,8 @@ import torch
 from a3c_ptf.call_and_return import active_source_params, applicability_mask, transition_batch
 from a3c_ptf.ppo import minibatches, ppo_loss, value_loss as ppo_value_loss
 from a3c_ptf.returns import gae
-from a3c_ptf.transfer import f_time, transfer_loss, transfer_weight
+from a3c_ptf.transfer import (apply_transfer_gradient, f_time, transfer_gradients, transfer_loss,
+                              transfer_time, transfer_weight)
 from workers.actor import ActorWorker, run_worker
 from workers.common import RunContext
 
@@ -118,7 +119,8 @@ class PPOWorker(ActorWorker):
         if self.ptf:  # sources and β once per rollout, indexed per minibatch
             options = ro["options"]
             ro["stacked"] = stacked = self.evaluate_sources(obs)
-            t_clock = seams.counter("episodes" if cfg.transfer_clock == "episodes" else "updates")
+            t_clock = transfer_time(cfg.transfer_clock, seams.counter, cfg.total_steps,
+                                    cfg.f_decay)
             beta = self.options.active_beta(obs, options)
             weights = transfer_weight(beta, t_clock, cfg.transfer_weight, cfg.f_decay)
             source = active_source_params(stacked, options)
@@ -137,15 +139,24 @@ class PPOWorker(ActorWorker):
                 report = {"policy_loss": float(policy_loss.detach()),
                           "value_loss": float(v_loss.detach()), "entropy": float(entropy),
                           "approx_kl": float(approx_kl), "clipfrac": float(clipfrac)}
+                transfer_grads = None
                 if self.ptf:
-                    l_transfer = transfer_loss(dist, tuple(p[idx] for p in source), weights[idx])
-                    loss = loss + cfg.imitation_coef * l_transfer
+                    l_transfer = transfer_loss(dist, tuple(p[idx] for p in source), weights[idx],
+                                               cfg.source_std_floor)
+                    transfer_grads = transfer_gradients(self.actor_params, l_transfer,
+                                                        cfg.transfer_scale)
+                    if transfer_grads is None:
+                        loss = loss + cfg.imitation_coef * l_transfer
                     report.update(transfer_loss=float(l_transfer.detach()), **extra)
                 if self.stop_if_not_finite(loss, report):
                     return None
                 for p in self.params:
                     p.grad = None
                 loss.backward()
+                if transfer_grads is not None:
+                    report["pg_grad_norm"] = apply_transfer_gradient(
+                        self.actor_params, transfer_grads, cfg.imitation_coef,
+                        float(weights[idx].mean()))
                 report["grad_norm"] = self.clip_gradients()
                 seams.push_gradients(self.actor, self.critic)
                 # The shared Adam moved θ: continue from it, so the next ratio is of the new π.
