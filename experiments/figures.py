@@ -114,6 +114,41 @@ def _sensitivity() -> Figure:
         claims=tuple(f"{what[k]}: does the choice move the result?" for k in variants))
 
 
+#: The hypotheses for a PTF default that transfers in every domain (docs/TRANSFER.md): each adds
+#: one scale-free change to the one before it.
+HYPOTHESES = {
+    "PTF-A3C relative": {"transfer_scale": "relative"},
+    "PTF-A3C relative ξ adaptive": {"transfer_scale": "relative", "xi": "adaptive"},
+    "PTF-A3C relative ξ adaptive σ floor": {"transfer_scale": "relative", "xi": "adaptive",
+                                            "source_std_floor": 0.1},
+    "PTF-A3C relative ξ adaptive σ floor budget clock": {
+        "transfer_scale": "relative", "xi": "adaptive", "source_std_floor": 0.1,
+        "transfer_clock": "budget"},
+    "PTF-A3C all five": {"transfer_scale": "relative", "xi": "adaptive", "source_std_floor": 0.1,
+                         "transfer_clock": "budget", "termination_updates": "transition"},
+    "PTF-A3C absolute ξ adaptive σ floor": {"xi": "adaptive", "source_std_floor": 0.1},
+}
+
+
+def _hypotheses(name: str, task: str, budget: int) -> Figure:
+    methods = {"A3C": A3C, "PTF-A3C": PTF_A3C,
+               **{k: {**PTF_A3C, **v} for k, v in HYPOTHESES.items()}}
+    return Figure(
+        name=name, paper="extra", task=task,
+        title=f"Hypotheses for a PTF-A3C default that transfers, {task} (exploration)",
+        methods=methods,
+        panels=(("A3C, PTF-A3C, the relative scale and what it is combined with",
+                 ("A3C", "PTF-A3C", "PTF-A3C relative", "PTF-A3C relative ξ adaptive",
+                  "PTF-A3C relative ξ adaptive σ floor")),
+                ("the clock, per-transition terminations, and the absolute scale",
+                 ("A3C", "PTF-A3C relative ξ adaptive σ floor",
+                  "PTF-A3C relative ξ adaptive σ floor budget clock", "PTF-A3C all five",
+                  "PTF-A3C absolute ξ adaptive σ floor"))),
+        budget=budget, seeds=2,
+        claims=("A PTF-A3C variant ends at or above A3C (AUC and final return)",),
+        notes="Exploration at a short budget and 2 seeds (docs/TRANSFER.md has the hypotheses).")
+
+
 FIGURES: dict[str, Figure] = {f.name: f for f in [
     _three_pairs("fig3", "Figure 3", "Average discounted return on task g, grid world W",
                  "grid-g", "grid", GRID_OPTIMUM["W"]),
@@ -173,6 +208,9 @@ FIGURES: dict[str, Figure] = {f.name: f for f in [
         notes="The paper does not say which task; we use g′ on W (the authors' target), so "
               "the runs are shared with fig4."),
     _sensitivity(),
+    _hypotheses("h-pinball-gprime", "pinball-gprime", 500_000),
+    _hypotheses("h-pinball-g", "pinball-g", 500_000),
+    _hypotheses("h-grid-gprime", "grid-gprime", 300_000),
 ]}
 
 
