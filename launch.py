@@ -88,7 +88,9 @@ def config_from_args(ns: argparse.Namespace, base: Config | None = None) -> Conf
     """Explicitly given flags override ``base`` (a resumed run's config) or the defaults."""
     given = {f.name: getattr(ns, f.name) for f in fields(Config) if hasattr(ns, f.name)}
     if base is None:
-        return Config(**given)
+        from a3c_ptf.presets import resolve
+
+        return resolve(given)
     return Config.from_dict({**base.to_dict(), **given})
 
 

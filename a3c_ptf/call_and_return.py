@@ -12,7 +12,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from a3c_ptf.networks import _FUNCTIONAL, MIN_STD, OptionNetwork
+from a3c_ptf.networks import _FUNCTIONAL, MIN_STD, OptionNetwork, build_option_network
 from a3c_ptf.options import (EpsilonSchedule, applicability_mask_continuous,
                              applicability_mask_discrete, epsilon_greedy)
 
@@ -177,8 +177,7 @@ def applicability_mask(stacked, actions: torch.Tensor, options: torch.Tensor,
 def build_call_and_return(cfg, obs_dim: int, n_options: int, seams,
                           rng: np.random.Generator) -> CallAndReturn:
     """A worker's CallAndReturn over a fresh local option network, synced with the learner's."""
-    net = OptionNetwork(obs_dim, n_options, hidden=(cfg.option_hidden,) * 2,
-                        activation=cfg.activation)
+    net = build_option_network(cfg, obs_dim, n_options)
     schedule = EpsilonSchedule(cfg.epsilon_start, cfg.epsilon_end, cfg.epsilon_decay)
     options = CallAndReturn(net, seams, schedule, rng)
     options.refresh()

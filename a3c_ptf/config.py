@@ -17,6 +17,8 @@ TRANSFER_SCALES = ("absolute", "relative")
 TERMINATION_UPDATES = ("batch", "transition")
 ACTIVATIONS = ("relu", "relu6", "tanh")
 BACKENDS = ("local", "ray")
+PRESETS = ("default", "paper", "authors")
+LOG_PROB_OF = ("sampled", "clipped")
 
 
 def _f(default, help: str, group: str, **meta):
@@ -31,6 +33,10 @@ class Config:
 
     # --- the run ---------------------------------------------------------------------------
     algo: str = _f("ptf-a3c", "algorithm", "run", choices=ALGOS)
+    preset: str = _f("default", "a set of defaults that explicit flags override: default (this "
+                     "project's), paper (the paper's text, literally), authors (the authors' "
+                     "published configuration per domain); docs/PRESETS.md", "run",
+                     choices=PRESETS)
     env: str | None = _f(None, "grid | pinball | reacher, or any Gymnasium id with Box/Discrete "
                          "spaces (e.g. CartPole-v1); default: the task's domain, else pinball",
                          "run")
@@ -40,6 +46,11 @@ class Config:
     workers: int = _f(lambda: os.cpu_count() or 1, "actor worker processes (default: CPU cores)",
                       "run")
     total_steps: int = _f(2_000_000, "stop after this many env steps, all workers together", "run")
+    total_episodes: int = _f(0, "also stop after this many finished episodes, all workers "
+                             "together (0: no episode budget)", "run")
+    reward: str | None = _f(None, "named tasks: the reward (pinball: paper, or sparse = +10 at "
+                            "the goal and 0 per step; reacher: paper or dense_steps); default: "
+                            "the paper's", "run")
     seed: int = _f(1, "seed of every RNG (worker k uses seed + 1000 k)", "run")
     logdir: str = _f("runs", "parent folder of the run folders", "run")
     run_name: str | None = _f(None, "run folder name; default {task}__{algo}__{seed}__{time}",
@@ -67,7 +78,11 @@ class Config:
     t_max: int = _f(32, "steps per rollout before an update (authors' code)", "a3c")
     max_grad_norm: float = _f(10.0, "gradient-norm clip, of the actor and of the critic each",
                               "a3c")
-    hidden: int = _f(64, "units in each of the 2 hidden layers of actor and critic", "a3c")
+    hidden: int = _f(64, "units in each hidden layer of the actor and of the critic", "a3c")
+    hidden_layers: int = _f(2, "hidden layers of the actor and of the critic", "a3c")
+    log_prob_of: str = _f("sampled", "continuous actions: log π of the sampled action, or of "
+                          "the clipped one the env receives (the authors' pinball and reacher "
+                          "code)", "a3c", choices=LOG_PROB_OF)
     activation: str = _f("relu", "hidden activation (the authors used relu6)", "a3c",
                          choices=ACTIVATIONS)
 
@@ -85,14 +100,18 @@ class Config:
                              choices=TRANSFER_SCALES)
     source_std_floor: float = _f(0.0, "continuous sources: σ of the source taken as at least "
                                  "this in the cross-entropy (actions lie in [-1, 1])", "ptf")
+    imitate_std: bool = _f(True, "continuous sources: the cross-entropy also pulls π's σ "
+                           "towards the source's; false: the source's σ is taken as at least "
+                           "π's own, so imitation moves the mean and never narrows exploration",
+                           "ptf")
     termination_updates: str = _f("batch", "Eq. 5 steps: one per arriving rollout batch, or "
                                   "one per transition (Algorithm 1 l. 19–20, the authors)", "ptf",
                                   choices=TERMINATION_UPDATES)
     xi: str = _f("0.001", "ξ of Eq. 3: a number, or 'adaptive' (0.8 × gap of the two largest "
                  "option values, the authors' code)", "ptf")
     option_lr: float = _f(1e-3, "Adam learning rate of the option network", "ptf")
-    option_hidden: int = _f(32, "units in each of the 2 hidden layers of the option network",
-                            "ptf")
+    option_hidden: int = _f(32, "units in each hidden layer of the option network", "ptf")
+    option_layers: int = _f(2, "hidden layers of the option network", "ptf")
     option_batch: int = _f(32, "option-value minibatch N (Algorithm 2)", "ptf")
     replay_capacity: int = _f(1_000_000, "option replay buffer capacity", "ptf")
     learning_starts: int = _f(1000, "transitions in the buffer before option learning starts "
@@ -136,6 +155,11 @@ class Config:
         """ξ as a number, or None for the adaptive rule."""
         return None if self.xi == "adaptive" else float(self.xi)
 
+    def budget_spent(self, counter) -> bool:
+        """The step budget, or the episode budget if one is set, is reached (``counter(name)``)."""
+        return counter("env_steps") >= self.total_steps or \
+            (self.total_episodes > 0 and counter("episodes") >= self.total_episodes)
+
     @property
     def uses_options(self) -> bool:
         return self.algo in ("ptf-a3c", "ptf-ppo", "caps")
@@ -155,7 +179,8 @@ class Config:
             if not os.path.isfile(path):
                 raise ValueError(f"--sources: {path} is not a file (give source-policy .pt "
                                  f"files, e.g. sources/grid-G1.pt)")
-        for name in ("total_steps", "t_max", "hidden", "option_hidden", "option_batch",
+        for name in ("total_steps", "t_max", "hidden", "hidden_layers", "option_hidden",
+                     "option_layers", "option_batch",
                      "replay_capacity", "target_update", "rollout_steps", "epochs",
                      "minibatches", "caps_replay_capacity"):
             if getattr(self, name) < 1:
@@ -168,7 +193,8 @@ class Config:
                                  f"(got {getattr(self, name)})")
         for name in ("entropy_coef", "imitation_coef", "f_decay", "learning_starts",
                      "option_update_ratio", "epsilon_decay", "mask_k", "ppo_entropy_coef",
-                     "policy_snapshot_every", "log_every_steps", "source_std_floor"):
+                     "policy_snapshot_every", "log_every_steps", "source_std_floor",
+                     "total_episodes"):
             if getattr(self, name) < 0:
                 raise ValueError(f"--{name.replace('_', '-')} must be ≥ 0 "
                                  f"(got {getattr(self, name)})")
@@ -192,7 +218,8 @@ class Config:
                 raise ValueError(f"--xi must be a number or 'adaptive' (got {self.xi!r})") from None
         for name, allowed in (("transfer_weight", TRANSFER_WEIGHTS),
                               ("transfer_clock", TRANSFER_CLOCKS), ("activation", ACTIVATIONS),
-                              ("transfer_scale", TRANSFER_SCALES),
+                              ("transfer_scale", TRANSFER_SCALES), ("preset", PRESETS),
+                              ("log_prob_of", LOG_PROB_OF),
                               ("termination_updates", TERMINATION_UPDATES)):
             if getattr(self, name) not in allowed:
                 raise ValueError(f"--{name.replace('_', '-')} {getattr(self, name)!r} is "

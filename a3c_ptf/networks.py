@@ -223,3 +223,9 @@ class OptionNetwork(nn.Module):
         """(q [B, n] linear, beta [B, n] sigmoid) for a batch of observations."""
         h = self.trunk(obs)
         return self.q_head(h), torch.sigmoid(self.beta_head(h))
+
+
+def build_option_network(config, obs_dim: int, n_options: int) -> OptionNetwork:
+    """The run's option network (``option_layers`` × ``option_hidden``): every site builds it here."""
+    return OptionNetwork(obs_dim, n_options, hidden=(config.option_hidden,) * config.option_layers,
+                         activation=config.activation)

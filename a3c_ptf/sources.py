@@ -91,14 +91,16 @@ class SourcePolicy:
 
 
 def save_source(path, actor: Actor, observation_space, action_space, *, task: str,
-                hidden: int, activation: str, **extra) -> Path:
-    """Write ``actor`` as a source-policy file (atomically)."""
+                hidden: int | tuple[int, ...], activation: str, **extra) -> Path:
+    """Write ``actor`` as a source-policy file (atomically); ``hidden``: the layers' widths
+    (an int: two layers of it)."""
+    hidden = [hidden, hidden] if isinstance(hidden, int) else [int(h) for h in hidden]
     obj = {
         "format": FORMAT,
         "task": task,
         "observation_space": describe_space(observation_space),
         "action_space": describe_space(action_space),
-        "architecture": {"hidden": [hidden, hidden], "activation": activation},
+        "architecture": {"hidden": hidden, "activation": activation},
         "actor": {k: v.detach().clone() for k, v in actor.state_dict().items()},
         **extra,
     }

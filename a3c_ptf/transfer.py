@@ -60,12 +60,14 @@ def cross_entropy_gaussian(source_mean: Tensor, source_std: Tensor, mean: Tensor
 
 
 def transfer_loss(actor_dist: Distribution, source_params: tuple[Tensor, ...], weights: Tensor,
-                  std_floor: float = 0.0) -> Tensor:
+                  std_floor: float = 0.0, imitate_std: bool = True) -> Tensor:
     """mean_t weight_t · H(π_o‖π)_t with the active option's source held fixed (Algorithm 1 line 18).
 
     ``source_params`` is ``(probs,)`` or ``(mean, std)`` of the source active at each step.
     ``std_floor``: a Gaussian source's σ is taken as at least this, so a near-deterministic source
     cannot pull π's σ towards 0, where the cross-entropy's gradient grows as 1/σ².
+    ``imitate_std`` False: the source's σ is taken as at least π's own (detached), so imitation
+    moves π's mean and never narrows its exploration (σ only widens while the means differ).
     """
     weights = weights.detach()
     if isinstance(actor_dist, Categorical):
@@ -74,6 +76,8 @@ def transfer_loss(actor_dist: Distribution, source_params: tuple[Tensor, ...], w
     elif isinstance(actor_dist, Normal):
         source_mean, source_std = source_params
         source_std = source_std.detach().clamp_min(std_floor) if std_floor else source_std.detach()
+        if not imitate_std:
+            source_std = torch.maximum(source_std, actor_dist.scale.detach())
         h = cross_entropy_gaussian(source_mean.detach(), source_std, actor_dist.loc, actor_dist.scale)
     else:
         raise TypeError(f"actor_dist of type {type(actor_dist).__name__} is unsupported; allowed: Categorical, Normal")

@@ -157,3 +157,17 @@ def test_the_relative_transfer_gradient_is_a_share_of_the_policy_gradient():
         torch.testing.assert_close(b, 1000.0 * a, rtol=1e-4, atol=1e-7)
     from a3c_ptf.transfer import transfer_gradients
     assert transfer_gradients([], torch.tensor(1.0), "absolute") is None
+
+
+def test_without_imitating_std_the_transfer_never_narrows_pis_std():
+    std = torch.full((2, 1), 0.6, requires_grad=True)
+    mean = torch.tensor([[0.0], [0.0]], requires_grad=True)
+    src_mean, src_std = torch.tensor([[0.0], [0.5]]), torch.full((2, 1), 0.05)
+    w = torch.ones(2)
+    transfer_loss(Normal(mean, std), (src_mean, src_std), w, imitate_std=False).backward()
+    assert std.grad[0, 0] == pytest.approx(0.0, abs=1e-7)  # same mean: σ is left alone
+    assert std.grad[1, 0] < 0  # means differ: descent widens σ
+    assert mean.grad[1, 0] < 0  # ... and moves μ towards the source's 0.5
+    std.grad = None
+    transfer_loss(Normal(mean, std), (src_mean, src_std), w).backward()
+    assert std.grad[0, 0] > 0  # the full cross-entropy narrows σ towards the source's 0.05

@@ -178,7 +178,7 @@ class ActorWorker:
 
         dist = self.actor(obs_t)
         values = self.critic(obs_t)
-        log_probs = self.actor.log_prob(dist, act_t)
+        log_probs = self.actor.log_prob(dist, self.scored_actions(act_t))
         entropies = self.actor.entropy(dist)
         policy_loss, value_loss, entropy = a3c_loss(log_probs, entropies, values, returns,
                                                     cfg.entropy_coef)
@@ -194,7 +194,7 @@ class ActorWorker:
             beta = torch.as_tensor(beta_np)
             weights = transfer_weight(beta, t_clock, cfg.transfer_weight, cfg.f_decay)
             l_transfer = transfer_loss(dist, active_source_params(stacked, opt_t), weights,
-                                       cfg.source_std_floor)
+                                       cfg.source_std_floor, cfg.imitate_std)
             transfer_grads = transfer_gradients(self.actor_params, l_transfer, cfg.transfer_scale)
             if transfer_grads is None:
                 loss = loss + cfg.imitation_coef * l_transfer
@@ -223,6 +223,13 @@ class ActorWorker:
             self.episode.reset()
             if self.ptf:
                 self.options.begin_episode(self.obs)
+
+    def scored_actions(self, actions: torch.Tensor) -> torch.Tensor:
+        """The actions log π is taken of: as sampled, or (``--log-prob-of clipped``, continuous)
+        as clipped into [-1, 1] for the env."""
+        if self.discrete or self.cfg.log_prob_of == "sampled":
+            return actions
+        return actions.clamp(-1.0, 1.0)
 
     def stop_if_not_finite(self, loss: torch.Tensor, report: dict) -> bool:
         """A NaN / inf loss stops the run, naming the loss and the step (the update is skipped)."""

@@ -20,6 +20,9 @@ from a3c_ptf.networks import Actor, Critic
 from envs.tasks import DEFAULT_TARGET, SOURCE_TASKS, get_task
 
 DOMAINS = tuple(DEFAULT_TARGET)
+#: The rewards each domain's env offers (``reward=``); "paper" is the paper's text.
+TASK_REWARDS = {"grid": ("paper",), "pinball": ("paper", "sparse"),
+                "reacher": ("paper", "dense_steps")}
 
 
 def resolve_task(config: Config) -> tuple[str, str | None]:
@@ -62,9 +65,19 @@ def make_env(config: Config, render_mode: str | None = None) -> gym.Env:
     if task is not None:
         if config.goal is not None:
             kwargs["goal"] = _parse_goal(config.goal)
+        domain = get_task(task).domain
+        if config.reward is not None:
+            allowed = TASK_REWARDS.get(domain, ("paper",))
+            if config.reward not in allowed:
+                raise ValueError(f"--reward {config.reward!r} is not a {domain} reward; allowed: "
+                                 f"{', '.join(allowed)}")
+            if config.reward != "paper":
+                kwargs["reward"] = config.reward
         return get_task(task).make(**kwargs)
     if config.goal is not None:
         raise ValueError("--goal applies to the named tasks only")
+    if config.reward is not None:
+        raise ValueError("--reward applies to the named tasks only")
     try:
         env = gym.make(config.env, **kwargs)
     except gym.error.Error as e:
@@ -92,7 +105,7 @@ def obs_dim(space: gym.Space) -> int:
 
 def build_models(config: Config, observation_space, action_space) -> tuple[Actor, Critic]:
     """The actor and critic of SPEC §2 with the run's architecture."""
-    hidden = (config.hidden, config.hidden)
+    hidden = (config.hidden,) * config.hidden_layers
     n = obs_dim(observation_space)
     return (Actor(n, action_space, hidden=hidden, activation=config.activation),
             Critic(n, hidden=hidden, activation=config.activation))

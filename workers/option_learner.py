@@ -22,7 +22,7 @@ import traceback
 import numpy as np
 import torch
 
-from a3c_ptf.networks import OptionNetwork
+from a3c_ptf.networks import build_option_network
 from a3c_ptf.option_steps import OptionSteps
 from workers.common import RunContext
 
@@ -108,8 +108,7 @@ class OptionLearner:
             action_shape = env.action_space.shape
             action_dtype = np.int64 if not action_shape else np.float32
             env.close()
-        self.net = OptionNetwork(obs_dim, ctx.n_options, hidden=(cfg.option_hidden,) * 2,
-                                 activation=cfg.activation)
+        self.net = build_option_network(cfg, obs_dim, ctx.n_options)
         # A restart continues from the last published parameters (the replay is lost).
         ctx.option_store.pull_into(self.net)
         self.target = copy.deepcopy(self.net)

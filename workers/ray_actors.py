@@ -20,7 +20,7 @@ import numpy as np
 import torch
 
 from a3c_ptf.config import Config
-from a3c_ptf.networks import OptionNetwork
+from a3c_ptf.networks import OptionNetwork, build_option_network
 from a3c_ptf.shared import SharedAdam
 from workers.common import SharedCounters, build_models
 from workers.ray_seams import flat_parameters, load_flat_
@@ -268,8 +268,7 @@ class OptionLearnerActor:
         cfg = Config.from_dict(config)
         if getattr(cfg, "learner_nice", 0):  # as the local learner: the workers' CPU first
             os.nice(cfg.learner_nice)  # this process is the learner's alone (one actor each)
-        net = OptionNetwork(obs_dim, n_options, hidden=(cfg.option_hidden,) * 2,
-                            activation=cfg.activation)
+        net = build_option_network(cfg, obs_dim, n_options)
         if option_state:
             net.load_state_dict(option_state)
         self.obs_dim = obs_dim
@@ -293,9 +292,7 @@ class OptionLearnerActor:
 
     def state(self) -> tuple[int, dict]:
         """The latest published option network as a state dict (for checkpoints)."""
-        net = OptionNetwork(self.obs_dim, self.ctx.n_options,
-                            hidden=(self.ctx.config.option_hidden,) * 2,
-                            activation=self.ctx.config.activation)
+        net = build_option_network(self.ctx.config, self.obs_dim, self.ctx.n_options)
         version = self.ctx.option_store.pull_into(net)
         return version, {k: v.detach().clone() for k, v in net.state_dict().items()}
 

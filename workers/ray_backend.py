@@ -34,7 +34,7 @@ import torch
 
 from a3c_ptf.checkpoint import LoadError, load_checkpoint
 from a3c_ptf.config import Config
-from a3c_ptf.networks import OptionNetwork
+from a3c_ptf.networks import build_option_network
 from a3c_ptf.shared import SharedAdam
 from workers.common import build_models, obs_dim
 from workers.metrics import MetricsBoard
@@ -142,8 +142,8 @@ class RayRun(RunBase):
         counters = initial_counters()
         net = None
         if self.ptf:
-            net = OptionNetwork(obs_dim(self.observation_space), len(self.source_paths),
-                                hidden=(config.option_hidden,) * 2, activation=config.activation)
+            net = build_option_network(config, obs_dim(self.observation_space),
+                                       len(self.source_paths))
         if checkpoint is not None:
             self.load_state(checkpoint, path, self.actor, self.critic, optimizer,
                             lambda saved: counters.update({k: int(v) for k, v in saved.items()
@@ -327,7 +327,7 @@ class RayRun(RunBase):
                 next_snapshot += every
             if self.fatal or self.stop_seen or self.signal_received is not None:
                 break
-            if steps >= self.config.total_steps or not self.running:
+            if self.config.budget_spent(self.counters.get) or not self.running:
                 break
             if time.monotonic() - last_checkpoint >= self.config.checkpoint_every:
                 self.checkpoint()

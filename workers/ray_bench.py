@@ -21,7 +21,7 @@ import numpy as np
 import torch
 
 from a3c_ptf.config import Config
-from a3c_ptf.networks import OptionNetwork
+from a3c_ptf.networks import build_option_network
 from a3c_ptf.shared import SharedAdam, hand_over_gradients
 from workers.common import build_models, make_env, obs_dim
 
@@ -34,7 +34,7 @@ def rollout_bytes(config: Config, n_sources: int = 4) -> dict[str, int]:
     d = obs_dim(env.observation_space)
     action = 8 if not env.action_space.shape else 4 * int(np.prod(env.action_space.shape))
     row = 2 * 4 * d + action + 4 + 4 + 8 + 4 * n_sources  # s, s', a, r, terminated, o, m
-    net = OptionNetwork(d, n_sources, hidden=(config.option_hidden,) * 2)
+    net = build_option_network(config, d, n_sources)
     return {"parameters": n_params, "gradient": 4 * n_params, "weights": 4 * n_params,
             "transitions": config.t_max * row,
             "option_network": 4 * sum(p.numel() for p in net.parameters())}

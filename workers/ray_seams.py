@@ -171,7 +171,7 @@ class RaySeams:
         self._sync()
         if time.monotonic() - self._last_send >= SEND_EVERY:
             self._send_messages()
-        return bool(self._stop) or self.counter("env_steps") >= self.cfg.total_steps
+        return bool(self._stop) or self.cfg.budget_spent(self.counter)
 
     def request_stop(self) -> None:
         self._stop = True

@@ -110,7 +110,8 @@ class PPOWorker(ActorWorker):
         cfg, seams = self.cfg, self.seams
         obs, actions = ro["obs"], ro["actions"]
         with torch.no_grad():  # π_old and V of the snapshot the rollout was collected with
-            old_log_probs = self.actor.log_prob(self.actor(obs), actions)
+            scored = self.scored_actions(actions)
+            old_log_probs = self.actor.log_prob(self.actor(obs), scored)
             values = self.critic(obs)
             next_values = self.critic(ro["next_obs"])  # a truncated step bootstraps from V(s′)
         advantages, returns = gae(ro["rewards"], values, next_values, ro["terminated"], ro["ends"],
@@ -132,7 +133,7 @@ class PPOWorker(ActorWorker):
             for idx in minibatches(obs.shape[0], self.minibatch_size, self.generator):
                 dist = self.actor(obs[idx])
                 policy_loss, entropy, approx_kl, clipfrac = ppo_loss(
-                    self.actor.log_prob(dist, actions[idx]), old_log_probs[idx], advantages[idx],
+                    self.actor.log_prob(dist, scored[idx]), old_log_probs[idx], advantages[idx],
                     self.actor.entropy(dist), cfg.clip, cfg.ppo_entropy_coef)
                 v_loss = ppo_value_loss(self.critic(obs[idx]), returns[idx], VALUE_COEF)
                 loss = policy_loss + v_loss
@@ -142,7 +143,7 @@ class PPOWorker(ActorWorker):
                 transfer_grads = None
                 if self.ptf:
                     l_transfer = transfer_loss(dist, tuple(p[idx] for p in source), weights[idx],
-                                               cfg.source_std_floor)
+                                               cfg.source_std_floor, cfg.imitate_std)
                     transfer_grads = transfer_gradients(self.actor_params, l_transfer,
                                                         cfg.transfer_scale)
                     if transfer_grads is None:

@@ -76,7 +76,7 @@ class LocalSeams:
     def should_stop(self) -> bool:
         """The run is over: stop was requested, the step budget is spent, or the supervisor died."""
         return self.ctx.stop.is_set() or os.getppid() != self._parent or \
-            self.ctx.counters.get("env_steps") >= self.ctx.config.total_steps
+            self.ctx.config.budget_spent(self.ctx.counters.get)
 
     def request_stop(self) -> None:
         self.ctx.stop.set()

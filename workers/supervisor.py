@@ -28,7 +28,7 @@ import torch.multiprocessing as mp
 
 from a3c_ptf.checkpoint import CHECKPOINT_NAME, LoadError, load_checkpoint, save_atomic
 from a3c_ptf.config import Config
-from a3c_ptf.networks import OptionNetwork
+from a3c_ptf.networks import build_option_network
 from a3c_ptf.shared import ParameterStore, SharedAdam
 from a3c_ptf.sources import (default_source_paths, describe_space, load_source, save_source,
                              space_mismatch)
@@ -144,6 +144,10 @@ class RunBase:
         self.run_dir.mkdir(parents=True, exist_ok=True)
         for stale in self.run_dir.glob("*.pt.*.tmp"):  # a save cut short by a kill -9
             stale.unlink(missing_ok=True)
+        # Every resolved value (the preset's included), readable without torch.
+        tmp = self.run_dir / "config.json.tmp"
+        tmp.write_text(json.dumps(config.to_dict(), indent=1, sort_keys=True) + "\n")
+        os.replace(tmp, self.run_dir / "config.json")
 
     def all_finite(self, tensors: dict, env_steps: int, what: str = "parameters") -> bool:
         """False (and a fatal, naming the tensors and the step) if any value is NaN or inf."""
@@ -209,7 +213,8 @@ class RunBase:
         """``actor`` as a source-policy file (SPEC §7), labelled with this run's task."""
         label, task = resolve_task(self.config)
         return save_source(path, actor, self.observation_space, self.action_space,
-                           task=task or label, hidden=self.config.hidden,
+                           task=task or label,
+                           hidden=(self.config.hidden,) * self.config.hidden_layers,
                            activation=self.config.activation, env_steps=int(env_steps))
 
     def exit_status(self) -> int:
@@ -274,8 +279,7 @@ class Supervisor(RunBase):
         net = None
         if config.uses_options:
             n_opt = n_options(config, len(self.source_paths), self.action_space)
-            net = OptionNetwork(obs_dim(self.observation_space), n_opt,
-                                hidden=(config.option_hidden,) * 2, activation=config.activation)
+            net = build_option_network(config, obs_dim(self.observation_space), n_opt)
         if checkpoint is not None:
             self.load_state(checkpoint, path, actor, critic, optimizer, counters.load, net)
             self.say(f"resuming {self.run_dir} from {path.name} at env step "
@@ -379,7 +383,7 @@ class Supervisor(RunBase):
                     next_snapshot += every
                 if self.fatal or self.ctx.stop.is_set():
                     break
-                if self.ctx.counters.get("env_steps") >= self.config.total_steps:
+                if self.config.budget_spent(self.ctx.counters.get):
                     break
                 self._watch_children()
                 if time.monotonic() - last_checkpoint >= self.config.checkpoint_every:
@@ -442,7 +446,7 @@ class Supervisor(RunBase):
             if self.ctx.stop.is_set():
                 return
             if c.name.startswith("worker") and code == 0 and \
-                    self.ctx.counters.get("env_steps") >= self.config.total_steps:
+                    self.config.budget_spent(self.ctx.counters.get):
                 continue  # finished its share
             self._release_orphaned_locks(c)
             rapid = time.monotonic() - c.started_at < RAPID_S

@@ -1,0 +1,84 @@
+"""Named sets of defaults (``--preset``): the paper's text, and what its authors actually ran.
+
+A preset fills in the fields a run does not set; explicit flags always win. The resolved values,
+and the preset's name, are what the run records (its checkpoint, the TensorBoard text table,
+``config.json`` in the run folder). docs/PRESETS.md gives each value with where it comes from.
+
+- ``default``: this project's defaults (the ``Config`` field defaults).
+- ``paper``: the paper's text, literally (its §4 and the appendix's tables; Algorithm 1 with
+  λ = 1 since it writes no λ).
+- ``authors``: the authors' published commands and code, per domain, as far as each setting can
+  be expressed here. Two of their choices cannot yet: the option network's Q head through tanh,
+  and separate Adam optimizers for Q and β (docs/PRESETS.md).
+"""
+from __future__ import annotations
+
+from a3c_ptf.config import PRESETS, Config
+
+#: The paper's text for every field where the project's default may differ from it.
+PAPER = {
+    "imitation_coef": 1.0, "transfer_scale": "absolute", "transfer_weight": "ptf",
+    "transfer_clock": "episodes", "f_decay": 0.001, "xi": "0.001", "double_max": False,
+    "source_std_floor": 0.0, "imitate_std": True, "termination_updates": "batch",
+    "learning_starts": 1000, "hidden": 64, "hidden_layers": 2, "option_hidden": 32,
+    "option_layers": 2, "activation": "relu", "log_prob_of": "sampled", "reward": None,
+}
+
+#: The authors' settings shared by every domain (PTF-A3C).
+_AUTHORS_COMMON = {
+    "transfer_scale": "absolute", "transfer_weight": "time",  # f(t) with no (1 − β) factor
+    "transfer_clock": "episodes", "f_decay": 0.0005, "xi": "adaptive", "double_max": True,
+    "learning_starts": 10_000, "termination_updates": "transition", "option_hidden": 20,
+    "option_layers": 1, "hidden_layers": 1, "activation": "relu6", "source_std_floor": 0.0,
+    "imitate_std": True,
+}
+_AUTHORS = {
+    "grid": {"imitation_coef": 0.001, "ppo_imitation_coef": 1.0, "option_lr": 1e-3,
+             "hidden": 100, "lr": 3e-4, "entropy_coef": 1e-4, "log_prob_of": "sampled",
+             "total_episodes": 20_000, "total_steps": 2_000_000},
+    "pinball": {"reward": "sparse", "imitation_coef": 0.0005, "ppo_imitation_coef": 0.01,
+                "option_lr": 3e-4, "hidden": 100, "lr": 3e-4, "entropy_coef": 1e-4,
+                "log_prob_of": "clipped", "total_episodes": 20_000, "total_steps": 10_000_000},
+    "reacher": {"imitation_coef": 0.001, "ppo_imitation_coef": 0.001, "option_lr": 3e-4,
+                "hidden": 256, "lr": 1e-4, "entropy_coef": 3e-4, "option_batch": 16,
+                "epsilon_decay": 1e-2, "log_prob_of": "clipped", "total_episodes": 10_000,
+                "total_steps": 10_000_000},
+}
+
+
+def preset_values(preset: str, domain: str | None, algo: str) -> dict:
+    """The Config fields ``preset`` sets for a run of ``algo`` on ``domain`` (None: a Gym id)."""
+    if preset not in PRESETS:
+        raise ValueError(f"--preset {preset!r} is unknown; allowed: {', '.join(PRESETS)}")
+    if preset == "default":
+        return {}
+    if preset == "paper":
+        return dict(PAPER)
+    values = dict(_AUTHORS_COMMON)
+    per_domain = dict(_AUTHORS.get(domain, {}))
+    ppo_coef = per_domain.pop("ppo_imitation_coef", None)
+    values.update(per_domain)
+    if algo == "ptf-ppo" and ppo_coef is not None:
+        values["imitation_coef"] = ppo_coef
+    if domain != "pinball":
+        values.pop("reward", None)
+    return values
+
+
+def resolve(given: dict) -> Config:
+    """The run's Config: ``given`` (the explicit flags) over the preset's values over the defaults."""
+    probe = Config(**given)
+    values = preset_values(probe.preset, _domain(probe), probe.algo)
+    return Config(**{**values, **given})
+
+
+def _domain(config: Config) -> str | None:
+    """grid / pinball / reacher from --task or --env; None for a Gymnasium id (or a bad task,
+    which the run then reports in one line)."""
+    from envs.tasks import DEFAULT_TARGET, TASKS
+
+    if config.task is not None:
+        task = TASKS.get(config.task)
+        return task.domain if task is not None else None
+    env = config.env or "pinball"
+    return env if env in DEFAULT_TARGET else None
