@@ -112,6 +112,9 @@ class Config:
     option_lr: float = _f(1e-3, "Adam learning rate of the option network", "ptf")
     option_hidden: int = _f(32, "units in each hidden layer of the option network", "ptf")
     option_layers: int = _f(2, "hidden layers of the option network", "ptf")
+    option_q_tanh: bool = _f(False, "option values through tanh (the authors' code)", "ptf")
+    option_separate_adam: bool = _f(False, "one Adam for the option values and another for the "
+                                    "terminations (the authors' code), not one for both", "ptf")
     option_batch: int = _f(32, "option-value minibatch N (Algorithm 2)", "ptf")
     replay_capacity: int = _f(1_000_000, "option replay buffer capacity", "ptf")
     learning_starts: int = _f(1000, "transitions in the buffer before option learning starts "

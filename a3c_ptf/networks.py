@@ -199,11 +199,13 @@ class OptionNetwork(nn.Module):
     """Option values Q_o(s,·) and terminations β(s,·) on a shared 2 × 32 trunk (SPEC §2, paper appendix)."""
 
     def __init__(
-        self, obs_dim: int, n_options: int, hidden: tuple[int, ...] = (32, 32), activation: str = "relu"
+        self, obs_dim: int, n_options: int, hidden: tuple[int, ...] = (32, 32), activation: str = "relu",
+        q_tanh: bool = False,
     ) -> None:
         super().__init__()
         self.n_options = int(n_options)
         self.activation = activation
+        self.q_tanh = bool(q_tanh)  # Q through tanh, as the authors' code (values in (−1, 1))
         self.trunk = trunk(obs_dim, tuple(hidden), activation)
         width = _width(obs_dim, tuple(hidden))
         self.q_head = nn.Linear(width, self.n_options)
@@ -214,18 +216,22 @@ class OptionNetwork(nn.Module):
         linears = [m for m in self.trunk if isinstance(m, nn.Linear)]
         f = NumpyForward(linears, self.activation, {"q": self.q_head, "beta": self.beta_head})
 
+        q_tanh = self.q_tanh
+
         def q_beta(obs):
             out = f(obs)
-            return out["q"], 1.0 / (1.0 + np.exp(-out["beta"]))
+            q = np.tanh(out["q"]) if q_tanh else out["q"]
+            return q, 1.0 / (1.0 + np.exp(-out["beta"]))
         return q_beta
 
     def forward(self, obs: Tensor) -> tuple[Tensor, Tensor]:
-        """(q [B, n] linear, beta [B, n] sigmoid) for a batch of observations."""
+        """(q [B, n] linear (or tanh), beta [B, n] sigmoid) for a batch of observations."""
         h = self.trunk(obs)
-        return self.q_head(h), torch.sigmoid(self.beta_head(h))
+        q = self.q_head(h)
+        return (torch.tanh(q) if self.q_tanh else q), torch.sigmoid(self.beta_head(h))
 
 
 def build_option_network(config, obs_dim: int, n_options: int) -> OptionNetwork:
     """The run's option network (``option_layers`` × ``option_hidden``): every site builds it here."""
     return OptionNetwork(obs_dim, n_options, hidden=(config.option_hidden,) * config.option_layers,
-                         activation=config.activation)
+                         activation=config.activation, q_tanh=config.option_q_tanh)

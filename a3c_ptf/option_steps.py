@@ -49,6 +49,7 @@ class _Net:
         self.trunk = [_views(m) for m in net.trunk if isinstance(m, nn.Linear)]
         self.q_head, self.beta_head = _views(net.q_head), _views(net.beta_head)
         self.act, self.act_grad = _ACT[net.activation]
+        self.q_tanh = net.q_tanh
 
     def forward(self, x: np.ndarray, heads=("q", "beta")):
         """(inputs of each trunk layer, pre-activations, last hidden, {head: output})."""
@@ -61,6 +62,8 @@ class _Net:
         out = {}
         if "q" in heads:
             out["q"] = h @ self.q_head[0].T + self.q_head[1]
+            if self.q_tanh:
+                out["q"] = np.tanh(out["q"])
         if "beta" in heads:
             out["beta"] = _sigmoid(h @ self.beta_head[0].T + self.beta_head[1])
         return inputs, zs, h, out
@@ -116,7 +119,8 @@ class OptionSteps:
     so that each step's tensors are contiguous); the module keeps working as before.
     """
 
-    def __init__(self, net: OptionNetwork, target: OptionNetwork, lr: float):
+    def __init__(self, net: OptionNetwork, target: OptionNetwork, lr: float,
+                 separate_optimizers: bool = False):
         heads = {"q": [net.q_head.weight, net.q_head.bias],
                  "trunk": [p for m in net.trunk if isinstance(m, nn.Linear)
                            for p in (m.weight, m.bias)],
@@ -134,6 +138,8 @@ class OptionSteps:
                 segments[name] = (start, at)
         self.net, self.target = _Net(net), _Net(target)
         self.adam = _FlatAdam(flat.numpy(), segments, lr)
+        # The authors' two optimizers: the trunk then has one set of moments per loss.
+        self.beta_adam = _FlatAdam(flat.numpy(), segments, lr) if separate_optimizers else self.adam
 
     def value_step(self, obs, rewards, next_obs, terminated, masks, gamma: float,
                    double_max: bool = False) -> float:
@@ -153,6 +159,8 @@ class OptionSteps:
         diff = q - y
         loss = float((masks * diff * diff).sum() / batch)
         d_q = (2.0 / batch) * masks * diff
+        if self.net.q_tanh:  # through tanh: d/dz tanh z = 1 − tanh² z
+            d_q = d_q * (1.0 - q * q)
         grads = self.net.backward([x[:batch] for x in inputs], [z[:batch] for z in zs],
                                   h[:batch], self.net.q_head, d_q)
         self.adam.step(("q", "trunk"), _flat(grads[-2:] + grads[:-2]))
@@ -179,5 +187,5 @@ class OptionSteps:
         d_logit = np.zeros_like(beta)
         d_logit[rows, options] = weight * active * (1.0 - active) / k
         grads = self.net.backward(inputs, zs, h, self.net.beta_head, d_logit)
-        self.adam.step(("trunk", "beta"), _flat(grads))
+        self.beta_adam.step(("trunk", "beta"), _flat(grads))
         return loss

@@ -8,8 +8,7 @@ and the preset's name, are what the run records (its checkpoint, the TensorBoard
 - ``paper``: the paper's text, literally (its §4 and the appendix's tables; Algorithm 1 with
   λ = 1 since it writes no λ).
 - ``authors``: the authors' published commands and code, per domain, as far as each setting can
-  be expressed here. Two of their choices cannot yet: the option network's Q head through tanh,
-  and separate Adam optimizers for Q and β (docs/PRESETS.md).
+  be expressed here (docs/PRESETS.md lists each, and what is left out).
 """
 from __future__ import annotations
 
@@ -22,6 +21,7 @@ PAPER = {
     "source_std_floor": 0.0, "imitate_std": True, "termination_updates": "batch",
     "learning_starts": 1000, "hidden": 64, "hidden_layers": 2, "option_hidden": 32,
     "option_layers": 2, "activation": "relu", "log_prob_of": "sampled", "reward": None,
+    "option_q_tanh": False, "option_separate_adam": False,
 }
 
 #: The authors' settings shared by every domain (PTF-A3C).
@@ -30,7 +30,7 @@ _AUTHORS_COMMON = {
     "transfer_clock": "episodes", "f_decay": 0.0005, "xi": "adaptive", "double_max": True,
     "learning_starts": 10_000, "termination_updates": "transition", "option_hidden": 20,
     "option_layers": 1, "hidden_layers": 1, "activation": "relu6", "source_std_floor": 0.0,
-    "imitate_std": True,
+    "imitate_std": True, "option_q_tanh": True, "option_separate_adam": True,
 }
 _AUTHORS = {
     "grid": {"imitation_coef": 0.001, "ppo_imitation_coef": 1.0, "option_lr": 1e-3,

@@ -45,11 +45,14 @@ def _batch(rng):
             "masks": (rng.random((B, N)) < 0.5).astype(np.float32)}
 
 
-@pytest.mark.parametrize("activation,double_max,xi", [("relu", False, 0.001), ("relu", True, None),
-                                                      ("tanh", False, None), ("relu6", True, 0.5)])
-def test_numpy_steps_give_what_autograd_and_torch_adam_give(activation, double_max, xi):
+@pytest.mark.parametrize("activation,double_max,xi,authors",
+                         [("relu", False, 0.001, False), ("relu", True, None, False),
+                          ("tanh", False, None, False), ("relu6", True, 0.5, False),
+                          ("relu6", True, None, True)])
+def test_numpy_steps_give_what_autograd_and_torch_adam_give(activation, double_max, xi, authors):
+    """``authors``: the Q head through tanh, and one Adam for Q, another for β (shared trunk)."""
     torch.manual_seed(0)
-    ref = OptionNetwork(OBS, N, activation=activation)
+    ref = OptionNetwork(OBS, N, activation=activation, q_tanh=authors)
     with torch.no_grad():
         for p in ref.parameters():  # larger weights: more units active, relu6 saturating
             p.mul_(3.0)
@@ -58,8 +61,12 @@ def test_numpy_steps_give_what_autograd_and_torch_adam_give(activation, double_m
         for p in ref_target.parameters():
             p.add_(0.1 * torch.randn_like(p))  # a target that differs from the online net
     net, target = copy.deepcopy(ref), copy.deepcopy(ref_target)
-    opt = torch.optim.Adam(ref.parameters(), lr=1e-3)
-    steps = OptionSteps(net, target, lr=1e-3)
+    opt = q_opt = torch.optim.Adam(ref.parameters(), lr=1e-3)
+    if authors:
+        trunk = list(ref.trunk.parameters())
+        q_opt = torch.optim.Adam(list(ref.q_head.parameters()) + trunk, lr=1e-3)
+        opt = torch.optim.Adam(trunk + list(ref.beta_head.parameters()), lr=1e-3)
+    steps = OptionSteps(net, target, lr=1e-3, separate_optimizers=authors)
     rng = np.random.default_rng(1)
     for i in range(12):
         if i % 3 == 2:
@@ -70,7 +77,7 @@ def test_numpy_steps_give_what_autograd_and_torch_adam_give(activation, double_m
             got = steps.termination_step(next_obs, options, xi)
         else:
             b = _batch(rng)
-            want = _torch_value_step(ref, ref_target, opt, {k: torch.as_tensor(v) for k, v in b.items()},
+            want = _torch_value_step(ref, ref_target, q_opt, {k: torch.as_tensor(v) for k, v in b.items()},
                                      0.99, double_max)
             got = steps.value_step(b["obs"], b["rewards"], b["next_obs"], b["terminated"],
                                    b["masks"], 0.99, double_max)

@@ -115,7 +115,8 @@ class OptionLearner:
         for p in self.target.parameters():
             p.requires_grad_(False)
         caps = cfg.algo == "caps"  # Deep-CAPS has its own option hyper-parameters (SPEC §6)
-        self.steps = OptionSteps(self.net, self.target, lr=cfg.caps_lr if caps else cfg.option_lr)
+        self.steps = OptionSteps(self.net, self.target, lr=cfg.caps_lr if caps else cfg.option_lr,
+                                 separate_optimizers=cfg.option_separate_adam)
         capacity = cfg.caps_replay_capacity if caps else cfg.replay_capacity
         self.buffer = ReplayBuffer(capacity, obs_dim, tuple(action_shape),
                                    ctx.n_options, action_dtype)
