@@ -23,11 +23,16 @@ def f_time(t: float | np.ndarray, c: float = 0.001) -> float | np.ndarray:
     return float(value) if np.ndim(value) == 0 else value
 
 
-def transfer_time(clock: str, counter, total_steps: int, c: float) -> float:
+#: With the ``budget`` clock, t runs from 0 to this over the step budget: f(t) then halves at
+#: 3 / (c · BUDGET_CLOCK) of the budget (c = 0.001: at half of it, c = 0.002: at a quarter).
+BUDGET_CLOCK = 6000.0
+
+
+def transfer_time(clock: str, counter, total_steps: int) -> float:
     """The t of f(t): finished episodes or updates (global counts), or ``budget``: env steps
-    mapped so that f halves at half of ``total_steps``, whatever the episode length."""
+    scaled to 0 … ``BUDGET_CLOCK`` over ``total_steps``, whatever the episode length."""
     if clock == "budget":
-        return counter("env_steps") / max(total_steps, 1) * 6.0 / c
+        return BUDGET_CLOCK * counter("env_steps") / max(total_steps, 1)
     return float(counter("episodes" if clock == "episodes" else "updates"))
 
 

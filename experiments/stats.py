@@ -148,6 +148,8 @@ def steps_to_threshold_rows(x, y, threshold: float, budget: float,
     """:func:`steps_to_threshold` on a run's own rows, smoothed over ``window / points`` of the
     budget (as many rows as span it at the rows' spacing, an odd count, at least 1)."""
     x, y = np.asarray(x, float), np.asarray(y, float)
+    keep = x <= budget  # a longer run's rows past the budget do not count
+    x, y = x[keep], y[keep]
     if len(x) == 0:
         return None
     order = np.argsort(x, kind="stable")

@@ -100,17 +100,17 @@ def test_transfer_loss_gaussian_value():
 
 
 # --- the scale-free variants (docs/TRANSFER.md) ----------------------------------------------
-def test_the_budget_clock_halves_f_at_half_the_budget_whatever_c():
+def test_the_budget_clock_halves_f_at_a_share_of_the_budget_set_by_c():
     from a3c_ptf.transfer import transfer_time
 
     counts = {"env_steps": 250_000, "episodes": 7, "updates": 9}
-    for c in (0.001, 0.0005):
-        t = transfer_time("budget", counts.get, 500_000, c)
-        assert f_time(t, c) == pytest.approx(0.5)
-        assert f_time(transfer_time("budget", {"env_steps": 0}.get, 500_000, c), c) == \
-            pytest.approx(0.997527, abs=1e-6)
-    assert transfer_time("episodes", counts.get, 1, 0.001) == 7
-    assert transfer_time("updates", counts.get, 1, 0.001) == 9
+    t = transfer_time("budget", counts.get, 500_000)
+    assert f_time(t, 0.001) == pytest.approx(0.5)  # c = 0.001: half way through the budget
+    assert f_time(transfer_time("budget", counts.get, 1_000_000), 0.002) == pytest.approx(0.5)
+    assert f_time(transfer_time("budget", {"env_steps": 0}.get, 500_000), 0.001) == \
+        pytest.approx(0.997527, abs=1e-6)
+    assert transfer_time("episodes", counts.get, 1) == 7
+    assert transfer_time("updates", counts.get, 1) == 9
 
 
 def test_a_source_std_floor_enters_the_cross_entropy_as_that_std():

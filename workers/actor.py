@@ -189,8 +189,7 @@ class ActorWorker:
         if self.ptf:
             opt_t = torch.as_tensor(opt_np)
             stacked = self.evaluate_sources(obs_t)
-            t_clock = transfer_time(cfg.transfer_clock, seams.counter, cfg.total_steps,
-                                    cfg.f_decay)
+            t_clock = transfer_time(cfg.transfer_clock, seams.counter, cfg.total_steps)
             beta = torch.as_tensor(beta_np)
             weights = transfer_weight(beta, t_clock, cfg.transfer_weight, cfg.f_decay)
             l_transfer = transfer_loss(dist, active_source_params(stacked, opt_t), weights,

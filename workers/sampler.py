@@ -120,8 +120,7 @@ class PPOWorker(ActorWorker):
         if self.ptf:  # sources and β once per rollout, indexed per minibatch
             options = ro["options"]
             ro["stacked"] = stacked = self.evaluate_sources(obs)
-            t_clock = transfer_time(cfg.transfer_clock, seams.counter, cfg.total_steps,
-                                    cfg.f_decay)
+            t_clock = transfer_time(cfg.transfer_clock, seams.counter, cfg.total_steps)
             beta = self.options.active_beta(obs, options)
             weights = transfer_weight(beta, t_clock, cfg.transfer_weight, cfg.f_decay)
             source = active_source_params(stacked, options)
