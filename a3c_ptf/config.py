@@ -107,8 +107,10 @@ class Config:
     termination_updates: str = _f("batch", "Eq. 5 steps: one per arriving rollout batch, or "
                                   "one per transition (Algorithm 1 l. 19–20, the authors)", "ptf",
                                   choices=TERMINATION_UPDATES)
-    xi: str = _f("0.001", "ξ of Eq. 3: a number, or 'adaptive' (0.8 × gap of the two largest "
-                 "option values, the authors' code)", "ptf")
+    xi: str = _f("0.001", "ξ of Eq. (5): a number; 'adaptive' (0.8 × gap of the two largest "
+                 "option values, the authors' code); or 'relative' (0.001 × the mean |Q(s′, ·)|: "
+                 "the paper's 0.001 in units of the option values, whatever the reward scale)",
+                 "ptf")
     option_lr: float = _f(1e-3, "Adam learning rate of the option network", "ptf")
     option_hidden: int = _f(32, "units in each hidden layer of the option network", "ptf")
     option_layers: int = _f(2, "hidden layers of the option network", "ptf")
@@ -154,8 +156,10 @@ class Config:
         return cls(**{k: v for k, v in d.items() if k in known})
 
     @property
-    def xi_value(self) -> float | None:
-        """ξ as a number, or None for the adaptive rule."""
+    def xi_value(self) -> float | str | None:
+        """ξ as a number, None for the adaptive rule, or "relative"."""
+        if self.xi == "relative":
+            return "relative"
         return None if self.xi == "adaptive" else float(self.xi)
 
     def budget_spent(self, counter) -> bool:
@@ -214,11 +218,12 @@ class Config:
             raise ValueError(f"--learner-nice must lie in 0..19 (got {self.learner_nice})")
         if self.option_queue_size < 1:
             raise ValueError(f"--option-queue-size must be ≥ 1 (got {self.option_queue_size})")
-        if self.xi != "adaptive":
+        if self.xi not in ("adaptive", "relative"):
             try:
                 float(self.xi)
             except ValueError:
-                raise ValueError(f"--xi must be a number or 'adaptive' (got {self.xi!r})") from None
+                raise ValueError(f"--xi must be a number, 'adaptive' or 'relative' "
+                                 f"(got {self.xi!r})") from None
         for name, allowed in (("transfer_weight", TRANSFER_WEIGHTS),
                               ("transfer_clock", TRANSFER_CLOCKS), ("activation", ACTIVATIONS),
                               ("transfer_scale", TRANSFER_SCALES), ("preset", PRESETS),

@@ -21,6 +21,7 @@ import torch
 from torch import nn
 
 from a3c_ptf.networks import OptionNetwork
+from a3c_ptf.options import XI_RELATIVE
 
 # Activation and its derivative from (pre-activation z, activation h).
 _ACT = {
@@ -166,8 +167,9 @@ class OptionSteps:
         self.adam.step(("q", "trunk"), _flat(grads[-2:] + grads[:-2]))
         return loss
 
-    def termination_step(self, next_obs, options, xi: float | None) -> float:
-        """One Eq. 3 step on arrived non-terminal transitions; ``xi`` None: the authors' gap rule.
+    def termination_step(self, next_obs, options, xi: float | str | None) -> float:
+        """One Eq. 3 step on arrived non-terminal transitions; ``xi`` None: the authors' gap rule;
+        "relative": ``XI_RELATIVE`` × mean |Q(s′, ·)| per row.
 
         Returns the surrogate mean(β(s′, o)·(A(s′, o) + ξ)) before the step.
         """
@@ -179,6 +181,8 @@ class OptionSteps:
         if xi is None:
             top2 = np.sort(q, axis=1)[:, -2:] if q.shape[1] > 1 else None
             xi_rows = 0.8 * (top2[:, 1] - top2[:, 0]) if top2 is not None else np.zeros(k, q.dtype)
+        elif xi == "relative":
+            xi_rows = XI_RELATIVE * np.abs(q).mean(1)
         else:
             xi_rows = xi
         weight = advantage + xi_rows

@@ -61,6 +61,16 @@ def termination_loss(beta_next_active: Tensor, q_next: Tensor, options: Tensor, 
     return (beta_next_active * weight).mean()
 
 
+#: ``--xi relative``: ξ is this fraction of the mean |option value| at s′ (the paper's 0.001 for
+#: values of about 1), so that it stays below the option-value gaps at any reward scale.
+XI_RELATIVE = 0.001
+
+
+def relative_xi(q_next: Tensor, fraction: float = XI_RELATIVE) -> Tensor:
+    """ξ per row [B]: ``fraction`` × mean_o |Q(s′, o)|."""
+    return fraction * q_next.detach().abs().mean(dim=1)
+
+
 def adaptive_xi(q_next: Tensor, scale: float = 0.8) -> Tensor:
     """The authors' ξ: scale × (largest − second-largest option value) per row [B]; 0 when n = 1."""
     q_next = q_next.detach()

@@ -8,7 +8,7 @@ import torch
 from a3c_ptf.networks import OptionNetwork
 from a3c_ptf.option_steps import OptionSteps
 from a3c_ptf.options import (adaptive_xi, option_value_loss, option_value_upon_arrival,
-                             termination_loss)
+                             relative_xi, termination_loss)
 
 OBS, N, B = 53, 4, 32
 
@@ -29,7 +29,7 @@ def _torch_value_step(net, target, opt, b, gamma, double_max):
 def _torch_termination_step(net, opt, next_obs, options, xi):
     q_next, beta_next = net(next_obs)
     q_next = q_next.detach()
-    xi = adaptive_xi(q_next) if xi is None else xi
+    xi = adaptive_xi(q_next) if xi is None else relative_xi(q_next) if xi == "relative" else xi
     loss = termination_loss(beta_next.gather(1, options.unsqueeze(1)).squeeze(1), q_next, options, xi)
     opt.zero_grad()
     loss.backward()
@@ -48,7 +48,7 @@ def _batch(rng):
 @pytest.mark.parametrize("activation,double_max,xi,authors",
                          [("relu", False, 0.001, False), ("relu", True, None, False),
                           ("tanh", False, None, False), ("relu6", True, 0.5, False),
-                          ("relu6", True, None, True)])
+                          ("relu6", True, None, True), ("relu", False, "relative", False)])
 def test_numpy_steps_give_what_autograd_and_torch_adam_give(activation, double_max, xi, authors):
     """``authors``: the Q head through tanh, and one Adam for Q, another for β (shared trunk)."""
     torch.manual_seed(0)

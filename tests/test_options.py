@@ -164,3 +164,10 @@ def test_sample_termination():
     assert all(sample_termination(1.0, rng) for _ in range(200))
     # P = 0.3: ≈ 1500 of 5000 (sd ≈ 32)
     assert abs(sum(sample_termination(0.3, rng) for _ in range(5000)) - 1500) < 130
+
+
+def test_relative_xi_is_a_thousandth_of_the_mean_absolute_option_value():
+    from a3c_ptf.options import relative_xi
+
+    q = torch.tensor([[1.0, -3.0, 2.0], [1e-4, 1e-4, -1e-4]])
+    torch.testing.assert_close(relative_xi(q), torch.tensor([0.002, 1e-7]))
