@@ -15,16 +15,20 @@ import torch.nn.functional as F
 from a3c_ptf.networks import _FUNCTIONAL, MIN_STD, OptionNetwork, build_option_network
 from a3c_ptf.options import (EpsilonSchedule, applicability_mask_continuous,
                              applicability_mask_discrete, epsilon_greedy)
+from a3c_ptf.transfer import BUDGET_CLOCK
 
 
 class CallAndReturn:
     """Call-and-return execution of the ε-greedy policy over options (Algorithm 1, lines 6, 12)."""
 
     def __init__(self, option_net: OptionNetwork, seams, epsilon: EpsilonSchedule,
-                 rng: np.random.Generator):
+                 rng: np.random.Generator, budget: tuple[int, int] | None = None):
         self.net = option_net
         self.seams = seams  # workers.seams: option network versions and the global counters
         self.schedule = epsilon
+        # (total_steps, learning_starts) with the budget clock: ε then counts the clock's t
+        # since learning started, not finished episodes (whose length differs per domain).
+        self.budget = budget
         self.rng = rng
         self.n = option_net.n_options
         self.version = -1
@@ -46,6 +50,10 @@ class CallAndReturn:
         start = self.seams.counter("learning_start_episode")
         if start < 0:
             return self.schedule.start
+        if self.budget is not None:
+            total, learning_starts = self.budget
+            since = self.seams.counter("env_steps") - learning_starts
+            return self.schedule.value(max(0.0, BUDGET_CLOCK * since / max(total, 1)))
         return self.schedule.value(max(0, self.seams.counter("episodes") - start))
 
     def _q_beta(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -179,7 +187,8 @@ def build_call_and_return(cfg, obs_dim: int, n_options: int, seams,
     """A worker's CallAndReturn over a fresh local option network, synced with the learner's."""
     net = build_option_network(cfg, obs_dim, n_options)
     schedule = EpsilonSchedule(cfg.epsilon_start, cfg.epsilon_end, cfg.epsilon_decay)
-    options = CallAndReturn(net, seams, schedule, rng)
+    budget = (cfg.total_steps, cfg.learning_starts) if cfg.transfer_clock == "budget" else None
+    options = CallAndReturn(net, seams, schedule, rng, budget)
     options.refresh()
     return options
 

@@ -93,7 +93,8 @@ class Config:
     f_decay: float = _f(0.001, "c in f(t) = (1 + tanh(3 - c t)) / 2", "ptf")
     transfer_clock: str = _f("episodes", "what t in f(t) counts: finished episodes (authors), "
                              "updates, or budget (env steps scaled to 0…6000 over --total-steps: with "
-                             "c = 0.001 f halves at half the budget)", "ptf", choices=TRANSFER_CLOCKS)
+                             "c = 0.001 f halves at half the budget; ε of the options then "
+                             "decays on the same t)", "ptf", choices=TRANSFER_CLOCKS)
     transfer_scale: str = _f("absolute", "absolute: λ·f·∇L_H as Algorithm 1 writes it; "
                              "relative: the transfer gradient is λ·mean f(β,t) × the policy "
                              "gradient's norm (a share independent of the reward scale)", "ptf",

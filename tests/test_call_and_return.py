@@ -108,3 +108,18 @@ def test_sources_of_different_shapes_fall_back_to_one_call_each(tmp_path):
     assert not stack.stacked
     obs = torch.randn(5, 53)
     torch.testing.assert_close(stack(obs)[0], evaluate_sources(sources, obs)[0])
+
+
+def test_with_the_budget_clock_epsilon_counts_steps_not_episodes():
+    """ε by the budget clock: 950 of its 6000 t-units after learning starts, ε is at its end."""
+    counters = Counters(episodes=3)
+    net = OptionNetwork(OBS, N, hidden=(8, 8))
+    schedule = EpsilonSchedule(1.0, 0.05, 1e-3)
+    options = CallAndReturn(net, counters, schedule, np.random.default_rng(0),
+                            budget=(600_000, 1000))
+    counters.values["env_steps"] = 1000 + 50_000  # t = 500 since learning started
+    assert options.epsilon == pytest.approx(0.5)
+    counters.values["env_steps"] = 1000 + 95_000  # t = 950
+    assert options.epsilon == pytest.approx(0.05)
+    by_episodes = CallAndReturn(net, counters, schedule, np.random.default_rng(0))
+    assert by_episodes.epsilon == pytest.approx(0.997)  # 3 episodes since learning started
