@@ -187,7 +187,7 @@ def build_call_and_return(cfg, obs_dim: int, n_options: int, seams,
     """A worker's CallAndReturn over a fresh local option network, synced with the learner's."""
     net = build_option_network(cfg, obs_dim, n_options)
     schedule = EpsilonSchedule(cfg.epsilon_start, cfg.epsilon_end, cfg.epsilon_decay)
-    budget = (cfg.total_steps, cfg.learning_starts) if cfg.transfer_clock == "budget" else None
+    budget = (cfg.total_steps, cfg.learning_starts) if cfg.epsilon_clock == "budget" else None
     options = CallAndReturn(net, seams, schedule, rng, budget)
     options.refresh()
     return options

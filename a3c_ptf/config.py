@@ -93,8 +93,7 @@ class Config:
     f_decay: float = _f(0.001, "c in f(t) = (1 + tanh(3 - c t)) / 2", "ptf")
     transfer_clock: str = _f("episodes", "what t in f(t) counts: finished episodes (authors), "
                              "updates, or budget (env steps scaled to 0…6000 over --total-steps: with "
-                             "c = 0.001 f halves at half the budget; ε of the options then "
-                             "decays on the same t)", "ptf", choices=TRANSFER_CLOCKS)
+                             "c = 0.001 f halves at half the budget)", "ptf", choices=TRANSFER_CLOCKS)
     transfer_scale: str = _f("absolute", "absolute: λ·f·∇L_H as Algorithm 1 writes it; "
                              "relative: the transfer gradient is λ·mean f(β,t) × the policy "
                              "gradient's norm (a share independent of the reward scale)", "ptf",
@@ -133,6 +132,10 @@ class Config:
     epsilon_start: float = _f(1.0, "ε of the policy over options at learning start", "ptf")
     epsilon_end: float = _f(0.05, "final ε", "ptf")
     epsilon_decay: float = _f(1e-3, "ε decrement per finished episode", "ptf")
+    epsilon_clock: str = _f("episodes", "what ε's decay counts: finished episodes, or budget "
+                            "(the t of --transfer-clock budget: env steps scaled to 0…6000 over "
+                            "--total-steps, so ε ends at 16 %% of the budget with the defaults)",
+                            "ptf", choices=("episodes", "budget"))
     mask_k: float = _f(1.0, "continuous sources: a is applicable iff |a - μ| ≤ k σ", "ptf")
 
     # --- PPO (SPEC §5) --------------------------------------------------------------------
@@ -229,6 +232,7 @@ class Config:
                               ("transfer_clock", TRANSFER_CLOCKS), ("activation", ACTIVATIONS),
                               ("transfer_scale", TRANSFER_SCALES), ("preset", PRESETS),
                               ("log_prob_of", LOG_PROB_OF),
+                              ("epsilon_clock", ("episodes", "budget")),
                               ("termination_updates", TERMINATION_UPDATES)):
             if getattr(self, name) not in allowed:
                 raise ValueError(f"--{name.replace('_', '-')} {getattr(self, name)!r} is "
