@@ -119,14 +119,35 @@ def _sensitivity() -> Figure:
 HYPOTHESES = {
     "PTF-A3C relative": {"transfer_scale": "relative"},
     "PTF-A3C relative ξ adaptive": {"transfer_scale": "relative", "xi": "adaptive"},
-    "PTF-A3C relative ξ adaptive σ floor": {"transfer_scale": "relative", "xi": "adaptive",
-                                            "source_std_floor": 0.1},
-    "PTF-A3C relative ξ adaptive σ floor budget clock": {
-        "transfer_scale": "relative", "xi": "adaptive", "source_std_floor": 0.1,
+    "PTF-A3C relative ξ adaptive budget clock": {"transfer_scale": "relative", "xi": "adaptive",
+                                                 "transfer_clock": "budget"},
+    "PTF-A3C relative ξ adaptive budget clock β per transition": {
+        "transfer_scale": "relative", "xi": "adaptive", "transfer_clock": "budget",
+        "termination_updates": "transition"},
+    "PTF-A3C relative λ=0.1 ξ adaptive budget clock": {
+        "transfer_scale": "relative", "imitation_coef": 0.1, "xi": "adaptive",
         "transfer_clock": "budget"},
-    "PTF-A3C all five": {"transfer_scale": "relative", "xi": "adaptive", "source_std_floor": 0.1,
-                         "transfer_clock": "budget", "termination_updates": "transition"},
-    "PTF-A3C absolute ξ adaptive σ floor": {"xi": "adaptive", "source_std_floor": 0.1},
+    # f halves at a quarter of the budget instead of half of it.
+    "PTF-A3C relative ξ adaptive quarter clock": {
+        "transfer_scale": "relative", "xi": "adaptive", "transfer_clock": "budget",
+        "f_decay": 0.002},
+    "PTF-A3C relative λ=0.1 ξ adaptive quarter clock": {
+        "transfer_scale": "relative", "imitation_coef": 0.1, "xi": "adaptive",
+        "transfer_clock": "budget", "f_decay": 0.002},
+    # Imitation first (10× the policy gradient: π follows the active source, so the option
+    # values can tell the sources apart), then the policy gradient alone once f has decayed.
+    "PTF-A3C relative λ=10 ξ adaptive quarter clock": {
+        "transfer_scale": "relative", "imitation_coef": 10.0, "xi": "adaptive",
+        "transfer_clock": "budget", "f_decay": 0.002},
+    "PTF-A3C authors preset": {"preset": "authors"},
+    # ξ in units of the option values: β then follows the real option-value gaps.
+    "PTF-A3C relative ξ relative budget clock": {
+        "transfer_scale": "relative", "xi": "relative", "transfer_clock": "budget"},
+    # ... and ε on the budget clock too: the options are greedy by 16 % of the budget, while f
+    # is still high, so the imitation phase follows the best source, not a random one.
+    "PTF-A3C relative λ=10 ξ relative quarter clock ε budget": {
+        "transfer_scale": "relative", "imitation_coef": 10.0, "xi": "relative",
+        "transfer_clock": "budget", "f_decay": 0.002, "epsilon_clock": "budget"},
 }
 
 
@@ -137,13 +158,25 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
         name=name, paper="extra", task=task,
         title=f"Hypotheses for a PTF-A3C default that transfers, {task} (exploration)",
         methods=methods,
-        panels=(("A3C, PTF-A3C, the relative scale and what it is combined with",
-                 ("A3C", "PTF-A3C", "PTF-A3C relative", "PTF-A3C relative ξ adaptive",
-                  "PTF-A3C relative ξ adaptive σ floor")),
-                ("the clock, per-transition terminations, and the absolute scale",
-                 ("A3C", "PTF-A3C relative ξ adaptive σ floor",
-                  "PTF-A3C relative ξ adaptive σ floor budget clock", "PTF-A3C all five",
-                  "PTF-A3C absolute ξ adaptive σ floor"))),
+        panels=(("A3C, PTF-A3C, the relative scale, adaptive ξ",
+                 ("A3C", "PTF-A3C", "PTF-A3C relative", "PTF-A3C relative ξ adaptive")),
+                ("the budget clock, per-transition terminations, a smaller share",
+                 ("A3C", "PTF-A3C relative ξ adaptive",
+                  "PTF-A3C relative ξ adaptive budget clock",
+                  "PTF-A3C relative ξ adaptive budget clock β per transition",
+                  "PTF-A3C relative λ=0.1 ξ adaptive budget clock")),
+                ("f halving at a quarter of the budget",
+                 ("A3C", "PTF-A3C relative ξ adaptive budget clock",
+                  "PTF-A3C relative ξ adaptive quarter clock",
+                  "PTF-A3C relative λ=0.1 ξ adaptive quarter clock",
+                  "PTF-A3C relative λ=10 ξ adaptive quarter clock")),
+                ("ξ relative to the option values",
+                 ("A3C", "PTF-A3C relative ξ adaptive budget clock",
+                  "PTF-A3C relative ξ relative budget clock",
+                  "PTF-A3C relative λ=10 ξ adaptive quarter clock",
+                  "PTF-A3C relative λ=10 ξ relative quarter clock ε budget")),
+                ("the authors' configuration (its own reward: compare success rates)",
+                 ("A3C", "PTF-A3C", "PTF-A3C authors preset"))),
         budget=budget, seeds=2,
         claims=("A PTF-A3C variant ends at or above A3C (AUC and final return)",),
         notes="Exploration at a short budget and 2 seeds (docs/TRANSFER.md has the hypotheses).")
