@@ -153,7 +153,8 @@ HYPOTHESES = {
 
 def _hypotheses(name: str, task: str, budget: int) -> Figure:
     methods = {"A3C": A3C, "PTF-A3C": PTF_A3C,
-               **{k: {**PTF_A3C, **v} for k, v in HYPOTHESES.items()}}
+               **{k: {**PTF_A3C, **v} for k, v in HYPOTHESES.items()},
+               "A3C authors preset": {**A3C, "preset": "authors"}}
     return Figure(
         name=name, paper="extra", task=task,
         title=f"Hypotheses for a PTF-A3C default that transfers, {task} (exploration)",
@@ -176,7 +177,7 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
                   "PTF-A3C relative λ=10 ξ adaptive quarter clock",
                   "PTF-A3C relative λ=10 ξ relative quarter clock ε budget")),
                 ("the authors' configuration (its own reward: compare success rates)",
-                 ("A3C", "PTF-A3C", "PTF-A3C authors preset"))),
+                 ("A3C authors preset", "PTF-A3C authors preset"))),
         budget=budget, seeds=2,
         claims=("A PTF-A3C variant ends at or above A3C (AUC and final return)",),
         notes="Exploration at a short budget and 2 seeds (docs/TRANSFER.md has the hypotheses).")
