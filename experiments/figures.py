@@ -155,6 +155,15 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
     methods = {"A3C": A3C, "PTF-A3C": PTF_A3C,
                **{k: {**PTF_A3C, **v} for k, v in HYPOTHESES.items()},
                "A3C authors preset": {**A3C, "preset": "authors"}}
+    extra_panels = ()
+    if task == "pinball-g":  # a diagnosis: the source g is close to, alone (no option to choose)
+        g1 = {"sources": ["sources/pinball-G1.pt"]}
+        methods["PTF-A3C G1 only"] = {**PTF_A3C, **g1}
+        methods["PTF-A3C G1 only relative budget clock"] = {
+            **PTF_A3C, **g1, "transfer_scale": "relative", "transfer_clock": "budget"}
+        extra_panels = (("G1 alone as the only source",
+                         ("A3C", "PTF-A3C", "PTF-A3C G1 only",
+                          "PTF-A3C G1 only relative budget clock")),)
     return Figure(
         name=name, paper="extra", task=task,
         title=f"Hypotheses for a PTF-A3C default that transfers, {task} (exploration)",
@@ -177,7 +186,7 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
                   "PTF-A3C relative λ=10 ξ adaptive quarter clock",
                   "PTF-A3C relative λ=10 ξ relative quarter clock ε budget")),
                 ("the authors' configuration (its own reward: compare success rates)",
-                 ("A3C authors preset", "PTF-A3C authors preset"))),
+                 ("A3C authors preset", "PTF-A3C authors preset"))) + extra_panels,
         budget=budget, seeds=2,
         claims=("A PTF-A3C variant ends at or above A3C (AUC and final return)",),
         notes="Exploration at a short budget and 2 seeds (docs/TRANSFER.md has the hypotheses).")
