@@ -432,3 +432,16 @@ def test_a_tiny_real_sweep_writes_the_combined_csv_and_a_png(tmp_path):
     assert {r["method"] for r in rows} == {"A3C", "PPO"}
     assert max(int(r["env_steps"]) for r in rows) >= 3000
     assert plot_figure(fig, tmp_path, image_dir=tmp_path / "img").exists()
+
+
+def test_the_hypotheses_table_gives_auc_and_final_per_seed(monkeypatch):
+    from experiments import hypotheses
+
+    budget = FIGURES["h-grid-gprime"].budget
+    x = np.linspace(0, budget, 11)
+    monkeypatch.setattr(hypotheses, "load_curves", lambda fig, out, b, metric: {
+        "A3C": {1: (x, np.full(11, 0.5 if metric == "success_rate" else 2.0))}})
+    (row,) = hypotheses.rows("h-grid-gprime")
+    assert row["success_rate"] == pytest.approx((0.5, 0.5))
+    assert row["discounted_return"] == pytest.approx((2.0, 2.0))
+    assert "| A3C | 1 | 0.500 | 0.500 | 2.000 | 2.000 |" in hypotheses.markdown("h-grid-gprime")
