@@ -187,7 +187,7 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
                   "PTF-A3C relative λ=10 ξ relative quarter clock ε budget")),
                 ("the authors' configuration (its own reward: compare success rates)",
                  ("A3C authors preset", "PTF-A3C authors preset"))) + extra_panels,
-        budget=budget, seeds=2,
+        budget=budget, seeds=2, optimum=GRID_OPTIMUM["W"] if task.startswith("grid") else None,
         claims=("A PTF-A3C variant ends at or above A3C (AUC and final return)",),
         notes="Exploration at a short budget and 2 seeds (docs/TRANSFER.md has the hypotheses).")
 
