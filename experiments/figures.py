@@ -188,6 +188,8 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
                 ("the authors' configuration (its own reward: compare success rates)",
                  ("A3C authors preset", "PTF-A3C authors preset"))) + extra_panels,
         budget=budget, seeds=2, optimum=GRID_OPTIMUM["W"] if task.startswith("grid") else None,
+        # The authors' preset trains pinball on its own reward: the success rate compares all.
+        metric="success_rate" if task.startswith("pinball") else "discounted_return",
         claims=("A PTF-A3C variant ends at or above A3C (AUC and final return)",),
         notes="Exploration at a short budget and 2 seeds (docs/TRANSFER.md has the hypotheses).")
 

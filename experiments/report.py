@@ -131,8 +131,8 @@ def resolution_text(summaries: dict) -> str:
              if s.seeds and math.isfinite(s.resolution)]
     if not parts:
         return ""
-    return ("Curve resolution (env steps between progress rows, median over seeds; steps to "
-            "threshold are read off these rows): " + ", ".join(parts) + ".")
+    return ("Curve resolution (env steps between progress rows, median over seeds): "
+            + ", ".join(parts) + ".")
 
 
 def sweep_text(figure: Figure, out: Path) -> str:
@@ -244,8 +244,10 @@ of the episodes that ended in each logging interval) is interpolated onto {GRID_
 env-step points from 0 to the budget. Bands and intervals are {_pct(CONFIDENCE)} percentile
 bootstraps over seeds (scipy, 2000 resamples, fixed seed); IQM is the interquartile mean across
 seeds (25 % trimmed each side; Agarwal et al. 2021). *Steps to threshold*: the first env step at
-which the seed's own progress rows, smoothed by a centred running mean over {_pct(SMOOTH_WINDOW / GRID_POINTS)} of the
-budget, reach the threshold (linear between rows; each figure states its rows' spacing); a seed that never reaches it is **counted at the budget** (so that mean is a lower
+which the seed's curve, smoothed by a centred {SMOOTH_WINDOW}-point running mean, reaches the
+threshold. The grid's spacing, 1/{GRID_POINTS} of the budget, is the row spacing of every run the
+runner starts (`--log-every-steps`); runs logged by wall time have coarser rows, so each figure
+states its rows' spacing and a crossing between two rows is a straight line between them; a seed that never reaches it is **counted at the budget** (so that mean is a lower
 bound) and *reached* says how many did. *AUC / budget*: the area under the unsmoothed curve over
 [0, budget] divided by the budget (the mean return during training). *Final return*: the
 curve's mean over the last {_pct(FINAL_FRACTION)} of the budget. The paper averages 20 seeds; our

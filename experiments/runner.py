@@ -32,7 +32,8 @@ from experiments.stats import curve, final_value, read_progress
 
 OPTION_ALGOS = ("ptf-a3c", "ptf-ppo", "caps")
 #: Progress rows each run writes (``--log-every-steps`` at budget / this): the curves' resolution
-#: is then the same for every method, fast or slow, and fine enough for the steps to threshold.
+#: is then the same for every method, fast or slow, and equals the statistics' grid
+#: (``stats.GRID_POINTS``), on which the steps to threshold are read.
 ROWS_PER_RUN = 200
 
 

@@ -3,10 +3,11 @@
 Conventions (docs/RESULTS.md repeats them):
 - each seed's curve is linearly interpolated onto a common grid of env steps ``0..budget``
   (the first / last logged value is held before / after the logged range);
-- steps to the threshold are read off the run's own progress rows (not the grid), smoothed by a
-  centred running mean over the same share of the budget as ``SMOOTH_WINDOW`` grid points, so
-  their resolution is the rows' (``--log-every-steps``); AUC and the final return use the grid
-  curve unsmoothed;
+- steps to the threshold use that curve smoothed by a centred running mean; AUC and the final
+  return use it unsmoothed. The grid has as many intervals as the experiment runner's runs have
+  progress rows (``GRID_POINTS`` = ``runner.ROWS_PER_RUN``, one row per 0.5 % of the budget in
+  env steps), so for those runs the grid is the rows' own resolution; older runs logged by wall
+  time have coarser rows, and the report states every figure's row spacing;
 - intervals are 95 % percentile bootstraps over seeds (``scipy.stats.bootstrap``, fixed seed);
 - IQM is the 25 %-trimmed mean across seeds (Agarwal et al. 2021; rliable's ``iqm``).
 """
@@ -23,7 +24,7 @@ from scipy import stats as sps
 CONFIDENCE = 0.95
 N_RESAMPLES = 2000
 BOOTSTRAP_SEED = 0
-GRID_POINTS = 200  # intervals of the common env-step grid
+GRID_POINTS = 200  # intervals of the common env-step grid (= the runner's rows per run)
 SMOOTH_WINDOW = 5  # grid points in the running mean
 FINAL_FRACTION = 0.1  # the final return averages the last 10 % of the budget
 THRESHOLD_FRACTION = 0.9
@@ -141,22 +142,6 @@ def row_spacing(x) -> float:
     """Median env steps between a run's consecutive progress rows (its curve's resolution)."""
     x = np.sort(np.asarray(x, float))
     return float(np.median(np.diff(x))) if len(x) > 1 else math.nan
-
-
-def steps_to_threshold_rows(x, y, threshold: float, budget: float,
-                            window: int = SMOOTH_WINDOW, points: int = GRID_POINTS):
-    """:func:`steps_to_threshold` on a run's own rows, smoothed over ``window / points`` of the
-    budget (as many rows as span it at the rows' spacing, an odd count, at least 1)."""
-    x, y = np.asarray(x, float), np.asarray(y, float)
-    keep = x <= budget  # a longer run's rows past the budget do not count
-    x, y = x[keep], y[keep]
-    if len(x) == 0:
-        return None
-    order = np.argsort(x, kind="stable")
-    x, y = x[order], y[order]
-    spacing = row_spacing(x)
-    rows = 1 if not spacing > 0 else max(1, int(round(window * budget / points / spacing)))
-    return steps_to_threshold(x, smooth(y, rows | 1), threshold)
 
 
 def auc(x, y, budget: float) -> float:
@@ -299,8 +284,7 @@ def summarize(runs: dict[str, dict[int, tuple]], budget: float, optimum: float |
         return out, math.nan
     initial = min((float(s.mean[0]) for s in finite), default=0.0)
     thr = threshold(target, initial)
-    for method, s in out.items():
-        s.steps = [steps_to_threshold_rows(*runs[method][seed], thr, budget, window, points)
-                   for seed in s.seeds]
+    for s in out.values():
+        s.steps = [steps_to_threshold(grid, smooth(c, window), thr) for c in s.curves]
         s.steps_est = Estimate.of([budget if v is None else v for v in s.steps])
     return out, thr

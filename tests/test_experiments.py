@@ -114,15 +114,13 @@ def test_sps_after_warmup_and_wall_at_step():
     assert math.isnan(stats.wall_at_step(p, 5000))
 
 
-def test_steps_to_threshold_are_read_off_the_rows_not_the_grid():
-    """A crossing between two fine rows is found there, not on the 201-point grid."""
-    x = np.arange(0, 100_001, 500.0)  # rows every 0.5 % of the budget
-    y = np.where(x >= 41_250, 4.0, 0.0)
-    got = stats.steps_to_threshold_rows(x, y, 3.6, 100_000, window=1)
-    assert 41_000 < got <= 41_500  # between the two rows around the jump
+def test_the_grid_is_the_runners_row_resolution_and_summaries_state_the_rows_spacing():
+    assert stats.GRID_POINTS == runner.ROWS_PER_RUN
+    x = np.arange(0, 100_001, 500.0)
     assert stats.row_spacing(x) == 500.0
-    out, _ = stats.summarize({"m": {1: (x, y)}}, 100_000, optimum=4.0, window=1)
-    assert out["m"].steps == [got] and out["m"].resolution == 500.0
+    out, _ = stats.summarize({"m": {1: (x, np.where(x >= 41_250, 4.0, 0.0))}}, 100_000,
+                             optimum=4.0, window=1)
+    assert out["m"].resolution == 500.0 and 41_000 < out["m"].steps[0] <= 41_500
 
 
 def test_summarize_counts_unreached_seeds_at_the_budget():
