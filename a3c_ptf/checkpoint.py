@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 import pickle
+import stat
 import tempfile
 import warnings
 import zipfile
@@ -68,15 +69,63 @@ def _fsync_dir(folder: Path) -> None:
         os.close(fd)
 
 
-def load_safe(path: str | os.PathLike) -> dict:
-    """Load a file saved by :func:`save_atomic` without running any code from it."""
-    path = Path(path)
-    if not path.is_file():
-        raise LoadError(f"{path}: no such file")
+def _first_line(e: BaseException) -> str:
+    text = str(e).strip()
+    line = text.splitlines()[0] if text else "empty"
+    return line if len(line) <= 200 else line[:197] + "..."
+
+
+def _not_a_regular_file(path: Path) -> str | None:
+    """Why ``path`` cannot be read as a file (folder, link loop, device, ...), or None."""
     try:
+        st = path.stat()
+    except OSError as e:  # ELOOP for a symlink loop, ENOENT, EACCES on a parent folder, ...
+        return "no such file" if isinstance(e, FileNotFoundError) else \
+            f"cannot be read ({os.strerror(e.errno) if e.errno else type(e).__name__})"
+    if stat.S_ISDIR(st.st_mode):
+        return "is a folder, not a file"
+    if not stat.S_ISREG(st.st_mode):  # a FIFO or a device would block or never end
+        return "is not a regular file"
+    if st.st_size == 0:
+        return "is empty"
+    return None
+
+
+def _check_zip(path: Path) -> None:
+    """Check every member's CRC: torch's reader does not, so a flipped bit in the weights
+    would otherwise load as a quietly different policy."""
+    with zipfile.ZipFile(path) as z:
+        bad = z.testzip()
+    if bad is not None:
+        raise LoadError(f"{path}: not a readable checkpoint (checksum mismatch in {bad}: the file "
+                        f"is corrupt)")
+
+
+def load_safe(path: str | os.PathLike) -> dict:
+    """Load a file saved by :func:`save_atomic` without running any code from it.
+
+    Anything wrong with the file is a :class:`LoadError` of one line (launch.py prints it and
+    exits 2): the file comes from outside, and what a damaged one makes the unpickler trip
+    over (IndexError, AttributeError, MemoryError, ...) says nothing useful to the user.
+    """
+    path = Path(path)
+    why = _not_a_regular_file(path)
+    if why is not None:
+        raise LoadError(f"{path}: {why}")
+    try:
+        if zipfile.is_zipfile(path):  # torch.save's format; older torch files are not zips
+            _check_zip(path)
+        else:
+            with open(path, "rb") as f:
+                head = f.read(4)
+            if head == b"PK\x03\x04":  # torch's own message would be miniz internals
+                raise LoadError(f"{path}: not a readable checkpoint (truncated: it begins like a "
+                                f"torch.save file but its end is missing)")
         with warnings.catch_warnings():  # e.g. "pickle protocol 4": noise beside our one line
             warnings.simplefilter("ignore")
             obj = torch.load(path, map_location="cpu", weights_only=True)
+    except LoadError:
+        raise
     except pickle.UnpicklingError as e:
         # torch's text starts by suggesting weights_only=False, the one thing not to do here;
         # show only the line that says what the file asked for.
@@ -87,22 +136,134 @@ def load_safe(path: str | os.PathLike) -> dict:
                             f"values, and loading it could run code ({code.rstrip('.')})") from None
         raise LoadError(f"{path}: not a readable checkpoint (a pickle that the safe loader "
                         f"cannot read: corrupt, or not written by torch.save)") from None
-    except (RuntimeError, EOFError, zipfile.BadZipFile, OSError, ValueError) as e:
+    except MemoryError:
+        raise LoadError(f"{path}: not a readable checkpoint (it declares more data than fits "
+                        f"in memory)") from None
+    except Exception as e:  # noqa: BLE001  (see the docstring)
         raise LoadError(f"{path}: not a readable checkpoint ({type(e).__name__}: "
-                        f"{str(e).strip().splitlines()[0] if str(e).strip() else 'empty'})") from None
+                        f"{_first_line(e)})") from None
     if not isinstance(obj, dict):
         raise LoadError(f"{path}: expected a dict of tensors and values, got {type(obj).__name__}")
     return obj
 
 
+def tensor_dict_problem(d, finite: bool = True) -> str | None:
+    """Why ``d`` is not a dict of name -> finite floating-point tensor, or None."""
+    if not isinstance(d, dict):
+        return f"a {type(d).__name__} instead of a dict of tensors"
+    for k, v in d.items():
+        if not isinstance(k, str):
+            return f"a key {k!r} that is not a name"
+        if not isinstance(v, torch.Tensor):
+            return f"{k} is a {type(v).__name__}, not a tensor"
+        if not v.is_floating_point():
+            return f"{k} has dtype {v.dtype}, not floating point"
+        if finite and not bool(torch.isfinite(v).all()):
+            return f"{k} holds NaN or inf"
+    return None
+
+
+def check_fits(make_module, state: dict, path, what: str) -> None:
+    """A LoadError unless ``state`` has exactly the names, shapes and dtypes of the module
+    ``make_module()`` builds. The module is built on the meta device first: a file declaring
+    a huge architecture must not make us allocate it."""
+    try:
+        with torch.device("meta"):
+            module = make_module()
+        want = {k: (tuple(v.shape), v.dtype) for k, v in module.state_dict().items()}
+    except Exception as e:  # noqa: BLE001  (an architecture no module can have)
+        raise LoadError(f"{path}: its {what} cannot be built ({type(e).__name__}: "
+                        f"{_first_line(e)})") from None
+    have = {k: (tuple(v.shape), v.dtype) for k, v in state.items()}
+    for k in sorted(set(want) | set(have)):
+        if want.get(k) != have.get(k):
+            w, h = want.get(k), have.get(k)
+            detail = (f"no {k}" if h is None else f"unexpected {k}" if w is None else
+                      f"{k} is {list(h[0])} {h[1]}, expected {list(w[0])} {w[1]}")
+            raise LoadError(f"{path}: its {what} does not fit the network ({detail})")
+
+
+def _config_problem(d) -> str | None:
+    """Why ``d`` cannot be a saved :class:`Config`, or None (values are checked later)."""
+    from dataclasses import fields
+
+    from a3c_ptf.config import Config
+
+    if not isinstance(d, dict):
+        return f"config is a {type(d).__name__}, not a dict"
+    allowed = {"int": (int,), "float": (int, float), "bool": (bool,), "str": (str,),
+               "None": (type(None),), "list[str]": (list,)}
+    for f in fields(Config):
+        if f.name not in d:
+            continue
+        v = d[f.name]
+        kinds = tuple(t for part in str(f.type).split("|") for t in allowed[part.strip()])
+        if isinstance(v, bool) and bool not in kinds or not isinstance(v, kinds) or \
+                isinstance(v, list) and not all(isinstance(x, str) for x in v):
+            return f"config {f.name} is {v!r}, expected {f.type}"
+    return None
+
+
+def _counters_problem(d) -> str | None:
+    if not isinstance(d, dict):
+        return f"counters is a {type(d).__name__}, not a dict"
+    for k, v in d.items():  # some counters use -1 for "not yet"
+        if not isinstance(k, str) or isinstance(v, bool) or not isinstance(v, int):
+            return f"counter {k!r:.40} is {v!r:.40}, expected a whole number"
+    steps = d.get("env_steps")
+    return None if isinstance(steps, int) and steps >= 0 else \
+        f"counter env_steps is {steps!r:.40}, expected a whole number ≥ 0"
+
+
+def _optimizer_problem(d) -> str | None:
+    if not isinstance(d, dict) or not isinstance(d.get("state"), dict) or \
+            not isinstance(d.get("param_groups"), list):
+        return "optimizer is not a dict with 'state' and 'param_groups'"
+    for i, st in d["state"].items():
+        why = tensor_dict_problem(st)
+        if why:
+            return f"optimizer state {i}: {why}"
+    if not all(isinstance(g, dict) and isinstance(g.get("params"), list)
+               for g in d["param_groups"]):
+        return "optimizer param_groups are not dicts with a 'params' list"
+    params = {i for g in d["param_groups"] for i in g["params"]}
+    stray = [i for i in d["state"] if i not in params]
+    if stray:  # torch would drop it without a word: the file is not what was saved
+        return f"optimizer state for parameter {stray[0]!r:.20}, which no param_group has"
+    return None
+
+
 def check_checkpoint(obj: dict, path: Path) -> dict:
-    """A LoadError unless ``obj`` is one of this project's run checkpoints."""
+    """A LoadError unless ``obj`` is one of this project's run checkpoints.
+
+    Types are checked here, before anything is built from them, so that a damaged file is
+    one line and not an error deep inside the code that uses it."""
     if obj.get("format") != CHECKPOINT_FORMAT:
-        raise LoadError(f"{path}: not a run checkpoint (format {obj.get('format')!r}, "
+        raise LoadError(f"{path}: not a run checkpoint (format {obj.get('format')!r:.80}, "
                         f"expected {CHECKPOINT_FORMAT!r})")
     missing = [k for k in CHECKPOINT_KEYS if k not in obj]
     if missing:
         raise LoadError(f"{path}: incomplete checkpoint (no {', '.join(missing)})")
+    from a3c_ptf.sources import space_problem
+
+    problems = [_config_problem(obj["config"]),
+                *(f"{k}: {why}" for k in ("actor", "critic")
+                  if (why := tensor_dict_problem(obj[k]))),
+                _optimizer_problem(obj["optimizer"]),
+                _counters_problem(obj["counters"])]
+    if obj.get("option_network") is not None:
+        why = tensor_dict_problem(obj["option_network"])
+        problems.append(why and f"option_network: {why}")
+    for what in ("observation_space", "action_space"):
+        if obj.get(what) is not None:
+            why = space_problem(obj[what])
+            problems.append(why and f"{what}: {why}")
+    paths = obj.get("source_paths", [])
+    if not isinstance(paths, list) or not all(isinstance(p, str) for p in paths):
+        problems.append("source_paths is not a list of file names")
+    why = next((p for p in problems if p), None)
+    if why:
+        raise LoadError(f"{path}: malformed checkpoint ({why:.300})")
     return obj
 
 

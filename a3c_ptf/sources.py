@@ -13,7 +13,9 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from a3c_ptf.checkpoint import LoadError, load_safe, save_atomic
+from a3c_ptf.checkpoint import (LoadError, check_fits, load_safe, save_atomic,
+                                tensor_dict_problem)
+from a3c_ptf.config import ACTIVATIONS
 from a3c_ptf.networks import Actor
 
 FORMAT = "a3c_ptf.source/1"
@@ -40,6 +42,28 @@ def build_space(desc: dict) -> gym.Space:
     shape = tuple(desc["shape"])
     return gym.spaces.Box(np.array(desc["low"], np.float32).reshape(shape),
                           np.array(desc["high"], np.float32).reshape(shape), dtype=np.float32)
+
+
+def space_problem(desc) -> str | None:
+    """Why ``desc`` is not a description :func:`build_space` can rebuild, or None."""
+    def whole(x, least=1):
+        return isinstance(x, int) and not isinstance(x, bool) and x >= least
+
+    if not isinstance(desc, dict) or desc.get("type") not in ("Discrete", "Box"):
+        return "not a Discrete or Box space description"
+    if desc["type"] == "Discrete":
+        return None if whole(desc.get("n")) else f"Discrete n is {desc.get('n')!r:.40}"
+    shape = desc.get("shape")
+    if not isinstance(shape, list) or not all(whole(d) for d in shape):
+        return f"Box shape is {shape!r:.40}, not a list of sizes"
+    for bound in ("low", "high"):
+        values = desc.get(bound)
+        # The bounds must be spelled out, one per element: a file cannot declare a Box larger
+        # than itself.
+        if not isinstance(values, list) or len(values) != math.prod(shape) or not all(
+                isinstance(v, (int, float)) and not isinstance(v, bool) for v in values):
+            return f"Box {bound} is not {math.prod(shape)} numbers"
+    return None
 
 
 def space_mismatch(desc: dict, space: gym.Space) -> str | None:
@@ -106,28 +130,51 @@ def save_source(path, actor: Actor, observation_space, action_space, *, task: st
 
 
 def load_source(path, env: gym.Env | None = None) -> SourcePolicy:
-    """Load a source-policy file safely; with ``env``, check its spaces fit."""
+    """Load a source-policy file safely; with ``env``, check its spaces fit.
+
+    Every part is checked before it is used (docs/RELIABILITY.md): a damaged or foreign file is
+    one LoadError line, never an error from deep inside torch or gymnasium.
+    """
     path = Path(path)
     obj = load_safe(path)
     if obj.get("format") != FORMAT:
-        raise LoadError(f"{path}: not a source-policy file (format {obj.get('format')!r}, "
+        raise LoadError(f"{path}: not a source-policy file (format {obj.get('format')!r:.80}, "
                         f"expected {FORMAT!r})")
+    arch = obj.get("architecture")
+    problems = [*(why and f"{what}: {why}" for what in ("observation_space", "action_space")
+                  if (why := space_problem(obj.get(what)))),
+                tensor_dict_problem(obj.get("actor"))]
+    if not isinstance(arch, dict) or not isinstance(arch.get("hidden"), list) or not all(
+            isinstance(h, int) and not isinstance(h, bool) and h >= 1 for h in arch["hidden"]):
+        problems.append("architecture hidden is not a list of layer sizes")
+    elif arch.get("activation") not in ACTIVATIONS:
+        problems.append(f"architecture activation {arch.get('activation')!r:.40} is not one of "
+                        f"{', '.join(ACTIVATIONS)}")
+    if not isinstance(obj.get("task", ""), str):
+        problems.append("task is not a name")
+    why = next((p for p in problems if p), None)
+    if why:
+        raise LoadError(f"{path}: malformed source-policy file ({why})")
     try:
         obs_space = build_space(obj["observation_space"])
         act_space = build_space(obj["action_space"])
-        arch = obj["architecture"]
-        actor = Actor(int(math.prod(obs_space.shape)), act_space, hidden=tuple(arch["hidden"]),
-                      activation=arch["activation"])
-        actor.load_state_dict(obj["actor"])
-    except (KeyError, TypeError, RuntimeError, ValueError) as e:
-        raise LoadError(f"{path}: malformed source-policy file ({type(e).__name__}: {e})") from None
+    except (ValueError, TypeError, OverflowError) as e:  # e.g. a NaN bound: gymnasium says no
+        raise LoadError(f"{path}: malformed source-policy file (a space gymnasium refuses: "
+                        f"{str(e).strip()[:120]})") from None
+    if env is not None:  # before building anything: the clearest message for the commonest misfit
+        SourcePolicy(None, obj, path).check_env(env)
+
+    def make():
+        return Actor(int(math.prod(obs_space.shape)), act_space, hidden=tuple(arch["hidden"]),
+                     activation=arch["activation"])
+
+    check_fits(make, obj["actor"], path, "actor")
+    actor = make()
+    actor.load_state_dict(obj["actor"])
     actor.eval()
     for p in actor.parameters():
         p.requires_grad_(False)
-    src = SourcePolicy(actor, {k: v for k, v in obj.items() if k != "actor"}, path)
-    if env is not None:
-        src.check_env(env)
-    return src
+    return SourcePolicy(actor, {k: v for k, v in obj.items() if k != "actor"}, path)
 
 
 def default_source_paths(domain: str) -> list[Path]:

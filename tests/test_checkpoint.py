@@ -21,7 +21,7 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 def _state(step: int) -> dict:
-    return {"format": CHECKPOINT_FORMAT, "config": {}, "actor": {"w": torch.full((3,), step)},
+    return {"format": CHECKPOINT_FORMAT, "config": {}, "actor": {"w": torch.full((3,), float(step))},
             "critic": {}, "optimizer": {"state": {}, "param_groups": []},
             "counters": {"env_steps": step}}
 

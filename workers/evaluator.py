@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from a3c_ptf.checkpoint import LoadError, load_safe
+from a3c_ptf.checkpoint import LoadError, check_checkpoint, check_fits, load_safe
 from a3c_ptf.config import Config
 from a3c_ptf.sources import SOURCES_DIR, load_source
 from workers.common import build_models, make_env, resolve_task
@@ -49,19 +49,24 @@ def evaluate(policy, env, episodes: int, gamma: float = 0.99, greedy: bool = Tru
 
 
 def load_policy(path: str, config: Config, env):
-    """A policy object from a source-policy file or a run checkpoint (never running its code)."""
+    """A policy object from a source-policy file or a run checkpoint (never running its code).
+
+    A damaged file is one LoadError line: the checkpoint's parts are checked
+    (``check_checkpoint``), and its actor against a network built on the meta device, before
+    anything is allocated from what the file declares.
+    """
     obj = load_safe(path)
-    if obj.get("format", "").startswith("a3c_ptf.source"):
+    fmt = obj.get("format")
+    if isinstance(fmt, str) and fmt.startswith("a3c_ptf.source"):
         return load_source(path, env)
     if "actor" not in obj or "config" not in obj:
         raise LoadError(f"{path}: neither a source-policy file nor a checkpoint of this project")
+    check_checkpoint(obj, Path(path))
     saved = Config.from_dict(obj["config"])
+    check_fits(lambda: build_models(saved, env.observation_space, env.action_space)[0],
+               obj["actor"], path, "actor")
     actor, _ = build_models(saved, env.observation_space, env.action_space)
-    try:
-        actor.load_state_dict(obj["actor"])
-    except RuntimeError as e:
-        raise LoadError(f"{path}: its actor does not fit this env "
-                        f"({str(e).splitlines()[0]})") from None
+    actor.load_state_dict(obj["actor"])
     actor.eval()
     return actor
 

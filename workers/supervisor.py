@@ -26,7 +26,8 @@ import numpy as np
 import torch
 import torch.multiprocessing as mp
 
-from a3c_ptf.checkpoint import CHECKPOINT_NAME, LoadError, load_checkpoint, save_atomic
+from a3c_ptf.checkpoint import (CHECKPOINT_NAME, LoadError, check_fits, load_checkpoint,
+                                save_atomic)
 from a3c_ptf.config import Config
 from a3c_ptf.networks import OptionNetwork
 from a3c_ptf.shared import ParameterStore, SharedAdam
@@ -139,6 +140,8 @@ class RunBase:
             self._check_spaces(checkpoint, path)
         self.source_paths = self._source_paths(probe)
         probe.close()
+        if checkpoint is not None:
+            self._check_shapes(checkpoint, path)
         if resume is None:
             self.run_dir = Path(config.logdir) / (config.run_name or run_name(config))
         self.run_dir.mkdir(parents=True, exist_ok=True)
@@ -169,7 +172,7 @@ class RunBase:
             load_counters(checkpoint["counters"])
             if net is not None and checkpoint.get("option_network"):
                 net.load_state_dict(checkpoint["option_network"])
-        except (KeyError, TypeError, ValueError, RuntimeError) as e:
+        except Exception as e:  # noqa: BLE001  (a damaged file can trip any of them: one line)
             first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
             raise LoadError(f"{path}: does not fit this run's networks ({type(e).__name__}: "
                             f"{first})") from None
@@ -234,6 +237,22 @@ class RunBase:
             if why:
                 raise LoadError(f"{path}: its {what} space does not match the env of this run "
                                 f"({why})")
+
+    def _check_shapes(self, checkpoint: dict, path: Path) -> None:
+        """The checkpoint's tensors against this run's networks, built on the meta device: a
+        file (or a flag) declaring a huge network is one line, not a huge allocation."""
+        n_in = obs_dim(self.observation_space)
+        parts = [("actor", lambda: build_models(self.config, self.observation_space,
+                                                self.action_space)[0]),
+                 ("critic", lambda: build_models(self.config, self.observation_space,
+                                                 self.action_space)[1])]
+        if self.config.uses_options and checkpoint.get("option_network"):
+            n_opt = n_options(self.config, len(self.source_paths), self.action_space)
+            parts.append(("option_network", lambda: OptionNetwork(
+                n_in, n_opt, hidden=(self.config.option_hidden,) * 2,
+                activation=self.config.activation)))
+        for what, make in parts:
+            check_fits(make, checkpoint[what], path, what)
 
     def _source_paths(self, env) -> list[Path]:
         if not self.config.uses_options:
