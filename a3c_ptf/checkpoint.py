@@ -44,8 +44,10 @@ def save_atomic(obj, path: str | os.PathLike, keep_previous: bool = False) -> Pa
             os.replace(path, path.with_name(path.name + ".prev"))
         os.replace(tmp, path)
         _fsync_dir(path.parent)  # and the renames themselves survive a power cut
-    except BaseException:
+    except BaseException as e:
         Path(tmp).unlink(missing_ok=True)
+        if isinstance(e, OSError):  # name the file the user knows, not the temp file
+            e.filename = str(path)
         raise
     return path
 

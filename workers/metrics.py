@@ -6,16 +6,15 @@ row goes to ``progress.csv`` (what the experiment runner reads), and one line is
 """
 from __future__ import annotations
 
-import csv
 import queue
 import time
 from collections import deque
 from pathlib import Path
 
 import numpy as np
-from torch.utils.tensorboard import SummaryWriter
 
 from a3c_ptf.config import Config
+from workers.disk import CsvAppender, SafeSummaryWriter, WriteFailures
 
 CSV_FIELDS = ("env_steps", "wall_s", "episodes", "discounted_return", "episodic_return",
               "episodic_length", "success_rate", "sps", "option_switch_frequency")
@@ -27,13 +26,11 @@ class MetricsBoard:
         self.run_dir, self.config, self.counters = run_dir, config, counters
         self.option_names = option_names
         self.quiet = quiet
+        # A full or failing disk is a warning, not the end of the run (workers/disk.py).
+        self.failures = WriteFailures(quiet)
         # purge_step drops any points a crashed run wrote past its last checkpoint.
-        self.writer = SummaryWriter(str(run_dir), purge_step=start_step or None)
-        new_csv = not (run_dir / "progress.csv").exists()
-        self._csv_file = open(run_dir / "progress.csv", "a", newline="")
-        self._csv = csv.writer(self._csv_file)
-        if new_csv:
-            self._csv.writerow(CSV_FIELDS)
+        self.writer = SafeSummaryWriter(run_dir, start_step or None, self.failures)
+        self._csv = CsvAppender(run_dir / "progress.csv", CSV_FIELDS, self.failures)
         self.t0 = time.monotonic()
         self.last_log = self.t0
         self.last_steps = start_step
@@ -124,7 +121,6 @@ class MetricsBoard:
             w.add_scalar("option/batches_dropped", snap["batches_dropped"], step)
             w.add_scalar("option/transitions_received", snap["transitions_received"], step)
         self._csv.writerow([row.get(k, "") for k in CSV_FIELDS])
-        self._csv_file.flush()
         if not self.quiet:
             print(self._progress_line(step, sps, snap), flush=True)
         self.last_log, self.last_steps = now, step
@@ -153,5 +149,5 @@ class MetricsBoard:
             self.log_if_due(force=True)
         self.writer.flush()
         self.writer.close()
-        self._csv_file.close()
+        self._csv.close()
 

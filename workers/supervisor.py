@@ -366,8 +366,15 @@ class Supervisor(RunBase):
                 "children": {c.name: c.process.pid for c in self.children if c.process},
                 "restarts": {c.name: c.restarts for c in self.children}}
         tmp = self.run_dir / (CHILDREN_FILE + ".tmp")
-        tmp.write_text(json.dumps(info, indent=1))
-        os.replace(tmp, self.run_dir / CHILDREN_FILE)
+        try:
+            tmp.write_text(json.dumps(info, indent=1))
+            os.replace(tmp, self.run_dir / CHILDREN_FILE)
+        except OSError as e:  # a full disk must not stop a restart; the old file stays
+            tmp.unlink(missing_ok=True)
+            self.board.failures.failed(CHILDREN_FILE, e, "the children's pids there may be "
+                                       "out of date")
+        else:
+            self.board.failures.worked(CHILDREN_FILE)
 
     # ------------------------------------------------------------------------------------
     def _on_signal(self, signum, _frame) -> None:
@@ -393,7 +400,8 @@ class Supervisor(RunBase):
                         self.ctx.counters.get("env_steps") >= next_snapshot:
                     if self._finite({f"actor.{k}": v for k, v in
                                      self.ctx.actor.state_dict().items()}):
-                        self.save_policy(self.run_dir / "snapshots" / f"policy_{next_snapshot}.pt")
+                        self._write_or_warn(self.save_policy, self.run_dir / "snapshots" /
+                                            f"policy_{next_snapshot}.pt")
                     next_snapshot += every
                 if self.fatal or self.ctx.stop.is_set():
                     break
@@ -401,7 +409,7 @@ class Supervisor(RunBase):
                     break
                 self._watch_children()
                 if time.monotonic() - last_checkpoint >= self.config.checkpoint_every:
-                    self.checkpoint()
+                    self._write_or_warn(self.checkpoint)
                     last_checkpoint = time.monotonic()
                 time.sleep(0.05)
         finally:
@@ -411,6 +419,23 @@ class Supervisor(RunBase):
                 for s, h in old.items():
                     signal.signal(s, h)
         return self.exit_status()
+
+    def _write_or_warn(self, write, *args) -> None:
+        """A periodic write that the disk refuses (ENOSPC, EIO, ...) is a warning and is tried
+        again at its next turn; the files already on disk stay as they were (docs/RELIABILITY.md,
+        "Failing disks")."""
+        failed = self.__dict__.setdefault("_failed_writes", {})  # write's name -> file
+        try:
+            write(*args)
+        except OSError as e:
+            what = Path(e.filename).name if e.filename else write.__name__
+            self.board.failures.failed(what, e, "training goes on and the write is tried again "
+                                       "at its next turn; the files on disk are kept as they "
+                                       "were")
+            failed[write.__name__] = what
+        else:
+            if write.__name__ in failed:
+                self.board.failures.worked(failed.pop(write.__name__))
 
     def _shut_down(self) -> None:
         """Stop every child, then the final checkpoint (unless non-finite) and TensorBoard."""
