@@ -118,6 +118,8 @@ def _run(ns: argparse.Namespace) -> int:
         base = Config.from_dict(checkpoint["config"])
     config = config_from_args(ns, base)
     config.validate()
+    if ns.resume is None:  # here, before torch is even imported: a typo fails at once
+        config.check_run_folder()
     if config.backend == "ray":
         from workers.ray_backend import train_ray
 

@@ -180,6 +180,32 @@ class Config:
                 raise ValueError(f"--{name.replace('_', '-')} {getattr(self, name)!r} is "
                                  f"unknown; allowed: {', '.join(allowed)}")
 
+    def check_run_folder(self) -> None:
+        """ValueError (one line) unless ``--logdir/--run-name`` can be a new run's folder.
+
+        Checked before anything starts, and only for a new run: a resumed run stays in its own
+        folder, whatever its saved ``logdir`` says.
+        """
+        name = self.run_name
+        if name is not None and (name in ("", ".", "..") or "\0" in name or any(
+                sep and sep in name for sep in (os.sep, os.altsep, "/"))):
+            raise ValueError(f"--run-name {name!r} must be a plain folder name (no '/', not "
+                             f"'.' or '..'): the run folder is --logdir/RUN_NAME")
+        logdir = os.path.abspath(self.logdir)
+        if os.path.exists(logdir) and not os.path.isdir(logdir):
+            raise ValueError(f"--logdir {self.logdir} is a file; give a folder (the parent of "
+                             f"the run folders, created if missing)")
+        existing = logdir
+        while not os.path.lexists(existing):
+            existing = os.path.dirname(existing)
+        if not os.path.isdir(existing):
+            raise ValueError(f"--logdir {self.logdir} cannot be created: {existing} is not a "
+                             f"folder")
+        if not os.access(existing, os.W_OK | os.X_OK):
+            raise ValueError(f"--logdir {self.logdir} cannot be "
+                             f"{'written' if existing == logdir else 'created'}: no write "
+                             f"permission in {existing}")
+
 
 def config_fields():
     """(name, default, type, metadata) of every field, for building the command line."""

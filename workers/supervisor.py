@@ -143,8 +143,14 @@ class RunBase:
         if checkpoint is not None:
             self._check_shapes(checkpoint, path)
         if resume is None:
+            config.check_run_folder()
             self.run_dir = Path(config.logdir) / (config.run_name or run_name(config))
-        self.run_dir.mkdir(parents=True, exist_ok=True)
+        try:
+            self.run_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as e:  # e.g. a name too long, a read-only file system, a file in the way
+            raise ValueError(f"cannot create the run folder {self.run_dir} "
+                             f"({e.strerror or type(e).__name__}); choose another --logdir or "
+                             f"--run-name") from None
         for stale in self.run_dir.glob("*.pt.*.tmp"):  # a save cut short by a kill -9
             stale.unlink(missing_ok=True)
 
