@@ -199,7 +199,10 @@ def _config_problem(d) -> str | None:
         if f.name not in d:
             continue
         v = d[f.name]
-        kinds = tuple(t for part in str(f.type).split("|") for t in allowed[part.strip()])
+        parts = [part.strip() for part in str(f.type).split("|")]
+        if not all(part in allowed for part in parts):
+            continue  # a type this check does not know: left to the code that uses the field
+        kinds = tuple(t for part in parts for t in allowed[part])
         if isinstance(v, bool) and bool not in kinds or not isinstance(v, kinds) or \
                 isinstance(v, list) and not all(isinstance(x, str) for x in v):
             return f"config {f.name} is {v!r}, expected {f.type}"
