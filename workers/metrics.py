@@ -18,9 +18,9 @@ from collections import deque
 from pathlib import Path
 
 import numpy as np
-from torch.utils.tensorboard import SummaryWriter
 
 from a3c_ptf.config import Config
+from workers.disk import CsvAppender, SafeSummaryWriter, WriteFailures
 
 #: The learning curve's columns (the experiment runner's; unchanged across versions).
 CURVE_FIELDS = ("env_steps", "wall_s", "episodes", "discounted_return", "episodic_return",
@@ -56,17 +56,15 @@ class MetricsBoard:
         self.run_dir, self.config, self.counters = run_dir, config, counters
         self.option_names = option_names
         self.quiet = quiet
+        # A full or failing disk is a warning, not the end of the run (workers/disk.py).
+        self.failures = WriteFailures(quiet)
         # purge_step drops any points a crashed run wrote past its last checkpoint.
-        self.writer = SummaryWriter(str(run_dir), purge_step=start_step or None)
+        self.writer = SafeSummaryWriter(run_dir, start_step or None, self.failures)
         path = run_dir / "progress.csv"
         # A resumed run keeps the header its file began with (runs made before the diagnostic
         # columns existed go on without them), so every row lines up with it.
         self.fields = _existing_header(path) or progress_fields(option_names)
-        new_csv = not path.exists() or path.stat().st_size == 0
-        self._csv_file = open(path, "a", newline="")
-        self._csv = csv.writer(self._csv_file)
-        if new_csv:
-            self._csv.writerow(self.fields)
+        self._csv = CsvAppender(path, self.fields, self.failures)
         self.t0 = time.monotonic()
         self.last_log = self.t0
         self.last_steps = start_step
@@ -77,6 +75,7 @@ class MetricsBoard:
         self.recent_undiscounted = deque(maxlen=100)
         self.restarts = 0
         self.last_sps = 0.0
+        self.row_marks: list[int] = []  # env steps right after a rollout crossed a multiple
         self._reset_interval()
 
     def _reset_interval(self) -> None:
@@ -112,6 +111,8 @@ class MetricsBoard:
                 self.recent_undiscounted.append(msg["return"])
                 if "success" in msg:  # plain Gymnasium envs do not say
                     self.recent_success.append(msg["success"])
+            elif kind == "row":
+                self.row_marks.append(int(msg["env_steps"]))
             elif kind in ("losses", "option"):
                 target = self.losses if kind == "losses" else self.option
                 for k, v in msg.items():
@@ -121,7 +122,7 @@ class MetricsBoard:
     def due(self) -> bool:
         """Whether the next row is due: by env steps with ``log_every_steps``, else by wall time."""
         if self.next_log_step is not None:
-            return self.counters.get("env_steps") >= self.next_log_step
+            return bool(self.row_marks) or self.counters.get("env_steps") >= self.next_log_step
         return time.monotonic() - self.last_log >= self.config.log_every
 
     def poll_interval(self, longest: float = 0.05) -> float:
@@ -144,6 +145,9 @@ class MetricsBoard:
         now = time.monotonic()
         snap = self.counters.snapshot()
         step = snap["env_steps"]
+        if self.row_marks and not force:  # the crossing rollout's count (local backend)
+            step = min(self.row_marks)
+        self.row_marks = [m for m in self.row_marks if m > step]
         sps = (step - self.last_steps) / max(now - self.last_log, 1e-9)
         w = self.writer
         w.add_scalar("charts/SPS", sps, step)
@@ -178,7 +182,6 @@ class MetricsBoard:
                 row[k] = snap[k]
                 w.add_scalar(f"option/{k}", snap[k], step)
         self._csv.writerow([_cell(row.get(k)) for k in self.fields])
-        self._csv_file.flush()
         if not self.quiet:
             print(self._progress_line(step, sps, snap), flush=True)
         self.last_log, self.last_steps, self.last_sps = now, step, sps
@@ -210,8 +213,7 @@ class MetricsBoard:
             self.log_if_due(force=True)
         self.writer.flush()
         self.writer.close()
-        self._csv_file.close()
-
+        self._csv.close()
 
 
 def _existing_header(path: Path) -> tuple[str, ...] | None:

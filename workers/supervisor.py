@@ -26,7 +26,8 @@ import numpy as np
 import torch
 import torch.multiprocessing as mp
 
-from a3c_ptf.checkpoint import CHECKPOINT_NAME, LoadError, load_checkpoint, save_atomic
+from a3c_ptf.checkpoint import (CHECKPOINT_NAME, LoadError, check_fits, load_checkpoint,
+                                save_atomic)
 from a3c_ptf.config import Config
 from a3c_ptf.networks import build_option_network
 from a3c_ptf.shared import ParameterStore, SharedAdam
@@ -139,15 +140,28 @@ class RunBase:
             self._check_spaces(checkpoint, path)
         self.source_paths = self._source_paths(probe)
         probe.close()
+        if checkpoint is not None:
+            self._check_shapes(checkpoint, path)
         if resume is None:
+            config.check_run_folder()
             self.run_dir = Path(config.logdir) / (config.run_name or run_name(config))
-        self.run_dir.mkdir(parents=True, exist_ok=True)
+        try:
+            self.run_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as e:  # e.g. a name too long, a read-only file system, a file in the way
+            raise ValueError(f"cannot create the run folder {self.run_dir} "
+                             f"({e.strerror or type(e).__name__}); choose another --logdir or "
+                             f"--run-name") from None
         for stale in self.run_dir.glob("*.pt.*.tmp"):  # a save cut short by a kill -9
             stale.unlink(missing_ok=True)
         # Every resolved value (the preset's included), readable without torch.
         tmp = self.run_dir / "config.json.tmp"
-        tmp.write_text(json.dumps(config.to_dict(), indent=1, sort_keys=True) + "\n")
-        os.replace(tmp, self.run_dir / "config.json")
+        try:
+            tmp.write_text(json.dumps(config.to_dict(), indent=1, sort_keys=True) + "\n")
+            os.replace(tmp, self.run_dir / "config.json")
+        except OSError as e:
+            raise ValueError(f"cannot write {self.run_dir / 'config.json'} "
+                             f"({e.strerror or type(e).__name__}); free some space or choose "
+                             f"another --logdir") from None
 
     def all_finite(self, tensors: dict, env_steps: int, what: str = "parameters") -> bool:
         """False (and a fatal, naming the tensors and the step) if any value is NaN or inf."""
@@ -173,7 +187,7 @@ class RunBase:
             load_counters(checkpoint["counters"])
             if net is not None and checkpoint.get("option_network"):
                 net.load_state_dict(checkpoint["option_network"])
-        except (KeyError, TypeError, ValueError, RuntimeError) as e:
+        except Exception as e:  # noqa: BLE001  (a damaged file can trip any of them: one line)
             first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
             raise LoadError(f"{path}: does not fit this run's networks ({type(e).__name__}: "
                             f"{first})") from None
@@ -239,6 +253,22 @@ class RunBase:
             if why:
                 raise LoadError(f"{path}: its {what} space does not match the env of this run "
                                 f"({why})")
+
+    def _check_shapes(self, checkpoint: dict, path: Path) -> None:
+        """The checkpoint's tensors against this run's networks, built on the meta device: a
+        file (or a flag) declaring a huge network is one line, not a huge allocation."""
+        n_in = obs_dim(self.observation_space)
+        parts = [("actor", lambda: build_models(self.config, self.observation_space,
+                                                self.action_space)[0]),
+                 ("critic", lambda: build_models(self.config, self.observation_space,
+                                                 self.action_space)[1])]
+        if self.config.uses_options and checkpoint.get("option_network"):
+            n_opt = n_options(self.config, len(self.source_paths), self.action_space)
+            parts.append(("option_network", lambda: OptionNetwork(
+                n_in, n_opt, hidden=(self.config.option_hidden,) * 2,
+                activation=self.config.activation)))
+        for what, make in parts:
+            check_fits(make, checkpoint[what], path, what)
 
     def _source_paths(self, env) -> list[Path]:
         if not self.config.uses_options:
@@ -351,8 +381,15 @@ class Supervisor(RunBase):
                 "children": {c.name: c.process.pid for c in self.children if c.process},
                 "restarts": {c.name: c.restarts for c in self.children}}
         tmp = self.run_dir / (CHILDREN_FILE + ".tmp")
-        tmp.write_text(json.dumps(info, indent=1))
-        os.replace(tmp, self.run_dir / CHILDREN_FILE)
+        try:
+            tmp.write_text(json.dumps(info, indent=1))
+            os.replace(tmp, self.run_dir / CHILDREN_FILE)
+        except OSError as e:  # a full disk must not stop a restart; the old file stays
+            tmp.unlink(missing_ok=True)
+            self.board.failures.failed(CHILDREN_FILE, e, "the children's pids there may be "
+                                       "out of date")
+        else:
+            self.board.failures.worked(CHILDREN_FILE)
 
     # ------------------------------------------------------------------------------------
     def _on_signal(self, signum, _frame) -> None:
@@ -379,7 +416,8 @@ class Supervisor(RunBase):
                     if self.all_finite({f"actor.{k}": v for k, v in
                                         self.ctx.actor.state_dict().items()},
                                        self.ctx.counters.get("env_steps"), "actor"):
-                        self.save_policy(self.run_dir / "snapshots" / f"policy_{next_snapshot}.pt")
+                        self._write_or_warn(self.save_policy, self.run_dir / "snapshots" /
+                                            f"policy_{next_snapshot}.pt")
                     next_snapshot += every
                 if self.fatal or self.ctx.stop.is_set():
                     break
@@ -387,7 +425,7 @@ class Supervisor(RunBase):
                     break
                 self._watch_children()
                 if time.monotonic() - last_checkpoint >= self.config.checkpoint_every:
-                    self.checkpoint()
+                    self._write_or_warn(self.checkpoint)
                     last_checkpoint = time.monotonic()
                 time.sleep(self.board.poll_interval())
         finally:
@@ -397,6 +435,23 @@ class Supervisor(RunBase):
                 for s, h in old.items():
                     signal.signal(s, h)
         return self.exit_status()
+
+    def _write_or_warn(self, write, *args) -> None:
+        """A periodic write that the disk refuses (ENOSPC, EIO, ...) is a warning and is tried
+        again at its next turn; the files already on disk stay as they were (docs/RELIABILITY.md,
+        "Failing disks")."""
+        failed = self.__dict__.setdefault("_failed_writes", {})  # write's name -> file
+        try:
+            write(*args)
+        except OSError as e:
+            what = Path(e.filename).name if e.filename else write.__name__
+            self.board.failures.failed(what, e, "training goes on and the write is tried again "
+                                       "at its next turn; the files on disk are kept as they "
+                                       "were")
+            failed[write.__name__] = what
+        else:
+            if write.__name__ in failed:
+                self.board.failures.worked(failed.pop(write.__name__))
 
     def _shut_down(self) -> None:
         """Stop every child, then the final checkpoint (unless non-finite) and TensorBoard."""
