@@ -68,7 +68,14 @@ class LocalSeams:
         return self.ctx.counters.get(name)
 
     def add_counters(self, **amounts: int) -> None:
-        self.ctx.counters.add(**amounts)
+        values = self.ctx.counters.add(**amounts)
+        every = self.ctx.config.log_every_steps
+        if every and amounts.get("env_steps"):
+            # This rollout crossed a multiple of --log-every-steps: the row is labelled with the
+            # count right after it, however late the supervisor gets to write it.
+            new = values[self.ctx.counters.NAMES.index("env_steps")]
+            if new // every > (new - amounts["env_steps"]) // every:
+                self.ctx.metrics.put({"kind": "row", "env_steps": int(new)})
 
     def send(self, message: dict) -> None:
         self.ctx.metrics.put(message)
