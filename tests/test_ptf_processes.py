@@ -1,4 +1,7 @@
 """PTF-A3C across processes: transitions reach the learner's buffer; its updates reach workers."""
+import os
+import time
+
 import numpy as np
 import torch
 import torch.multiprocessing as mp
@@ -140,3 +143,42 @@ def test_the_replay_ring_wraps_around_and_keeps_the_newest():
     assert buf.size == 5 and buf.cursor == 2
     np.testing.assert_array_equal(buf.actions, [5, 6, 2, 3, 4])
     np.testing.assert_array_equal(buf.obs[:, 0], [5, 6, 2, 3, 4])
+
+
+def test_a_learner_with_the_default_capacity_takes_its_first_batch_within_a_second():
+    from workers.channels import LaneQueue
+    from workers.option_learner import ReplayBuffer, replay_bytes
+
+    spawn = mp.get_context("spawn")
+    ctx = _context(spawn)
+    assert ctx.config.replay_capacity == 10**6  # the default, ~0.9 GB when full
+    ctx.transitions = LaneQueue(["MainProcess"], 1 << 20)
+    ctx.transitions.put_nowait(_batch(3))
+    started = time.monotonic()
+    learner = OptionLearner(ctx, obs_dim=OBS, action_shape=(), action_dtype=np.int64)
+    assert learner.drain() == 1
+    assert time.monotonic() - started < 1.0
+    np.testing.assert_array_equal(learner.buffer.obs[:5], _batch(3)[0])
+    # Its memory is taken as it fills, not at construction; replay_bytes is what a full one holds.
+    rss = _rss_bytes()
+    big = ReplayBuffer(10**7, OBS, (), N, np.int64)
+    assert _rss_bytes() - rss < 100 << 20
+    full = sum(getattr(big, k).nbytes for k in ("obs", "next_obs", "actions", "rewards",
+                                                 "terminated", "options", "masks"))
+    assert replay_bytes(10**7, OBS, (), N, np.int64) == full > 4 << 30
+
+
+def _rss_bytes() -> int:
+    return int(open("/proc/self/statm").read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+
+
+def test_a_30000_step_ptf_a3c_run_logs_every_option_tag_and_drops_no_batch(tmp_path):
+    # The learner's default capacity and learning_starts, the shipped grid sources.
+    cfg = Config(algo="ptf-a3c", task="grid-gprime", workers=2, total_steps=30_000,
+                 logdir=str(tmp_path), run_name="run", log_every=0.5, seed=3)
+    assert train(cfg, quiet=True) == 0
+    tags = scalars(tmp_path / "run")
+    option_tags = {t for t in PTF_TAGS if t.startswith("option/")} | {"option/batches_dropped"}
+    assert option_tags <= set(tags), option_tags - set(tags)
+    assert max(v for _, v in tags["option/batches_dropped"]) == 0
+    assert max(v for _, v in tags["option/updates_per_s"]) > 0

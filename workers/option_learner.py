@@ -1,8 +1,8 @@
 """The central option learner process (SPEC §4): replay buffer, option values, terminations.
 
 Workers push each rollout's ``(s, a, r, s′, terminated, o, m)`` as one batch into a bounded queue;
-this process owns the replay buffer (a preallocated numpy ring), the option network, its target
-copy and their Adam, and publishes the network into shared memory with a version counter. It
+this process owns the replay buffer (a numpy ring whose memory is committed as it fills), the
+option network, its target copy and their Adam, and publishes the network into shared memory with a version counter. It
 never blocks a worker: a full queue makes the worker drop its batch (counted).
 
 Per arriving batch: the termination update of Eq. 3 on its non-terminal transitions. Then
@@ -36,22 +36,41 @@ IDLE_S = 0.003
 FINISH_S = 0.5
 
 
+def _replay_columns(capacity: int, obs_dim: int, action_shape: tuple, n_options: int,
+                    action_dtype) -> dict[str, tuple[tuple, np.dtype]]:
+    """Each column of the ring: its shape and dtype."""
+    return {"obs": ((capacity, obs_dim), np.float32),
+            "next_obs": ((capacity, obs_dim), np.float32),
+            "actions": ((capacity, *action_shape), action_dtype),
+            "rewards": ((capacity,), np.float32),
+            "terminated": ((capacity,), np.float32),
+            "options": ((capacity,), np.int64),
+            "masks": ((capacity, n_options), np.float32)}
+
+
+def replay_bytes(capacity: int, obs_dim: int, action_shape: tuple, n_options: int,
+                 action_dtype=np.float32) -> int:
+    """The memory a full :class:`ReplayBuffer` holds: what the supervisor checks up front."""
+    return sum(int(np.prod(shape)) * np.dtype(dtype).itemsize for shape, dtype in
+               _replay_columns(capacity, obs_dim, tuple(action_shape), n_options,
+                               action_dtype).values())
+
+
 class ReplayBuffer:
-    """A preallocated ring of transitions with their applicability masks."""
+    """A ring of transitions with their applicability masks, up to ``capacity`` of them."""
 
     def __init__(self, capacity: int, obs_dim: int, action_shape: tuple, n_options: int,
                  action_dtype=np.float32):
         self.capacity = capacity
-        # np.full, not np.zeros: zeros are pages the kernel commits only when first written, so
-        # the learner's memory would creep up for the whole first pass over the ring and a run
-        # too big for the machine would fail hours in; this way it is all taken at the start.
-        self.obs = np.full((capacity, obs_dim), 0.0, np.float32)
-        self.next_obs = np.full((capacity, obs_dim), 0.0, np.float32)
-        self.actions = np.full((capacity, *action_shape), 0, action_dtype)
-        self.rewards = np.full(capacity, 0.0, np.float32)
-        self.terminated = np.full(capacity, 0.0, np.float32)
-        self.options = np.full(capacity, 0, np.int64)
-        self.masks = np.full((capacity, n_options), 0.0, np.float32)
+        # np.zeros maps untouched pages that the kernel commits a page at a time as the ring
+        # fills, so the learner takes transitions from its first second. Writing the whole ring
+        # up front (np.full: ~0.9 GB at the default capacity) kept a learner on the 2-core
+        # machine busy for seconds (docs/BENCHMARKS.md), while the workers, which never wait,
+        # dropped every batch. A run too big for the machine is refused before it starts instead
+        # (workers/resources.py, with replay_bytes).
+        for name, (shape, dtype) in _replay_columns(capacity, obs_dim, tuple(action_shape),
+                                                    n_options, action_dtype).items():
+            setattr(self, name, np.zeros(shape, dtype))
         self.size = 0
         self.cursor = 0
 
