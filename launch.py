@@ -122,6 +122,9 @@ def _run(ns: argparse.Namespace) -> int:
         from workers.ray_backend import train_ray
 
         return train_ray(config, resume=ns.resume)
+    from workers.resources import check_processes
+
+    check_processes(config)  # also in the supervisor; here it comes before torch's import
     from workers.supervisor import train
 
     return train(config, resume=ns.resume)

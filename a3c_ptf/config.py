@@ -37,6 +37,9 @@ class Config:
     goal: str | None = _f(None, "override the task's goal, e.g. 7,3 or 0.5,0.5", "run")
     workers: int = _f(lambda: os.cpu_count() or 1, "actor worker processes (default: CPU cores)",
                       "run")
+    max_procs_per_core: float = _f(8.0, "refuse a run that needs more processes (workers + the "
+                                   "option learner) than this many per CPU core, before any "
+                                   "starts; 0: no limit", "run")
     total_steps: int = _f(2_000_000, "stop after this many env steps, all workers together", "run")
     seed: int = _f(1, "seed of every RNG (worker k uses seed + 1000 k)", "run")
     logdir: str = _f("runs", "parent folder of the run folders", "run")
@@ -130,6 +133,9 @@ class Config:
             raise ValueError(f"--algo {self.algo!r} is unknown; allowed: {', '.join(ALGOS)}")
         if self.workers < 1:
             raise ValueError(f"--workers must be at least 1 (got {self.workers})")
+        if self.max_procs_per_core < 0:
+            raise ValueError(f"--max-procs-per-core must be ≥ 0, 0 for no limit "
+                             f"(got {self.max_procs_per_core})")
         for f in fields(self):  # an inf or NaN hyper-parameter can only end in a NaN run
             value = getattr(self, f.name)
             if isinstance(value, float) and not math.isfinite(value):

@@ -36,6 +36,7 @@ from workers.channels import LaneQueue, StopFlag, release_orphaned_lock, transit
 from workers.common import (RunContext, SharedCounters, build_models, domain_of, make_env,
                             obs_dim, resolve_task)
 from workers.metrics import MetricsBoard
+from workers.resources import check_memory, check_processes, memory_needed_bytes
 
 #: How long a child gets to finish after ``stop`` is set before it is terminated (SIGTERM), and
 #: then before it is killed (SIGKILL): together well inside the 5 s a stop may take.
@@ -139,11 +140,15 @@ class RunBase:
             self._check_spaces(checkpoint, path)
         self.source_paths = self._source_paths(probe)
         probe.close()
+        self._check_resources()
         if resume is None:
             self.run_dir = Path(config.logdir) / (config.run_name or run_name(config))
         self.run_dir.mkdir(parents=True, exist_ok=True)
         for stale in self.run_dir.glob("*.pt.*.tmp"):  # a save cut short by a kill -9
             stale.unlink(missing_ok=True)
+
+    def _check_resources(self) -> None:
+        """ValueError if the run does not fit this machine; before any child or folder exists."""
 
     def all_finite(self, tensors: dict, env_steps: int, what: str = "parameters") -> bool:
         """False (and a fatal, naming the tensors and the step) if any value is NaN or inf."""
@@ -304,6 +309,31 @@ class Supervisor(RunBase):
         self.fatal: str | None = None
         self.nonfinite = False  # a NaN / inf was seen: the checkpoint on disk is kept as it is
         self._hurry = False  # a second signal: do not wait for the children
+
+    def _check_resources(self) -> None:
+        """Too many processes for the cores, or a replay buffer too big for the memory: refused
+        with one line, where a thousand processes would hang the machine and an allocation
+        that cannot succeed would crash the learner over and over."""
+        config = self.config
+        check_processes(config)
+        n_opt = (n_options(config, len(self.source_paths), self.action_space)
+                 if config.uses_options else 0)
+        check_memory(memory_needed_bytes(config, self.observation_space, self.action_space,
+                                         n_opt, self._shared_bytes(n_opt)), config)
+
+    def _shared_bytes(self, n_opt: int) -> int:
+        """The shared models (with Adam's two moments) and the children's queues."""
+        config = self.config
+        models = list(build_models(config, self.observation_space, self.action_space))
+        size = 3 * sum(p.numel() * p.element_size() for m in models for p in m.parameters())
+        lanes = config.workers + 2  # every child and the supervisor write metrics
+        size += lanes * (1 << 20)  # LaneQueue's default lane
+        if n_opt:
+            net = OptionNetwork(obs_dim(self.observation_space), n_opt,
+                                hidden=(config.option_hidden,) * 2)
+            size += 2 * sum(p.numel() * p.element_size() for p in net.parameters())
+            size += TRANSITIONS_MAX_BYTES
+        return size
 
     # ------------------------------------------------------------------------------------
     def worker_names(self) -> list[str]:
