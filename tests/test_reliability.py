@@ -349,6 +349,30 @@ def test_a_worker_that_keeps_crashing_stops_the_run_with_a_message(tmp_path, mon
     load_checkpoint(tmp_path / "run")  # a final checkpoint was written all the same
 
 
+def test_a_learner_that_cannot_allocate_its_buffer_stops_the_run_with_its_reason(tmp_path,
+                                                                                   monkeypatch,
+                                                                                   capsys):
+    import workers.option_learner as option_learner
+    import workers.supervisor as supervisor
+    from tests.crashers import learner_out_of_memory
+
+    monkeypatch.setattr(supervisor, "MAX_RAPID_RESTARTS", 2)
+    # The supervisor starts this in place of the learner; the worker is the real one.
+    monkeypatch.setattr(option_learner, "run_option_learner", learner_out_of_memory)
+    started = time.monotonic()
+    code = supervisor.train(Config(algo="ptf-a3c", task="grid-gprime", workers=1,
+                                   total_steps=10**9, logdir=str(tmp_path), run_name="run",
+                                   sources=fake_sources(tmp_path)), quiet=True)
+    assert code == 1 and time.monotonic() - started < 90
+    err = capsys.readouterr().err
+    line = [ln for ln in err.splitlines() if ln.startswith("error: ")]
+    assert len(line) == 1, err
+    assert "option-learner died 3 times in a row" in line[0] and "stopping the run" in line[0]
+    assert "MemoryError: Unable to allocate 395. GiB" in line[0]
+    state, _ = load_checkpoint(tmp_path / "run")  # a final checkpoint all the same
+    assert "option_network" in state
+
+
 def test_nan_in_the_shared_parameters_stops_the_run_and_keeps_the_good_checkpoint(tmp_path,
                                                                                   capsys):
     from workers.supervisor import Supervisor
