@@ -151,7 +151,7 @@ def test_a_learner_with_the_default_capacity_takes_its_first_batch_within_a_seco
 
     spawn = mp.get_context("spawn")
     ctx = _context(spawn)
-    assert ctx.config.replay_capacity == 10**6  # the default, ~0.9 GB when full
+    assert ctx.config.replay_capacity == 10**6  # the default: 0.43 GiB when full
     ctx.transitions = LaneQueue(["MainProcess"], 1 << 20)
     ctx.transitions.put_nowait(_batch(3))
     started = time.monotonic()

@@ -64,10 +64,10 @@ class ReplayBuffer:
         self.capacity = capacity
         # np.zeros maps untouched pages that the kernel commits a page at a time as the ring
         # fills, so the learner takes transitions from its first second. Writing the whole ring
-        # up front (np.full: ~0.9 GB at the default capacity) kept a learner on the 2-core
-        # machine busy for seconds (docs/BENCHMARKS.md), while the workers, which never wait,
-        # dropped every batch. A run too big for the machine is refused before it starts instead
-        # (workers/resources.py, with replay_bytes).
+        # up front (np.full; 0.43 GiB at the default capacity on the grid) took from 0.2 s to
+        # seconds on a busy 2-core machine (docs/BENCHMARKS.md), while the workers, which never
+        # wait, dropped their batches. A run too big for the machine is refused before it
+        # starts instead (workers/resources.py, with replay_bytes).
         for name, (shape, dtype) in _replay_columns(capacity, obs_dim, tuple(action_shape),
                                                     n_options, action_dtype).items():
             setattr(self, name, np.zeros(shape, dtype))
