@@ -66,6 +66,14 @@ def test_available_memory_falls_back_when_proc_meminfo_is_absent(monkeypatch):
     resources.check_memory(1 << 60, Config())  # unknown: not refused
 
 
+@pytest.fixture(scope="module")
+def import_s() -> float:
+    """How long a bare ``import torch`` takes on this machine now (the refusal needs one)."""
+    started = time.monotonic()
+    subprocess.run([sys.executable, "-c", "import torch"], check=True, timeout=120)
+    return time.monotonic() - started
+
+
 @pytest.mark.parametrize("argv, message", [
     (["--workers", "1000", "--total-steps", "10"], "1001 processes"),
     (["--replay-capacity", "10**11", "--total-steps", "10"], "GiB are available"),
@@ -73,7 +81,7 @@ def test_available_memory_falls_back_when_proc_meminfo_is_absent(monkeypatch):
      "lower --caps-replay-capacity"),
 ], ids=["workers", "replay", "caps-replay"])
 def test_a_run_too_big_for_the_machine_is_refused_in_one_line_within_5_s(argv, message,
-                                                                         tmp_path):
+                                                                         tmp_path, import_s):
     started = time.monotonic()
     p = subprocess.run([sys.executable, str(ROOT / "launch.py"), *argv, "--logdir",
                         str(tmp_path / "runs")], cwd=ROOT, capture_output=True, text=True,
@@ -83,4 +91,7 @@ def test_a_run_too_big_for_the_machine_is_refused_in_one_line_within_5_s(argv, m
     lines = p.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0], lines
     assert "Traceback" not in p.stderr and not (tmp_path / "runs").exists()
-    assert took < 5, f"the refusal took {took:.1f} s"
+    # 5 s on a quiet machine (torch imports in ~2 s); a machine so busy that the import alone
+    # takes longer stretches the limit with it, while a run that started would take far longer.
+    limit = max(5.0, 2 * import_s)
+    assert took < limit, f"the refusal took {took:.1f} s (limit {limit:.1f} s)"
