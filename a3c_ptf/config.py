@@ -35,6 +35,8 @@ class Config:
     task: str | None = _f(None, "a named task (SPEC §1.4); default: the domain's authors' target "
                           "(grid-gprime, pinball-gprime, reacher-T)", "run")
     goal: str | None = _f(None, "override the task's goal, e.g. 7,3 or 0.5,0.5", "run")
+    env_kwargs: str | None = _f(None, "keyword arguments of the env as a JSON object, e.g. "
+                                "'{\"g\": 5.0}' (with --task: on top of the task's own)", "run")
     workers: int = _f(lambda: os.cpu_count() or 1, "actor worker processes (default: CPU cores)",
                       "run")
     total_steps: int = _f(2_000_000, "stop after this many env steps, all workers together", "run")

@@ -6,6 +6,8 @@ every process. Components talk only through these shared tensors and small queue
 """
 from __future__ import annotations
 
+import contextlib
+import json
 import math
 from dataclasses import dataclass, field
 from typing import Any
@@ -58,20 +60,52 @@ def _parse_goal(text: str) -> tuple:
 def make_env(config: Config, render_mode: str | None = None) -> gym.Env:
     """Build the run's env: a named task (with ``--goal`` override) or a Gymnasium id."""
     _, task = resolve_task(config)
-    kwargs = {} if render_mode is None else {"render_mode": render_mode}
+    kwargs = parse_env_kwargs(config.env_kwargs)
+    if render_mode is not None:
+        kwargs["render_mode"] = render_mode
     if task is not None:
         if config.goal is not None:
             kwargs["goal"] = _parse_goal(config.goal)
-        return get_task(task).make(**kwargs)
+        with _unknown_kwargs(task):
+            return get_task(task).make(**kwargs)
     if config.goal is not None:
         raise ValueError("--goal applies to the named tasks only")
     try:
-        env = gym.make(config.env, **kwargs)
+        with _unknown_kwargs(config.env):
+            env = gym.make(config.env, **kwargs)
     except gym.error.Error as e:
         raise ValueError(f"--env {config.env!r} is neither a domain ({', '.join(DOMAINS)}) nor a "
                          f"Gymnasium id ({type(e).__name__}: {e})") from None
     check_spaces(env)
     return env
+
+
+def parse_env_kwargs(text: str | None) -> dict:
+    """``--env-kwargs`` as a dict: a JSON object, or ValueError saying what is wrong."""
+    if text is None:
+        return {}
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise ValueError(f"--env-kwargs is not valid JSON ({e.msg} at character {e.pos}); give "
+                         f"an object such as '{{\"g\": 5.0}}'") from None
+    if not isinstance(value, dict):
+        raise ValueError(f"--env-kwargs must be a JSON object such as '{{\"g\": 5.0}}' "
+                         f"(got {type(value).__name__})")
+    return value
+
+
+@contextlib.contextmanager
+def _unknown_kwargs(what: str):
+    """An env constructor's TypeError about its arguments as one line naming the env."""
+    try:
+        yield
+    except TypeError as e:
+        if "argument" not in str(e):
+            raise
+        # Gymnasium appends every kwarg to the constructor's message; the first clause says it.
+        raise ValueError(f"--env-kwargs do not fit {what}: "
+                         f"{str(e).split(' was raised from')[0]}") from None
 
 
 def check_spaces(env: gym.Env) -> None:
