@@ -16,6 +16,7 @@ import numpy as np
 from torch.utils.tensorboard import SummaryWriter
 
 from a3c_ptf.config import Config
+from workers.hparams import write_hparams
 
 CSV_FIELDS = ("env_steps", "wall_s", "episodes", "discounted_return", "episodic_return",
               "episodic_length", "success_rate", "sps", "option_switch_frequency")
@@ -151,6 +152,8 @@ class MetricsBoard:
     def close(self, final: bool = False) -> None:
         if final:
             self.log_if_due(force=True)
+            write_hparams(self.writer, self.config, self.run_dir, self.last_steps, self.recent,
+                          self.option_names)
         self.writer.flush()
         self.writer.close()
         self._csv_file.close()
