@@ -127,7 +127,9 @@ class SourceStack:
     def __init__(self, sources):
         self.sources = list(sources)
         actors = [s.actor for s in self.sources]
-        self.stacked = bool(actors) and all(_same_shape(actors[0], a) for a in actors[1:])
+        # An actor with other heads (a Stable-Baselines3 Gaussian) says so with stackable=False.
+        self.stacked = (bool(actors) and all(getattr(a, "stackable", True) for a in actors)
+                        and all(_same_shape(actors[0], a) for a in actors[1:]))
         if not self.stacked:
             return
         first = actors[0]

@@ -15,6 +15,7 @@ import torch
 
 from a3c_ptf.checkpoint import LoadError, load_safe, save_atomic
 from a3c_ptf.networks import Actor
+from a3c_ptf.sb3 import is_sb3_zip, load_sb3
 
 FORMAT = "a3c_ptf.source/1"
 
@@ -106,8 +107,10 @@ def save_source(path, actor: Actor, observation_space, action_space, *, task: st
 
 
 def load_source(path, env: gym.Env | None = None) -> SourcePolicy:
-    """Load a source-policy file safely; with ``env``, check its spaces fit."""
+    """Load a source-policy file (or a Stable-Baselines3 zip) safely; with ``env``, check it fits."""
     path = Path(path)
+    if is_sb3_zip(path):
+        return load_sb3(path, env)
     obj = load_safe(path)
     if obj.get("format") != FORMAT:
         raise LoadError(f"{path}: not a source-policy file (format {obj.get('format')!r}, "

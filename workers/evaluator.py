@@ -12,6 +12,7 @@ import torch
 
 from a3c_ptf.checkpoint import LoadError, load_safe
 from a3c_ptf.config import Config
+from a3c_ptf.sb3 import is_sb3_zip
 from a3c_ptf.sources import SOURCES_DIR, load_source
 from workers.common import build_models, make_env, resolve_task
 
@@ -50,6 +51,8 @@ def evaluate(policy, env, episodes: int, gamma: float = 0.99, greedy: bool = Tru
 
 def load_policy(path: str, config: Config, env):
     """A policy object from a source-policy file or a run checkpoint (never running its code)."""
+    if is_sb3_zip(path):
+        return load_source(path, env)
     obj = load_safe(path)
     if obj.get("format", "").startswith("a3c_ptf.source"):
         return load_source(path, env)
