@@ -81,6 +81,8 @@ def build_parser() -> argparse.ArgumentParser:
                    "(default: 100)")
     g.add_argument("--sample", action="store_true", help="--evaluate with sampled instead of "
                    "greedy actions")
+    g.add_argument("--record", metavar="OUT.gif", help="--evaluate also writes the episodes as "
+                   "an animated GIF, from the env's own render")
     return p
 
 
@@ -109,7 +111,11 @@ def _run(ns: argparse.Namespace) -> int:
     if ns.evaluate is not None:
         from workers.evaluator import evaluate_command
 
-        return evaluate_command(ns.evaluate, config_from_args(ns), ns.episodes, ns.sample)
+        return evaluate_command(ns.evaluate, config_from_args(ns), ns.episodes, ns.sample,
+                                ns.record)
+    if ns.record is not None:
+        raise ValueError("--record goes with --evaluate PATH|default (it records evaluation "
+                         "episodes)")
     base = None
     if ns.resume is not None:
         from a3c_ptf.checkpoint import load_checkpoint

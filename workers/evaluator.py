@@ -15,13 +15,15 @@ from a3c_ptf.config import Config
 from a3c_ptf.sb3 import is_sb3_zip
 from a3c_ptf.sources import SOURCES_DIR, load_source
 from workers.common import build_models, make_env, resolve_task
+from workers.recording import GifRecorder, check_record_path
 
 
 def evaluate(policy, env, episodes: int, gamma: float = 0.99, greedy: bool = True,
-             seed: int = 0, starts=None) -> dict:
+             seed: int = 0, starts=None, on_step=None) -> dict:
     """Run episodes; ``policy`` has ``greedy(obs)`` and ``act(obs, generator)``.
 
     ``starts`` (optional): a list of reset options per episode, e.g. every free grid cell.
+    ``on_step`` (optional): called after every reset and step, e.g. to record a frame.
     """
     generator = torch.Generator().manual_seed(seed)
     discrete = hasattr(env.action_space, "n")
@@ -29,6 +31,8 @@ def evaluate(policy, env, episodes: int, gamma: float = 0.99, greedy: bool = Tru
     runs = starts if starts is not None else [None] * episodes
     for i, start in enumerate(runs):
         obs, _ = env.reset(seed=seed + i, options=start)
+        if on_step is not None:
+            on_step()
         disc, discount, length = 0.0, 1.0, 0
         while True:
             with torch.no_grad():
@@ -36,6 +40,8 @@ def evaluate(policy, env, episodes: int, gamma: float = 0.99, greedy: bool = Tru
             if not discrete:
                 a = np.clip(a, -1.0, 1.0)
             obs, r, terminated, truncated, info = env.step(a)
+            if on_step is not None:
+                on_step()
             disc += discount * float(r)
             discount *= gamma
             length += 1
@@ -69,12 +75,14 @@ def load_policy(path: str, config: Config, env):
     return actor
 
 
-def evaluate_command(path: str, config: Config, episodes: int, sample: bool = False) -> int:
+def evaluate_command(path: str, config: Config, episodes: int, sample: bool = False,
+                     record: str | None = None) -> int:
     torch.set_num_threads(1)
     if episodes < 1:
         raise ValueError(f"--episodes must be at least 1 (got {episodes})")
     label, task = resolve_task(config)
-    env = make_env(config)
+    gif = check_record_path(record) if record is not None else None
+    env = make_env(config, render_mode="rgb_array" if gif else None)
     if path == "default":
         if task is None:
             raise ValueError("--evaluate default needs a named --task (its shipped source)")
@@ -82,9 +90,13 @@ def evaluate_command(path: str, config: Config, episodes: int, sample: bool = Fa
         if not Path(path).exists():
             raise ValueError(f"no shipped source policy for {task} (looked for {path})")
     policy = load_policy(path, config, env)
+    recorder = GifRecorder(env, gif) if gif else None
     result = evaluate(policy, env, episodes, gamma=config.gamma, greedy=not sample,
-                      seed=config.seed)
+                      seed=config.seed, on_step=recorder)
     print(f"evaluated {path} on {label}: {result['episodes']} "
           f"{'sampled' if sample else 'greedy'} episodes, mean length {result['length']:.1f}")
+    if recorder is not None:
+        print(f"recorded {recorder.save()} ({len(recorder.frames)} frames kept of "
+              f"{recorder.calls})")
     print(f"success={result['success']:.3f} discounted_return={result['discounted_return']:.4f}")
     return 0
