@@ -212,7 +212,8 @@ def load_sb3(path, env: gym.Env | None = None):
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            state = torch.load(io.BytesIO(weights), map_location="cpu", weights_only=True)
+            buffer = io.BytesIO(weights)
+            state = torch.load(buffer, map_location="cpu", weights_only=True)
     except Exception as e:  # noqa: BLE001  (any failure of the safe unpickler is a refusal)
         _refuse(path, f"its policy.pth does not load safely ({type(e).__name__}: "
                 f"{str(e).strip().splitlines()[0] if str(e).strip() else 'empty'})")
