@@ -43,6 +43,8 @@ class Config:
     task: str | None = _f(None, "a named task (SPEC §1.4); default: the domain's authors' target "
                           "(grid-gprime, pinball-gprime, reacher-T)", "run")
     goal: str | None = _f(None, "override the task's goal, e.g. 7,3 or 0.5,0.5", "run")
+    env_kwargs: str | None = _f(None, "keyword arguments of the env as a JSON object, e.g. "
+                                "'{\"g\": 5.0}' (with --task: on top of the task's own)", "run")
     workers: int = _f(lambda: os.cpu_count() or 1, "actor worker processes (default: CPU cores)",
                       "run")
     max_procs_per_core: float = _f(8.0, "refuse a run that needs more processes (workers + the "

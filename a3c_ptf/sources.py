@@ -17,6 +17,7 @@ from a3c_ptf.checkpoint import (LoadError, check_fits, load_safe, save_atomic,
                                 tensor_dict_problem)
 from a3c_ptf.config import ACTIVATIONS
 from a3c_ptf.networks import Actor
+from a3c_ptf.sb3 import is_sb3_zip, load_sb3
 
 FORMAT = "a3c_ptf.source/1"
 
@@ -132,12 +133,14 @@ def save_source(path, actor: Actor, observation_space, action_space, *, task: st
 
 
 def load_source(path, env: gym.Env | None = None) -> SourcePolicy:
-    """Load a source-policy file safely; with ``env``, check its spaces fit.
+    """Load a source-policy file (or a Stable-Baselines3 zip) safely; with ``env``, check it fits.
 
     Every part is checked before it is used (docs/RELIABILITY.md): a damaged or foreign file is
     one LoadError line, never an error from deep inside torch or gymnasium.
     """
     path = Path(path)
+    if is_sb3_zip(path):
+        return load_sb3(path, env)
     obj = load_safe(path)
     if obj.get("format") != FORMAT:
         raise LoadError(f"{path}: not a source-policy file (format {obj.get('format')!r:.80}, "

@@ -21,6 +21,7 @@ import numpy as np
 
 from a3c_ptf.config import Config
 from workers.disk import CsvAppender, SafeSummaryWriter, WriteFailures
+from workers.hparams import write_hparams
 
 #: The learning curve's columns (the experiment runner's; unchanged across versions).
 CURVE_FIELDS = ("env_steps", "wall_s", "episodes", "discounted_return", "episodic_return",
@@ -211,6 +212,8 @@ class MetricsBoard:
     def close(self, final: bool = False) -> None:
         if final:
             self.log_if_due(force=True)
+            write_hparams(self.writer, self.config, self.run_dir, self.last_steps, self.recent,
+                          self.option_names)
         self.writer.flush()
         self.writer.close()
         self._csv.close()
