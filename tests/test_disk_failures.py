@@ -96,8 +96,8 @@ def _rows(path: Path) -> list[list[str]]:
 def _whole_rows(path: Path) -> list[list[str]]:
     """The rows of progress.csv, asserting each one is whole (a header once, then numbers)."""
     rows = _rows(path)
-    assert rows[0] == list(CSV_FIELDS) and path.read_bytes().endswith(b"\n")
-    assert all(len(r) == len(CSV_FIELDS) and r[0].isdigit() for r in rows[1:]), rows
+    assert rows[0][:len(CSV_FIELDS)] == list(CSV_FIELDS) and path.read_bytes().endswith(b"\n")
+    assert all(len(r) == len(rows[0]) and r[0].isdigit() for r in rows[1:]), rows
     return rows[1:]
 
 

@@ -143,6 +143,15 @@ class SafeSummaryWriter:
             except Exception:  # noqa: BLE001  (its thread is dead; there is nothing to save)
                 pass
 
+    def add_summary(self, summary) -> None:
+        """A raw Summary proto (the HParams plugin's) into the current event file."""
+        file_writer = self.__getattr__("_get_file_writer")()
+        if file_writer is not None:
+            try:
+                file_writer.add_summary(summary)
+            except OSError as e:
+                self._fail(e)
+
     def __getattr__(self, name: str):
         def call(*args, **kwargs):
             if self._w is None and name != "close" and time.monotonic() >= self._retry_at:

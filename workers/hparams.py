@@ -61,7 +61,8 @@ def _value(v):
 
 def write_hparams(writer, config: Config, run_dir: Path, step: int, recent_returns,
                   source_names: list[str]) -> None:
-    """The configuration and the final metrics into ``writer``'s own event file."""
+    """The configuration and the final metrics into ``writer``'s own event file (``writer``: a
+    :class:`workers.disk.SafeSummaryWriter`)."""
     hp = {k: _value(v) for k, v in config.to_dict().items()}
     hp["option_sources"] = " ".join(source_names)
     metrics = {}
@@ -75,7 +76,7 @@ def write_hparams(writer, config: Config, run_dir: Path, step: int, recent_retur
     # TensorBoard takes the table's columns from the first run it finds, so every run names
     # both metrics; the values shown are the scalars below (a run without one shows a blank).
     for summary in hparams(hp, {FINAL_RETURN: 0.0, STEPS_TO_THRESHOLD: 0.0}):
-        writer.file_writer.add_summary(summary)
+        writer.add_summary(summary)
     for tag, value in metrics.items():
         if math.isfinite(value):
             writer.add_scalar(tag, value, step)

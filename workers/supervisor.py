@@ -269,9 +269,8 @@ class RunBase:
                                                  self.action_space)[1])]
         if self.config.uses_options and checkpoint.get("option_network"):
             n_opt = n_options(self.config, len(self.source_paths), self.action_space)
-            parts.append(("option_network", lambda: OptionNetwork(
-                n_in, n_opt, hidden=(self.config.option_hidden,) * 2,
-                activation=self.config.activation)))
+            parts.append(("option_network",
+                          lambda: build_option_network(self.config, n_in, n_opt)))
         for what, make in parts:
             check_fits(make, checkpoint[what], path, what)
 
@@ -363,8 +362,7 @@ class Supervisor(RunBase):
         lanes = config.workers + 2  # every child and the supervisor write metrics
         size += lanes * (1 << 20)  # LaneQueue's default lane
         if n_opt:
-            net = OptionNetwork(obs_dim(self.observation_space), n_opt,
-                                hidden=(config.option_hidden,) * 2)
+            net = build_option_network(config, obs_dim(self.observation_space), n_opt)
             size += 2 * sum(p.numel() * p.element_size() for p in net.parameters())
             size += TRANSITIONS_MAX_BYTES
         return size
