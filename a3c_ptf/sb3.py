@@ -16,7 +16,9 @@ from __future__ import annotations
 import io
 import json
 import math
+import os
 import re
+import stat
 import warnings
 import zipfile
 from pathlib import Path
@@ -38,8 +40,12 @@ _POLICY_CLASSES = ("ActorCriticPolicy",)  # what "MlpPolicy" is for PPO and A2C
 
 
 def is_sb3_zip(path) -> bool:
-    """An SB3 save (a zip with ``data`` and ``policy.pth``); torch.save files are zips too."""
+    """An SB3 save (a zip with ``data`` and ``policy.pth``); torch.save files are zips too.
+
+    Only a regular file is opened: a FIFO would block the open, a folder is not a zip."""
     try:
+        if not stat.S_ISREG(os.stat(path).st_mode):
+            return False
         with zipfile.ZipFile(path) as z:
             names = set(z.namelist())
     except (zipfile.BadZipFile, OSError):
