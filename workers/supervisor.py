@@ -143,7 +143,7 @@ class RunBase:
         probe.close()
         if checkpoint is not None:
             self._check_shapes(checkpoint, path)
-        self._check_resources()
+        self._check_machine()
         if resume is None:
             config.check_run_folder()
             self.run_dir = Path(config.logdir) / (config.run_name or run_name(config))
@@ -165,8 +165,10 @@ class RunBase:
                              f"({e.strerror or type(e).__name__}); free some space or choose "
                              f"another --logdir") from None
 
-    def _check_resources(self) -> None:
-        """ValueError if the run does not fit this machine; before any child or folder exists."""
+    def _check_machine(self) -> None:
+        """ValueError if the run does not fit this machine; before any child or folder exists.
+
+        (The local supervisor's; the Ray driver checks the cluster's CPUs once Ray is up.)"""
 
     def all_finite(self, tensors: dict, env_steps: int, what: str = "parameters") -> bool:
         """False (and a fatal, naming the tensors and the step) if any value is NaN or inf."""
@@ -343,7 +345,7 @@ class Supervisor(RunBase):
         self.nonfinite = False  # a NaN / inf was seen: the checkpoint on disk is kept as it is
         self._hurry = False  # a second signal: do not wait for the children
 
-    def _check_resources(self) -> None:
+    def _check_machine(self) -> None:
         """Too many processes for the cores, or a replay buffer too big for the memory: refused
         with one line, where a thousand processes would hang the machine and an allocation
         that cannot succeed would crash the learner over and over."""
