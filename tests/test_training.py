@@ -78,7 +78,7 @@ def test_progress_rows_keep_the_ptf_diagnostics(tmp_path):
     filled = {k for r in rows for k, v in r.items() if v != ""}
     wanted = {"policy_loss", "value_loss", "transfer_loss", "entropy", "grad_norm", "f", "beta",
               "transfer_weight", "epsilon", "option_switch_frequency", "batches_dropped",
-              "transitions_received"} | {f"option_share_grid-G{i}" for i in range(1, 5)}
+              "transitions_received", "q_loss", "termination_loss", "updates_per_transition"} | {f"option_share_grid-G{i}" for i in range(1, 5)}
     assert wanted <= filled, wanted - filled
     shares = [sum(float(r[f"option_share_grid-G{i}"]) for i in range(1, 5))
               for r in rows if r["option_share_grid-G1"]]
