@@ -9,10 +9,6 @@ from torch import Tensor
 from torch.distributions import Categorical, Distribution, Normal
 
 TRANSFER_WEIGHTS = ("ptf", "time", "constant", "none")
-#: How λ scales the transfer gradient: ``absolute`` adds λ·∇L_H as Algorithm 1 line 18 writes it;
-#: ``relative`` gives it λ × the weight × the policy gradient's norm, so the share imitation takes
-#: does not depend on the domain's reward scale (docs/TRANSFER.md).
-TRANSFER_SCALES = ("absolute", "relative")
 
 _HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
 
@@ -92,7 +88,9 @@ def transfer_loss(actor_dist: Distribution, source_params: tuple[Tensor, ...], w
 def transfer_gradients(params: list[Tensor], l_transfer: Tensor,
                        scale: str) -> tuple[Tensor, ...] | None:
     """∇L_H for :func:`apply_transfer_gradient` (``relative`` only; ``absolute`` adds λ·L_H to
-    the loss instead and gets None). Call before the loss's backward (it keeps the graph)."""
+    the loss instead, as Algorithm 1 l. 18 writes it, and gets None). ``relative`` makes λ the
+    share of the policy gradient that imitation takes, whatever the domain's reward scale
+    (docs/TRANSFER.md). Call before the loss's backward (it keeps the graph)."""
     if scale == "absolute" or not l_transfer.requires_grad:
         return None
     return torch.autograd.grad(l_transfer, params, retain_graph=True, allow_unused=True)

@@ -2,8 +2,9 @@
 
 Workers push each rollout's ``(s, a, r, s′, terminated, o, m)`` as one batch into a bounded queue;
 this process owns the replay buffer (a numpy ring whose memory is committed as it fills), the
-option network, its target copy and their Adam, and publishes the network into shared memory with a version counter. It
-never blocks a worker: a full queue makes the worker drop its batch (counted).
+option network, its target copy and their Adam, and publishes the network into shared memory
+with a version counter. It never blocks a worker: a full queue makes the worker drop its batch
+(counted).
 
 Per arriving batch: the termination update of Eq. 3 on its non-terminal transitions. Then
 option-value updates of Algorithm 2 on uniform minibatches, at most ``option_update_ratio`` per
