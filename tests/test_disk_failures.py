@@ -101,8 +101,13 @@ def _whole_rows(path: Path) -> list[list[str]]:
     return rows[1:]
 
 
-def _no_temp_files(run_dir: Path) -> bool:
-    return not [p for p in run_dir.rglob("*") if p.name.endswith(".tmp")]
+def _no_temp_files(run_dir: Path, of: str = "") -> bool:
+    """No temp file (of the files whose names start with ``of``) is left in the run folder.
+
+    During an outage of one file the others are still written, each through its own temp file,
+    so a check taken then names the file whose writes fail."""
+    return not [p for p in run_dir.rglob("*") if p.name.endswith(".tmp")
+                and p.name.startswith(of)]
 
 
 def _resume(run_dir: Path):
@@ -129,31 +134,38 @@ def test_a_failing_disk_mid_run_is_one_warning_per_file_and_the_run_goes_on(
     ckpt, policy, progress = (run_dir / n for n in ("checkpoint.pt", "policy.pt", "progress.csv"))
     seen, problems = {}, []
 
-    def during_outage(kinds):
-        _wait(f"two refused writes of each of {kinds}",
-              lambda: all(failing.attempts.get(k, 0) >= 2 for k in kinds), 60)
+    def during_outage(kinds, times=2):
+        _wait(f"{times} refused writes of each of {kinds}",
+              lambda: all(failing.attempts.get(k, 0) >= times for k in kinds), 60)
 
     def orchestrate():
         try:
             _wait("a first checkpoint after some steps", lambda: ckpt.exists() and policy.exists()
                   and _steps(ckpt) > 0)
             # 1. policy.pt, progress.csv and TensorBoard fail; checkpoints still work.
-            policy_before = policy.read_bytes()
             seen["a_start"] = sup.ctx.counters.get("env_steps")
             failing.fail(policy_pt=errno.EIO, progress_csv=errno.ENOSPC, events=errno.EIO)
-            during_outage(["policy.pt", "progress.csv", "events"])
+            # A policy.pt write already past its open() when the disk failed may still land:
+            # the file is compared from the first refused write on.
+            during_outage(["policy.pt"], times=1)
+            policy_before = policy.read_bytes()
+            during_outage(["policy.pt", "progress.csv", "events"], times=3)
             seen["a_end"] = sup.ctx.counters.get("env_steps")
-            if policy.read_bytes() != policy_before or not _no_temp_files(run_dir):
-                problems.append("policy.pt changed or a temp file was left during the outage")
+            if policy.read_bytes() != policy_before:
+                problems.append("policy.pt changed during its outage")
+            if not _no_temp_files(run_dir, "policy.pt"):
+                problems.append("a temp file of policy.pt was left during its outage")
             load_source(policy)
             _whole_rows(progress)
             # 2. Those heal; now the checkpoint itself cannot be written.
             failing.fail(checkpoint_pt=errno.ENOSPC)
-            time.sleep(0.1)  # a checkpoint that was being written when the disk filled
+            during_outage(["checkpoint.pt"], times=1)  # as for policy.pt above
             ckpt_before = ckpt.read_bytes()
-            during_outage(["checkpoint.pt"])
-            if ckpt.read_bytes() != ckpt_before or not _no_temp_files(run_dir):
-                problems.append("checkpoint.pt changed or a temp file was left")
+            during_outage(["checkpoint.pt"], times=3)
+            if ckpt.read_bytes() != ckpt_before:
+                problems.append("checkpoint.pt changed during its outage")
+            if not _no_temp_files(run_dir, "checkpoint.pt"):
+                problems.append("a temp file of checkpoint.pt was left during its outage")
             seen["b_good"] = _steps(ckpt)
             seen["b_end"] = sup.ctx.counters.get("env_steps")
             # 3. All well again: a newer checkpoint appears, then the run is stopped.
