@@ -343,6 +343,7 @@ class Supervisor(RunBase):
         self.signal_received: int | None = None
         self.fatal: str | None = None
         self.nonfinite = False  # a NaN / inf was seen: the checkpoint on disk is kept as it is
+        self._failed_writes: dict[str, str] = {}  # a periodic write that failed -> its file
         self._hurry = False  # a second signal: do not wait for the children
 
     def _check_machine(self) -> None:
@@ -470,7 +471,7 @@ class Supervisor(RunBase):
         """A periodic write that the disk refuses (ENOSPC, EIO, ...) is a warning and is tried
         again at its next turn; the files already on disk stay as they were (docs/RELIABILITY.md,
         "Failing disks")."""
-        failed = self.__dict__.setdefault("_failed_writes", {})  # write's name -> file
+        failed = self._failed_writes
         try:
             write(*args)
         except OSError as e:
