@@ -247,7 +247,8 @@ seeds (25 % trimmed each side; Agarwal et al. 2021). *Steps to threshold*: the f
 which the seed's curve, smoothed by a centred {SMOOTH_WINDOW}-point running mean, reaches the
 threshold. The grid's spacing, 1/{GRID_POINTS} of the budget, is the row spacing of every run the
 runner starts (`--log-every-steps`); runs logged by wall time have coarser rows, so each figure
-states its rows' spacing and a crossing between two rows is a straight line between them; a seed that never reaches it is **counted at the budget** (so that mean is a lower
+states its rows' spacing and a crossing between two rows is a straight line between them; a
+seed that never reaches it is **counted at the budget** (so that mean is a lower
 bound) and *reached* says how many did. *AUC / budget*: the area under the unsmoothed curve over
 [0, budget] divided by the budget (the mean return during training). *Final return*: the
 curve's mean over the last {_pct(FINAL_FRACTION)} of the budget. The paper averages 20 seeds; our

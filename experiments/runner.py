@@ -28,13 +28,13 @@ from typing import Callable
 from experiments.data import (ROOT, figure_dir, read_json, run_dir, seed_dirs,
                               write_combined_csv, write_json)
 from experiments.figures import Figure
-from experiments.stats import curve, final_value, read_progress
+from experiments.stats import GRID_POINTS, curve, final_value, read_progress
 
 OPTION_ALGOS = ("ptf-a3c", "ptf-ppo", "caps")
 #: Progress rows each run writes (``--log-every-steps`` at budget / this): the curves' resolution
-#: is then the same for every method, fast or slow, and equals the statistics' grid
-#: (``stats.GRID_POINTS``), on which the steps to threshold are read.
-ROWS_PER_RUN = 200
+#: is then the same for every method, fast or slow, and is the statistics' grid, on which the
+#: steps to threshold are read.
+ROWS_PER_RUN = GRID_POINTS
 
 
 def available_cores() -> int:
