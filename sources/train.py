@@ -44,7 +44,14 @@ RECIPES = {
 #: Per-task changes to the domain's recipe. G4's goal room is reached from the room to its left
 #: only by a detour through the corridor above; with the paper's entropy bonus (1e-4) A3C settles
 #: for the other 84 % of the cells, so its source is trained with more exploration.
-TASK_RECIPES = {"grid-G4": dict(entropy_coef=0.01, total_steps=1_500_000)}
+#: The continuous sources are trained with entropy 0.01 too: with 1e-4 the Gaussian's σ
+#: collapses (pinball-G2's median σ was 0.06, reacher's sources sat at the 1e-5 floor), and a
+#: near-deterministic source makes the transfer's cross-entropy, whose gradient grows as 1/σ²,
+#: dominate every update (docs/TRANSFER.md).
+TASK_RECIPES = {"grid-G4": dict(entropy_coef=0.01, total_steps=1_500_000),
+                **{t: dict(entropy_coef=0.01) for t in
+                   ("pinball-G2", "pinball-G3", "reacher-R1", "reacher-R2", "reacher-R3",
+                    "reacher-R4")}}
 EPISODES = {"pinball": 100, "reacher": 50}
 IMPERFECT = (0.40, 0.70)
 
@@ -65,6 +72,28 @@ def measure(path: Path, task_name: str, seed: int = 12345, layout: str | None = 
             ok += evaluate(policy, e, 1, seed=seed)["success"]
         return ok / len(cells)
     return evaluate(policy, env, EPISODES[task.domain], greedy=False, seed=seed)["success"]
+
+
+def action_std(path: Path, task_name: str, seed: int = 12345) -> dict | None:
+    """Min and median of a Gaussian source's σ over the states of its own sampled episodes."""
+    task = get_task(task_name)
+    if task.domain == "grid":
+        return None
+    env = task.make()
+    policy = load_source(path, env)
+    stds = []
+
+    class Recorder:
+        def greedy(self, obs):
+            return policy.greedy(obs)
+
+        def act(self, obs, generator):
+            stds.append(policy.dist_params(torch.as_tensor(obs, dtype=torch.float32)[None])[1][0])
+            return policy.act(obs, generator)
+
+    evaluate(Recorder(), env, EPISODES[task.domain] // 5, greedy=False, seed=seed)
+    s = torch.cat(stds)
+    return {"min": float(s.min()), "median": float(s.median())}
 
 
 def train_one(task_name: str, logdir: Path, seed: int, workers: int) -> dict:
@@ -101,6 +130,7 @@ def train_one(task_name: str, logdir: Path, seed: int, workers: int) -> dict:
     row["success"] = rates[chosen]
     row["from"] = "final policy" if chosen.name == "policy.pt" else \
         f"snapshot at {int(chosen.stem.split('_')[1]):,} steps"
+    row["std"] = action_std(chosen, task_name)
     if row["success"] >= BAR[domain]:
         shutil.copy(chosen, ROOT / "sources" / f"{task_name}.pt")
         row["shipped"] = True
@@ -114,27 +144,39 @@ def train_one(task_name: str, logdir: Path, seed: int, workers: int) -> dict:
     return row
 
 
+TABLE = ROOT / "docs" / "SOURCES.md"
+
+
+def read_table() -> dict:
+    """The rows stored in docs/SOURCES.md, by task."""
+    text = TABLE.read_text() if TABLE.exists() else ""
+    return json.loads(text.split("<!--data:")[1].split("-->")[0]) if "<!--data:" in text else {}
+
+
 def write_table(rows: list[dict]) -> None:
-    path = ROOT / "docs" / "SOURCES.md"
-    old = json.loads(path.read_text().split("<!--data:")[1].split("-->")[0]) \
-        if path.exists() and "<!--data:" in path.read_text() else {}
+    path = TABLE
+    old = read_table()
     old.update({r["task"]: r for r in rows})
     lines = ["# Source policies", "",
              "Trained by this project's A3C (`python sources/train.py`); success is measured by "
              "`sources/train.py` itself: grid = greedy from every free cell but the goal; pinball "
              "and reacher = sampled episodes from the task's start (100 and 50). SPEC §7's bar: "
              "grid ≥ 95 %, pinball ≥ 90 %, reacher ≥ 80 %.", "",
-             "| source | success | shipped policy | imperfect snapshot (steps, success) | wall time | command |",
-             "|---|---|---|---|---|---|"]
+             "σ: the Gaussian's standard deviation over the states of 20 (reacher: 10) sampled episodes, "
+             "min and median over states and action dimensions.", "",
+             "| source | success | σ min / median | shipped policy | imperfect snapshot (steps, success) | wall time | command |",
+             "|---|---|---|---|---|---|---|"]
     for name in [t for d in SOURCE_TASKS.values() for t in d]:
         r = old.get(name)
         if r is None:
-            lines.append(f"| {name} | not trained yet | | | | |")
+            lines.append(f"| {name} | not trained yet | | | | | |")
             continue
         imp = r.get("imperfect")
         imp_s = f"{imp['steps']:,} steps, {imp['success']:.1%}" if imp else "—"
+        std = r.get("std")
+        std_s = f"{std['min']:.3g} / {std['median']:.3g}" if std else "—"
         lines.append(f"| {name} | {r['success']:.1%}{'' if r.get('shipped') else ' (below the bar, not shipped)'} "
-                     f"| {r.get('from', '')} | {imp_s} | {r['wall_s']} s | `{r['command']}` |")
+                     f"| {std_s} | {r.get('from', '')} | {imp_s} | {r['wall_s']} s | `{r['command']}` |")
     lines += ["", f"<!--data:{json.dumps(old)}-->", ""]
     path.write_text("\n".join(lines))
 
@@ -148,9 +190,20 @@ def main() -> int:
     p.add_argument("--measure-on", metavar="LAYOUT", choices=("W", "W_prime"),
                    help="train nothing: print the shipped grid sources' success with their own "
                         "goals on this map (W_prime: how much of them fig5 can use)")
+    p.add_argument("--std-only", action="store_true",
+                   help="train nothing: measure the shipped continuous sources' σ (min / median) "
+                        "and write it into docs/SOURCES.md")
     ns = p.parse_args()
     torch.set_num_threads(1)
     names = ns.tasks or [t for d in SOURCE_TASKS.values() for t in d]
+    if ns.std_only:
+        table = read_table()
+        rows = [{**table[n], "std": action_std(ROOT / "sources" / f"{n}.pt", n)}
+                for n in names if n in table and get_task(n).domain != "grid"]
+        for row in rows:
+            print(f"{row['task']}: σ min {row['std']['min']:.3g}, median {row['std']['median']:.3g}")
+        write_table(rows)
+        return 0
     if ns.measure_on:
         for name in (n for n in names if get_task(n).domain == "grid"):
             rate = measure(ROOT / "sources" / f"{name}.pt", name, layout=ns.measure_on)
