@@ -16,7 +16,7 @@ from a3c_ptf.sources import load_source
 from tests.tb import scalars
 from workers.supervisor import train
 
-sb3 = pytest.importorskip("stable_baselines3", reason="stable-baselines3 is in requirements.txt")
+sb3 = pytest.importorskip("stable_baselines3", reason="stable-baselines3 is in requirements-bench.txt")
 
 
 @pytest.fixture(scope="module")
