@@ -8,6 +8,8 @@ per ``run`` command, with its wall time), ``combined.csv`` and ``summary.csv``.
 from __future__ import annotations
 
 import csv
+import functools
+import hashlib
 import json
 import os
 from pathlib import Path
@@ -66,15 +68,54 @@ def effective_budget(figure: Figure, out: Path, requested: int | None = None) ->
     return int(recorded[-1]["budget"]) if recorded else figure.budget
 
 
+@functools.lru_cache(maxsize=256)
+def _digest(path: str, mtime_ns: int, size: int) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
+
+
+def source_digests(paths: list[str]) -> dict[str, str]:
+    """{path as given: sha256 prefix of the file, or "missing"} (relative to the repository)."""
+    out = {}
+    for p in paths:
+        full = Path(p) if Path(p).is_absolute() else ROOT / p
+        try:
+            st = full.stat()
+            out[p] = _digest(str(full), st.st_mtime_ns, st.st_size)
+        except OSError:
+            out[p] = "missing"
+    return out
+
+
+def made_with_current_sources(done: dict) -> bool:
+    """Whether a run's source files (digests in its key) are still the shipped ones."""
+    used = done.get("key", {}).get("sources")
+    return not used or source_digests(list(used)) == used
+
+
+def runs_with_old_sources(figure: Figure, out: Path, budget: int) -> dict[str, int]:
+    """method → how many of its runs at ``budget`` were made with sources retrained since."""
+    found = {}
+    for method in figure.methods:
+        dones = [read_json(d / "done.json") for d in seed_dirs(figure_dir(out, figure) / slug(method))]
+        n = sum(1 for done in dones if done and done.get("env_steps", 0) >= budget
+                and not made_with_current_sources(done))
+        if n:
+            found[method] = n
+    return found
+
+
 def completed(figure: Figure, out: Path, budget: int) -> dict[str, dict[int, dict]]:
-    """method → {seed: done.json} for the runs that reached at least ``budget`` steps."""
+    """method → {seed: done.json} for the runs that reached at least ``budget`` steps, made with
+    the source files as they are now (a run made with sources retrained since is left out: its
+    curve belongs to other sources; ``python -m experiments run`` sets it aside and reruns it)."""
     found: dict[str, dict[int, dict]] = {}
     for method in figure.methods:
         base = figure_dir(out, figure) / slug(method)
         by_seed = {}
         for d in seed_dirs(base):
             done = read_json(d / "done.json")
-            if done and done.get("budget", 0) >= budget and done.get("env_steps", 0) >= budget:
+            if done and done.get("budget", 0) >= budget and done.get("env_steps", 0) >= budget \
+                    and made_with_current_sources(done):
                 by_seed[int(done["seed"])] = done
         found[method] = dict(sorted(by_seed.items()))
     return found

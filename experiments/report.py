@@ -13,7 +13,7 @@ from pathlib import Path
 
 from experiments import scaling
 from experiments.data import (IMAGE_DIR, ROOT, completed, effective_budget, figure_dir,
-                              load_curves, sweeps)
+                              load_curves, runs_with_old_sources, sweeps)
 from experiments.figures import FIGURES, Figure
 from experiments.plots import plot_figure, plot_scaling
 from experiments.runner import available_cores, fmt_duration
@@ -165,6 +165,10 @@ def figure_section(figure: Figure, out: Path, verdicts: dict, doc: Path = RESULT
             f"Regenerate: `{regenerate_command(figure, sweeps(out, figure), budget)}`"]
     if figure.notes:
         head.append(figure.notes)
+    old_sources = runs_with_old_sources(figure, out, budget)
+    if old_sources:
+        head.append("Left out until rerun (made with source policies retrained since): "
+                    + ", ".join(f"{m} {n} run{'s' * (n > 1)}" for m, n in old_sources.items()) + ".")
     body = []
     if n_runs == 0:
         body.append(f"_No completed runs at budget {budget:,} yet._")

@@ -9,8 +9,6 @@ a completed run of another figure with the same task, settings and seed is reuse
 """
 from __future__ import annotations
 
-import functools
-import hashlib
 import math
 import os
 import shutil
@@ -26,7 +24,7 @@ from pathlib import Path
 from typing import Callable
 
 from experiments.data import (ROOT, figure_dir, read_json, run_dir, seed_dirs,
-                              write_combined_csv, write_json)
+                              source_digests, write_combined_csv, write_json)
 from experiments.figures import Figure
 from experiments.stats import GRID_POINTS, curve, final_value, read_progress
 
@@ -111,24 +109,6 @@ def default_sources(task: str) -> list[str]:
     from envs.tasks import SOURCE_TASKS, get_task
 
     return [f"sources/{name}.pt" for name in SOURCE_TASKS[get_task(task).domain]]
-
-
-@functools.lru_cache(maxsize=256)
-def _digest(path: str, mtime_ns: int, size: int) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
-
-
-def source_digests(paths: list[str]) -> dict[str, str]:
-    """{path as given: sha256 prefix of the file, or "missing"} (relative to the repository)."""
-    out = {}
-    for p in paths:
-        full = Path(p) if Path(p).is_absolute() else ROOT / p
-        try:
-            st = full.stat()
-            out[p] = _digest(str(full), st.st_mtime_ns, st.st_size)
-        except OSError:
-            out[p] = "missing"
-    return out
 
 
 def override_flags(overrides: dict) -> list[str]:

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from a3c_ptf.config import Config
-from experiments import runner, scaling, stats
+from experiments import data, report, runner, scaling, stats
 from experiments.__main__ import main as cli
 from experiments.data import completed, read_json, run_dir
 from experiments.figures import FIGURES, Figure, slug
@@ -306,9 +306,16 @@ def test_retrained_sources_make_old_option_runs_stale(tmp_path):
     runner.run_figure(fig, tmp_path / "out", log=lambda *_: None, launcher=fake)
     runner.run_figure(fig, tmp_path / "out", log=lambda *_: None, launcher=fake)
     assert len(fake.calls) == 1
+    assert list(completed(fig, tmp_path / "out", 1000)["PTF-A3C"]) == [1]
     src.write_bytes(b"retrained, other weights")
+    # Until it is rerun, the report leaves the old curve out: it belongs to other sources.
+    assert completed(fig, tmp_path / "out", 1000)["PTF-A3C"] == {}
+    assert data.runs_with_old_sources(fig, tmp_path / "out", 1000) == {"PTF-A3C": 1}
+    assert "Left out until rerun" in report.figure_section(fig, tmp_path / "out", {},
+                                                           image_dir=tmp_path / "img")
     runner.run_figure(fig, tmp_path / "out", log=lambda *_: None, launcher=fake)
     assert len(fake.calls) == 2 and list((tmp_path / "out" / "t" / "ptf-a3c").glob("*.stale-*"))
+    assert list(completed(fig, tmp_path / "out", 1000)["PTF-A3C"]) == [1]
 
 
 def test_identical_runs_of_another_figure_are_reused(tmp_path):
