@@ -44,14 +44,15 @@ RECIPES = {
 #: Per-task changes to the domain's recipe. G4's goal room is reached from the room to its left
 #: only by a detour through the corridor above; with the paper's entropy bonus (1e-4) A3C settles
 #: for the other 84 % of the cells, so its source is trained with more exploration.
-#: The continuous sources are trained with entropy 0.01 too: with 1e-4 the Gaussian's σ
-#: collapses (pinball-G2's median σ was 0.06, reacher's sources sat at the 1e-5 floor), and a
-#: near-deterministic source makes the transfer's cross-entropy, whose gradient grows as 1/σ²,
-#: dominate every update (docs/TRANSFER.md).
+#: The continuous sources get a larger entropy bonus too: with 1e-4 the Gaussian's σ collapses
+#: (pinball-G2's median σ was 0.06, reacher's sources sat at the 1e-5 floor), and the transfer's
+#: cross-entropy then pulls the agent's σ down to the source's, where its gradient grows as
+#: 1/σ² (docs/TRANSFER.md). Pinball's rewards are small (a discounted return of ~0.3), so 0.01
+#: swamps them (pinball-G2: 55 % success after 1M steps); 1e-3 does not.
 TASK_RECIPES = {"grid-G4": dict(entropy_coef=0.01, total_steps=1_500_000),
+                **{t: dict(entropy_coef=1e-3) for t in ("pinball-G2", "pinball-G3")},
                 **{t: dict(entropy_coef=0.01) for t in
-                   ("pinball-G2", "pinball-G3", "reacher-R1", "reacher-R2", "reacher-R3",
-                    "reacher-R4")}}
+                   ("reacher-R1", "reacher-R2", "reacher-R3", "reacher-R4")}}
 EPISODES = {"pinball": 100, "reacher": 50}
 IMPERFECT = (0.40, 0.70)
 
