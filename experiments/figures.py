@@ -148,6 +148,15 @@ HYPOTHESES = {
     "PTF-A3C relative λ=10 ξ relative quarter clock ε budget": {
         "transfer_scale": "relative", "imitation_coef": 10.0, "xi": "relative",
         "transfer_clock": "budget", "f_decay": 0.002, "epsilon_clock": "budget"},
+    # Round 2, with sources whose σ is not degenerate (docs/SOURCES.md): the option values now
+    # single out the useful source, but only once ε is low; ε on the budget clock makes the
+    # options greedy while f is still high, so the imitation follows the source they chose.
+    "PTF-A3C relative ξ adaptive quarter clock ε budget": {
+        "transfer_scale": "relative", "xi": "adaptive", "transfer_clock": "budget",
+        "f_decay": 0.002, "epsilon_clock": "budget"},
+    "PTF-A3C relative λ=0.3 ξ adaptive quarter clock ε budget": {
+        "transfer_scale": "relative", "imitation_coef": 0.3, "xi": "adaptive",
+        "transfer_clock": "budget", "f_decay": 0.002, "epsilon_clock": "budget"},
 }
 
 
@@ -185,6 +194,10 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
                   "PTF-A3C relative ξ relative budget clock",
                   "PTF-A3C relative λ=10 ξ adaptive quarter clock",
                   "PTF-A3C relative λ=10 ξ relative quarter clock ε budget")),
+                ("round 2: options greedy early (ε on the budget clock)",
+                 ("A3C", "PTF-A3C relative λ=0.1 ξ adaptive quarter clock",
+                  "PTF-A3C relative ξ adaptive quarter clock ε budget",
+                  "PTF-A3C relative λ=0.3 ξ adaptive quarter clock ε budget")),
                 ("the authors' configuration (its own reward: compare success rates)",
                  ("A3C authors preset", "PTF-A3C authors preset"))) + extra_panels,
         budget=budget, seeds=2, optimum=GRID_OPTIMUM["W"] if task.startswith("grid") else None,
