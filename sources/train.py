@@ -48,11 +48,12 @@ RECIPES = {
 #: (pinball-G2's median σ was 0.06, reacher's sources sat at the 1e-5 floor), and the transfer's
 #: cross-entropy then pulls the agent's σ down to the source's, where its gradient grows as
 #: 1/σ² (docs/TRANSFER.md). Pinball's rewards are small (a discounted return of ~0.3), so 0.01
-#: swamps them (pinball-G2: 55 % success after 1M steps); 1e-3 does not.
+#: swamps them (pinball-G2: 55 % success after 1M steps), and on reacher too (R1: 52 % after
+#: 3M steps); 1e-3 does not.
 TASK_RECIPES = {"grid-G4": dict(entropy_coef=0.01, total_steps=1_500_000),
-                **{t: dict(entropy_coef=1e-3) for t in ("pinball-G2", "pinball-G3")},
-                **{t: dict(entropy_coef=0.01) for t in
-                   ("reacher-R1", "reacher-R2", "reacher-R3", "reacher-R4")}}
+                **{t: dict(entropy_coef=1e-3) for t in
+                   ("pinball-G2", "pinball-G3", "reacher-R1", "reacher-R2", "reacher-R3",
+                    "reacher-R4")}}
 EPISODES = {"pinball": 100, "reacher": 50}
 IMPERFECT = (0.40, 0.70)
 
@@ -164,7 +165,9 @@ def write_table(rows: list[dict]) -> None:
              "and reacher = sampled episodes from the task's start (100 and 50). SPEC §7's bar: "
              "grid ≥ 95 %, pinball ≥ 90 %, reacher ≥ 80 %.", "",
              "σ: the Gaussian's standard deviation over the states of 20 (reacher: 10) sampled episodes, "
-             "min and median over states and action dimensions.", "",
+             "min and median over states and action dimensions. A σ far above 1 comes with a "
+             "saturated mean (|μ| = 1): the clipped action is ±1 at random on that dimension "
+             "(reacher-R2 and R3 are bang-bang in this way; docs/TRANSFER.md).", "",
              "| source | success | σ min / median | shipped policy | imperfect snapshot (steps, success) | wall time | command |",
              "|---|---|---|---|---|---|---|"]
     for name in [t for d in SOURCE_TASKS.values() for t in d]:
