@@ -15,7 +15,7 @@ from tests.fakes import fake_sources  # noqa: F401  (test_caps imports it from h
 from envs.tasks import get_task
 from tests.tb import scalars
 from workers.common import build_models
-from workers.sampler import PPOWorker
+from workers.ppo_worker import PPOWorker
 from workers.supervisor import train
 
 

@@ -18,7 +18,7 @@ import torch
 from a3c_ptf.call_and_return import SourceStack, build_call_and_return, transition_batch
 from a3c_ptf.caps import caps_applicability_mask, option_action, primitive_actions
 from a3c_ptf.sources import load_source
-from workers.actor import EpisodeTracker, LossAverager, episode_message, run_worker
+from workers.a3c_worker import EpisodeTracker, LossAverager, episode_message, run_worker
 from workers.common import RunContext, make_env, obs_dim, worker_seed
 
 #: Pacing (see CapsWorker.pace): env steps the workers may run ahead of what the option learner

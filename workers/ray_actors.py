@@ -310,11 +310,11 @@ class OptionLearnerActor:
 
 # --- an A3C / PTF-A3C worker ---------------------------------------------------------------
 class RayWorker:
-    """``ActorWorker(rank, config, sources, RaySeams(...), restart).run()`` in a Ray actor."""
+    """``A3CWorker(rank, config, sources, RaySeams(...), restart).run()`` in a Ray actor."""
 
     def __init__(self, rank: int, config: dict, sources: list[tuple[str, bytes]], ps, learner,
                  sink, restart: int = 0, max_inflight: int = 1):
-        from workers.actor import ActorWorker
+        from workers.a3c_worker import A3CWorker
         from workers.ray_seams import RaySeams
 
         _quiet_child()
@@ -328,7 +328,7 @@ class RayWorker:
             path.write_bytes(blob)
             paths.append(str(path))
         self.seams = RaySeams(rank, cfg, ps, learner, sink, max_inflight)
-        self.worker = ActorWorker(rank, cfg, paths, self.seams, restart)
+        self.worker = A3CWorker(rank, cfg, paths, self.seams, restart)
 
     def node_id(self) -> str:
         return node_id()

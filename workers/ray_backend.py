@@ -9,7 +9,7 @@ actors that may sit on any node:
   the stop flag; applies each worker's gradient the moment it arrives (A3C, no barrier);
 - ``OptionLearnerActor`` (PTF, one): the unchanged option learner, fed by fire-and-forget pushes;
 - ``MetricsSink`` (one): metric messages until the driver collects them;
-- ``RayWorker`` (one per worker, spread over the nodes): the unchanged ``ActorWorker`` on
+- ``RayWorker`` (one per worker, spread over the nodes): the unchanged ``A3CWorker`` on
   :class:`workers.ray_seams.RaySeams`.
 
 The driver waits on whichever worker returns first; a worker that died is replaced (a new

@@ -60,7 +60,7 @@ def load_flat_(params, flat: np.ndarray) -> None:
 
 
 class RaySeams:
-    """What an :class:`workers.actor.ActorWorker` touches, over Ray actor handles."""
+    """What an :class:`workers.a3c_worker.A3CWorker` touches, over Ray actor handles."""
 
     def __init__(self, rank: int, config, ps, learner=None, sink=None, max_inflight: int = 1):
         self.rank, self.cfg = rank, config

@@ -58,11 +58,11 @@ CHILDREN_FILE = "children.json"
 def worker_target(algo: str):
     """The process entry point of an algorithm's workers."""
     if algo in ("a3c", "ptf-a3c"):
-        from workers.actor import run_actor
-        return run_actor
+        from workers.a3c_worker import run_a3c_worker
+        return run_a3c_worker
     if algo in ("ppo", "ptf-ppo"):
-        from workers.sampler import run_sampler
-        return run_sampler
+        from workers.ppo_worker import run_ppo_worker
+        return run_ppo_worker
     if algo == "caps":
         from workers.caps import run_caps
         return run_caps

@@ -98,12 +98,12 @@ def run_worker(worker_class, rank: int, ctx: RunContext, restart: int = 0) -> No
         raise
 
 
-def run_actor(rank: int, ctx: RunContext, restart: int = 0) -> None:
+def run_a3c_worker(rank: int, ctx: RunContext, restart: int = 0) -> None:
     """Process entry point of an A3C / PTF-A3C worker."""
-    run_worker(ActorWorker, rank, ctx, restart)
+    run_worker(A3CWorker, rank, ctx, restart)
 
 
-class ActorWorker:
+class A3CWorker:
     def __init__(self, rank: int, config, source_paths, seams, restart: int = 0):
         self.rank, self.cfg, self.seams = rank, config, seams
         seed = worker_seed(self.cfg, rank, restart)

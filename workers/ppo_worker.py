@@ -21,7 +21,7 @@ from a3c_ptf.ppo import minibatches, ppo_loss, value_loss as ppo_value_loss
 from a3c_ptf.returns import gae
 from a3c_ptf.transfer import (apply_transfer_gradient, f_time, transfer_gradients, transfer_loss,
                               transfer_time, transfer_weight)
-from workers.actor import ActorWorker, run_worker
+from workers.a3c_worker import A3CWorker, run_worker
 from workers.common import RunContext
 
 #: Weight of the value loss 0.5·mean((R − V)²) (CleanRL's 0.5; with a separate critic under
@@ -29,13 +29,13 @@ from workers.common import RunContext
 VALUE_COEF = 0.5
 
 
-def run_sampler(rank: int, ctx: RunContext, restart: int = 0) -> None:
+def run_ppo_worker(rank: int, ctx: RunContext, restart: int = 0) -> None:
     """Process entry point of a PPO / PTF-PPO worker."""
     run_worker(PPOWorker, rank, ctx, restart)
 
 
-class PPOWorker(ActorWorker):
-    """An ActorWorker whose update is PPO's: env, models, episode messages and seams are shared."""
+class PPOWorker(A3CWorker):
+    """An A3CWorker whose update is PPO's: env, models, episode messages and seams are shared."""
 
     def __init__(self, rank: int, config, source_paths, seams, restart: int = 0):
         super().__init__(rank, config, source_paths, seams, restart)
