@@ -8,10 +8,6 @@ learner → metrics to the supervisor.
 """
 from __future__ import annotations
 
-import signal
-import time
-import traceback
-
 import numpy as np
 import torch
 
@@ -23,80 +19,7 @@ from a3c_ptf.sources import load_source
 from a3c_ptf.transfer import (apply_transfer_gradient, f_time, transfer_gradients, transfer_loss,
                               transfer_time, transfer_weight)
 from workers.common import RunContext, build_models, make_env, worker_seed
-from workers.seams import LocalSeams
-
-#: Seconds between the loss summaries a worker sends to the supervisor.
-REPORT_EVERY = 1.0
-
-
-class EpisodeTracker:
-    """Per-episode statistics of SPEC §8: discounted and plain return, length, success."""
-
-    def __init__(self, gamma: float):
-        self.gamma = gamma
-        self.reset()
-
-    def reset(self) -> None:
-        self.discounted = 0.0
-        self.undiscounted = 0.0
-        self.length = 0
-        self._discount = 1.0
-
-    def step(self, reward: float) -> None:
-        self.discounted += self._discount * reward
-        self.undiscounted += reward
-        self._discount *= self.gamma
-        self.length += 1
-
-
-class LossAverager:
-    """Sums the scalars of several updates so a worker reports their means once a second."""
-
-    def __init__(self):
-        self.sums: dict[str, float] = {}
-        self.count = 0
-        self.last = time.monotonic()
-
-    def add(self, values: dict[str, float]) -> None:
-        for k, v in values.items():
-            self.sums[k] = self.sums.get(k, 0.0) + v
-        self.count += 1
-
-    def send_due(self, seams, who, force: bool = False) -> None:
-        """The means to the supervisor, once a second (``force``: now — the last ones of a run)."""
-        if self.count == 0 or (not force and time.monotonic() - self.last < REPORT_EVERY):
-            return
-        out = {k: v / self.count for k, v in self.sums.items()}
-        self.sums, self.count, self.last = {}, 0, time.monotonic()
-        seams.send({"kind": "losses", "who": who, **out})
-
-
-def episode_message(who, episode: EpisodeTracker, success: bool | None, options=None) -> dict:
-    """A finished episode's statistics for the supervisor (SPEC §8); ``success`` None = unknown."""
-    msg = {"kind": "episode", "who": who, "discounted_return": episode.discounted,
-           "return": episode.undiscounted, "length": episode.length}
-    if success is not None:
-        msg["success"] = float(success)
-    if options is not None:
-        msg["switches"] = options.episode_switches
-        msg["option_steps"] = options.episode_option_steps.tolist()
-    return msg
-
-
-def run_worker(worker_class, rank: int, ctx: RunContext, restart: int = 0) -> None:
-    """Every worker kind's process body: run until the step budget is spent or ``stop`` is set."""
-    torch.set_num_threads(1)
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the supervisor's to handle
-    torch.distributions.Distribution.set_default_validate_args(False)
-    try:
-        worker_class(rank, ctx.config, ctx.source_paths, LocalSeams(ctx), restart).run()
-    except KeyboardInterrupt:
-        pass
-    except Exception as e:  # a child's crash must reach the supervisor as one clear message
-        ctx.metrics.put({"kind": "error", "who": f"worker {rank}", "error": f"{type(e).__name__}: {e}",
-                         "traceback": traceback.format_exc()})
-        raise
-
+from workers.worker_kit import EpisodeTracker, LossAverager, episode_message, run_worker
 
 def run_a3c_worker(rank: int, ctx: RunContext, restart: int = 0) -> None:
     """Process entry point of an A3C / PTF-A3C worker."""

@@ -18,8 +18,8 @@ import torch
 from a3c_ptf.call_and_return import SourceStack, build_call_and_return, transition_batch
 from a3c_ptf.caps import caps_applicability_mask, option_action, primitive_actions
 from a3c_ptf.sources import load_source
-from workers.a3c_worker import EpisodeTracker, LossAverager, episode_message, run_worker
-from workers.common import RunContext, make_env, obs_dim, worker_seed
+from workers.common import RunContext, obs_dim
+from workers.worker_kit import Rollout, Worker, episode_message, run_worker
 
 #: Pacing (see CapsWorker.pace): env steps the workers may run ahead of what the option learner
 #: has ingested and updated on, and the longest a worker waits before it accepts the lag.
@@ -32,24 +32,15 @@ def run_caps(rank: int, ctx: RunContext, restart: int = 0) -> None:
     run_worker(CapsWorker, rank, ctx, restart)
 
 
-class CapsWorker:
+class CapsWorker(Worker):
     """One Deep-CAPS actor: executes the options, feeds the option learner (SPEC §6)."""
 
     def __init__(self, rank: int, config, source_paths, seams, restart: int = 0):
-        self.rank, self.cfg, self.seams = rank, config, seams
-        seed = worker_seed(config, rank, restart)
-        torch.manual_seed(seed)
-        self.rng = np.random.default_rng(seed)
-        self.generator = torch.Generator().manual_seed(seed)
-        self.env = make_env(config)
-        self.env.action_space.seed(seed)
-        self.obs, _ = self.env.reset(seed=seed)
+        super().__init__(rank, config, seams, restart)
         self.discrete = hasattr(self.env.action_space, "n")
         self.sources = [load_source(p, self.env) for p in source_paths]
         self.evaluate_sources = SourceStack(self.sources)
         self.primitives = primitive_actions(self.env.action_space)
-        self.episode = EpisodeTracker(config.gamma)
-        self.losses = LossAverager()
         self.options = build_call_and_return(config, obs_dim(self.env.observation_space),
                                              len(self.sources) + len(self.primitives), seams,
                                              self.rng)
@@ -98,18 +89,14 @@ class CapsWorker:
         """``t_max`` executed steps, then one transition batch to the option learner."""
         cfg, seams = self.cfg, self.seams
         self.options.refresh()
-        obs_buf, act_buf, rew_buf, next_buf, term_buf, opt_buf = [], [], [], [], [], []
+        buf = Rollout()
         finished = 0
         for _ in range(cfg.t_max):
             action = self.act()
             next_obs, reward, terminated, truncated, info = self.env.step(action)
             reward = float(reward)
-            obs_buf.append(self.obs)
-            act_buf.append(action)
-            rew_buf.append(reward)
-            next_buf.append(next_obs)
-            term_buf.append(float(terminated))
-            opt_buf.append(self.options.option)
+            buf.add(obs=self.obs, actions=action, rewards=reward, next_obs=next_obs,
+                    terminated=float(terminated), options=self.options.option)
             self.episode.step(reward)
             self.options.count_step()
             if terminated or truncated:
@@ -123,13 +110,14 @@ class CapsWorker:
                 self.options.after_step(next_obs)
                 self.obs = next_obs
 
-        obs_t = torch.as_tensor(np.asarray(obs_buf, dtype=np.float32))
-        act_t = torch.as_tensor(np.asarray(act_buf, dtype=np.int64 if self.discrete else np.float32))
-        opt_t = torch.as_tensor(opt_buf, dtype=torch.long)
+        obs_t = torch.as_tensor(np.asarray(buf["obs"], dtype=np.float32))
+        act_t = torch.as_tensor(np.asarray(buf["actions"],
+                                           dtype=np.int64 if self.discrete else np.float32))
+        opt_t = torch.as_tensor(buf["options"], dtype=torch.long)
         stacked = self.evaluate_sources(obs_t) if self.sources else None
         mask = caps_applicability_mask(stacked, self.primitives, act_t, opt_t, cfg.mask_k)
-        seams.push_transitions(transition_batch(obs_t, act_t, rew_buf, next_buf, term_buf,
-                                                opt_t, mask))
-        seams.add_counters(env_steps=len(rew_buf), episodes=finished)
+        seams.push_transitions(transition_batch(obs_t, act_t, buf["rewards"], buf["next_obs"],
+                                                buf["terminated"], opt_t, mask))
+        seams.add_counters(env_steps=len(buf["rewards"]), episodes=finished)
         self.losses.add({"epsilon": self.options.epsilon})
         self.losses.send_due(seams, self.rank)

@@ -21,8 +21,9 @@ from a3c_ptf.ppo import minibatches, ppo_loss, value_loss as ppo_value_loss
 from a3c_ptf.returns import gae
 from a3c_ptf.transfer import (apply_transfer_gradient, f_time, transfer_gradients, transfer_loss,
                               transfer_time, transfer_weight)
-from workers.a3c_worker import A3CWorker, run_worker
+from workers.a3c_worker import A3CWorker
 from workers.common import RunContext
+from workers.worker_kit import run_worker
 
 #: Weight of the value loss 0.5·mean((R − V)²) (CleanRL's 0.5; with a separate critic under
 #: Adam and its own gradient clip it changes little).
