@@ -16,14 +16,11 @@ import math
 import numpy as np
 import torch
 
-from a3c_ptf.call_and_return import active_source_params, applicability_mask, transition_batch
 from a3c_ptf.ppo import minibatches, ppo_loss, value_loss as ppo_value_loss
 from a3c_ptf.returns import gae
-from a3c_ptf.transfer import (apply_transfer_gradient, f_time, transfer_gradients, transfer_loss,
-                              transfer_time, transfer_weight)
-from workers.a3c_worker import A3CWorker
 from workers.common import RunContext
-from workers.worker_kit import run_worker
+from workers.policy_worker import PolicyWorker
+from workers.worker_kit import Rollout, run_worker
 
 #: Weight of the value loss 0.5·mean((R − V)²) (CleanRL's 0.5; with a separate critic under
 #: Adam and its own gradient clip it changes little).
@@ -35,8 +32,8 @@ def run_ppo_worker(rank: int, ctx: RunContext, restart: int = 0) -> None:
     run_worker(PPOWorker, rank, ctx, restart)
 
 
-class PPOWorker(A3CWorker):
-    """An A3CWorker whose update is PPO's: env, models, episode messages and seams are shared."""
+class PPOWorker(PolicyWorker):
+    """Asynchronous PPO-clip on the A3C workers' env, models, episode messages and seams."""
 
     def __init__(self, rank: int, config, source_paths, seams, restart: int = 0):
         super().__init__(rank, config, source_paths, seams, restart)
@@ -46,33 +43,24 @@ class PPOWorker(A3CWorker):
     def collect(self) -> dict:
         """``rollout_steps`` steps with the local π; episodes that end are reported and reset."""
         cfg = self.cfg
-        buf = {k: [] for k in ("obs", "actions", "rewards", "next_obs", "terminated", "ends",
-                               "options")}
+        buf = Rollout()
         finished = 0
         for t in range(cfg.rollout_steps):
             if self.ptf and t % cfg.t_max == 0:  # as fresh an option network as PTF-A3C's
                 self.options.refresh()
-            action = self.sample(self.obs, self.rng)
-            env_action = action if self.discrete else np.clip(action, -1.0, 1.0)
-            next_obs, reward, terminated, truncated, info = self.env.step(env_action)
-            reward = float(reward)
-            for k, v in (("obs", self.obs), ("actions", action), ("rewards", reward),
-                         ("next_obs", next_obs), ("terminated", terminated),
-                         ("ends", terminated or truncated)):
-                buf[k].append(v)
+            action, next_obs, reward, terminated, truncated, info = self.step_with_policy()
+            buf.add(obs=self.obs, actions=action, rewards=reward, next_obs=next_obs,
+                    terminated=terminated, ends=terminated or truncated)
             self.episode.step(reward)
             if self.ptf:
-                buf["options"].append(self.options.option)
+                buf.add(options=self.options.option)
                 self.options.count_step()
                 if not (terminated or truncated):
                     self.options.after_step(next_obs)
             if terminated or truncated:
-                self._finish_episode(info.get("is_success"))
+                self.finish_episode(info.get("is_success"))
                 finished += 1
-                self.obs, _ = self.env.reset()
-                self.episode.reset()
-                if self.ptf:
-                    self.options.begin_episode(self.obs)
+                self.begin_episode()
             else:
                 self.obs = next_obs
         out = {"obs": torch.as_tensor(np.asarray(buf["obs"], dtype=np.float32)),
@@ -96,12 +84,8 @@ class PPOWorker(A3CWorker):
         seams.add_counters(env_steps=ro["obs"].shape[0], episodes=ro["finished"],
                            updates=len(reports))
         if self.ptf:
-            actions = ro["actions"]
-            executed = actions if self.discrete else actions.clamp(-1.0, 1.0)
-            mask = applicability_mask(ro["stacked"], executed, ro["options"], cfg.mask_k)
-            seams.push_transitions(transition_batch(ro["obs"], executed, ro["rewards"],
-                                                    ro["next_obs"], ro["terminated"],
-                                                    ro["options"], mask))
+            self.push_transitions(ro["obs"], ro["actions"], ro["rewards"], ro["next_obs"],
+                                  ro["terminated"], ro["options"], ro["stacked"])
         for r in reports:
             self.losses.add(r)
         self.losses.send_due(seams, self.rank)
@@ -117,16 +101,11 @@ class PPOWorker(A3CWorker):
             next_values = self.critic(ro["next_obs"])  # a truncated step bootstraps from V(s′)
         advantages, returns = gae(ro["rewards"], values, next_values, ro["terminated"], ro["ends"],
                                   cfg.gamma, cfg.gae_lambda)
-        extra = {}
+        transfer = None
         if self.ptf:  # sources and β once per rollout, indexed per minibatch
             options = ro["options"]
             ro["stacked"] = stacked = self.evaluate_sources(obs)
-            t_clock = transfer_time(cfg.transfer_clock, seams.counter, cfg.total_steps)
-            beta = self.options.active_beta(obs, options)
-            weights = transfer_weight(beta, t_clock, cfg.transfer_weight, cfg.f_decay)
-            source = active_source_params(stacked, options)
-            extra = {"f": float(f_time(t_clock, cfg.f_decay)), "beta": float(beta.mean()),
-                     "transfer_weight": float(weights.mean()), "epsilon": self.options.epsilon}
+            transfer = self.transfer_term(stacked, options, self.options.active_beta(obs, options))
 
         reports = []
         for _ in range(cfg.epochs):
@@ -140,26 +119,10 @@ class PPOWorker(A3CWorker):
                 report = {"policy_loss": float(policy_loss.detach()),
                           "value_loss": float(v_loss.detach()), "entropy": float(entropy),
                           "approx_kl": float(approx_kl), "clipfrac": float(clipfrac)}
-                transfer_grads = None
-                if self.ptf:
-                    l_transfer = transfer_loss(dist, tuple(p[idx] for p in source), weights[idx],
-                                               cfg.source_std_floor, cfg.imitate_std)
-                    transfer_grads = transfer_gradients(self.actor_params, l_transfer,
-                                                        cfg.transfer_scale)
-                    if transfer_grads is None:
-                        loss = loss + cfg.imitation_coef * l_transfer
-                    report.update(transfer_loss=float(l_transfer.detach()), **extra)
-                if self.stop_if_not_finite(loss, report):
+                if transfer is not None:
+                    loss = transfer.add_to(loss, dist, self.actor_params, report, idx)
+                if not self.apply_update(loss, report, transfer):
                     return None
-                for p in self.params:
-                    p.grad = None
-                loss.backward()
-                if transfer_grads is not None:
-                    report["pg_grad_norm"] = apply_transfer_gradient(
-                        self.actor_params, transfer_grads, cfg.imitation_coef,
-                        float(weights[idx].mean()))
-                report["grad_norm"] = self.clip_gradients()
-                seams.push_gradients(self.actor, self.critic)
                 # The shared Adam moved θ: continue from it, so the next ratio is of the new π.
                 seams.pull_parameters(self.actor, self.critic)
                 reports.append(report)

@@ -1,0 +1,156 @@
+"""What the A3C and PPO workers share: the local actor and critic, the sources and the options'
+call-and-return (PTF), a step with π, the transfer term of Eq. (7), and an update's way from its
+loss to the shared parameters (Alg. 1 l. 18–22)."""
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from a3c_ptf.a3c import clip_grad_norm
+from a3c_ptf.call_and_return import (SourceStack, active_source_params, applicability_mask,
+                                     build_call_and_return, transition_batch)
+from a3c_ptf.sources import load_source
+from a3c_ptf.transfer import (apply_transfer_gradient, f_time, transfer_gradients, transfer_loss,
+                              transfer_time, transfer_weight)
+from workers.common import build_models
+from workers.worker_kit import Worker, episode_message
+
+
+class TransferTerm:
+    """λ·f(β_o, t)·L_H, L_H = H(π_o‖π) (Alg. 1 l. 18, Eq. (7)) over one rollout: the active
+    option's source and its weight at each step, computed once, then added to each update's loss."""
+
+    def __init__(self, cfg, counter, stacked, options: torch.Tensor, beta: torch.Tensor,
+                 epsilon: float):
+        self.cfg = cfg
+        t_clock = transfer_time(cfg.transfer_clock, counter, cfg.total_steps)
+        self.weights = transfer_weight(beta, t_clock, cfg.transfer_weight, cfg.f_decay)
+        self.source = active_source_params(stacked, options)
+        #: What the rollout's reports carry besides each update's L_H (with the ε of the
+        #: policy over options, read once per rollout as f and β are).
+        self.summary = {"f": float(f_time(t_clock, cfg.f_decay)), "beta": float(beta.mean()),
+                        "transfer_weight": float(self.weights.mean()), "epsilon": epsilon}
+        self._grads = None
+        self._weight_mean = 0.0
+
+    def add_to(self, loss: torch.Tensor, dist, actor_params: list, report: dict,
+               idx: torch.Tensor | None = None) -> torch.Tensor:
+        """``loss`` + λ·L_H on the steps ``idx`` (all: None) under the ``absolute`` scale; under
+        ``relative`` L_H's gradient is kept for :meth:`after_backward` and ``loss`` returned as it
+        is (a3c_ptf/transfer.py). Call before the loss's backward."""
+        cfg = self.cfg
+        weights = self.weights if idx is None else self.weights[idx]
+        source = self.source if idx is None else tuple(p[idx] for p in self.source)
+        l_transfer = transfer_loss(dist, source, weights, cfg.source_std_floor, cfg.imitate_std)
+        self._grads = transfer_gradients(actor_params, l_transfer, cfg.transfer_scale)
+        self._weight_mean = float(weights.mean())
+        report.update(transfer_loss=float(l_transfer.detach()), **self.summary)
+        if self._grads is None:
+            return loss + cfg.imitation_coef * l_transfer
+        return loss
+
+    def after_backward(self, actor_params: list, report: dict) -> None:
+        """``relative`` scale: the kept gradient, rescaled to a share of the policy gradient."""
+        if self._grads is not None:
+            report["pg_grad_norm"] = apply_transfer_gradient(
+                actor_params, self._grads, self.cfg.imitation_coef, self._weight_mean)
+
+
+class PolicyWorker(Worker):
+    """The base of the A3C and PPO workers: env, models, sources, options, episode messages and
+    seams; each subclass writes its own rollout and loss."""
+
+    def __init__(self, rank: int, config, source_paths, seams, restart: int = 0):
+        super().__init__(rank, config, seams, restart)
+        self.actor, self.critic = build_models(self.cfg, self.env.observation_space,
+                                               self.env.action_space)
+        self.discrete = self.actor.discrete
+        self.sample = self.actor.numpy_sampler()  # reads the local actor's parameters live
+        self.actor_params = list(self.actor.parameters())
+        self.critic_params = list(self.critic.parameters())
+        self.params = self.actor_params + self.critic_params
+        self.ptf = self.cfg.algo in ("ptf-a3c", "ptf-ppo")
+        if self.ptf:
+            self.sources = [load_source(p, self.env) for p in source_paths]
+            self.evaluate_sources = SourceStack(self.sources)
+            self.options = build_call_and_return(self.cfg, self.obs.shape[0], len(self.sources),
+                                                 seams, self.rng)
+            self.options.begin_episode(self.obs)
+
+    # ------------------------------------------------------------------------------------
+    def step_with_policy(self) -> tuple:
+        """One env step with a ∼ π(s) (Alg. 1 l. 8–9): the action as sampled (the env gets it
+        clipped into [-1, 1]) and the env's reply, the reward as a float."""
+        action = self.sample(self.obs, self.rng)
+        env_action = action if self.discrete else np.clip(action, -1.0, 1.0)
+        next_obs, reward, terminated, truncated, info = self.env.step(env_action)
+        return action, next_obs, float(reward), terminated, truncated, info
+
+    def transfer_term(self, stacked, options: torch.Tensor, beta: torch.Tensor) -> TransferTerm:
+        """This rollout's Eq. (7) term, at the global clock t as it stands now."""
+        return TransferTerm(self.cfg, self.seams.counter, stacked, options, beta,
+                            self.options.epsilon)
+
+    def scored_actions(self, actions: torch.Tensor) -> torch.Tensor:
+        """The actions log π is taken of: as sampled, or (``--log-prob-of clipped``, continuous)
+        as clipped into [-1, 1] for the env."""
+        if self.discrete or self.cfg.log_prob_of == "sampled":
+            return actions
+        return actions.clamp(-1.0, 1.0)
+
+    def apply_update(self, loss: torch.Tensor, report: dict,
+                     transfer: TransferTerm | None = None) -> bool:
+        """Alg. 1 l. 18–22: the loss's gradients (+ the transfer gradient, ``relative`` scale),
+        clipped, onto the shared parameters; False if the loss is not finite (nothing applied)."""
+        if self.stop_if_not_finite(loss, report):
+            return False
+        for p in self.params:
+            p.grad = None
+        loss.backward()
+        if transfer is not None:
+            transfer.after_backward(self.actor_params, report)
+        report["grad_norm"] = self.clip_gradients()
+        self.seams.push_gradients(self.actor, self.critic)
+        return True
+
+    def stop_if_not_finite(self, loss: torch.Tensor, report: dict) -> bool:
+        """A NaN / inf loss stops the run, naming the loss and the step (the update is skipped)."""
+        if torch.isfinite(loss):
+            return False
+        bad = [k for k, v in report.items() if not np.isfinite(v)] or ["loss"]
+        self.seams.send({"kind": "fatal", "who": f"worker {self.rank}",
+                         "error": f"non-finite {', '.join(bad)} at env step "
+                                  f"{self.seams.counter('env_steps')}"})
+        self.seams.request_stop()
+        return True
+
+    def clip_gradients(self) -> float:
+        """Clip the actor's and the critic's gradients each to norm ``max_grad_norm``.
+
+        Separately: the critic's gradient scales with the returns (CartPole's reach 100) and
+        would otherwise shrink the actor's step whenever the value error is large.
+        Returns the actor's pre-clip norm.
+        """
+        norm = clip_grad_norm(self.actor_params, self.cfg.max_grad_norm)
+        clip_grad_norm(self.critic_params, self.cfg.max_grad_norm)
+        return norm
+
+    def finish_episode(self, success: bool | None) -> None:
+        """The finished episode's statistics to the supervisor."""
+        self.seams.send(episode_message(self.rank, self.episode, success,
+                                        self.options if self.ptf else None))
+
+    def begin_episode(self) -> None:
+        """A fresh episode: the env reset, the statistics zeroed, (PTF) an option chosen."""
+        self.obs, _ = self.env.reset()
+        self.episode.reset()
+        if self.ptf:
+            self.options.begin_episode(self.obs)
+
+    def push_transitions(self, obs, actions, rewards, next_obs, terminated, options, stacked):
+        """One rollout's ``(s, a, r, s′, terminated, o, m)`` as one queue message; never blocks
+        (``terminated`` per step, Alg. 1 l. 11)."""
+        executed = actions if self.discrete else actions.clamp(-1.0, 1.0)
+        mask = applicability_mask(stacked, executed, options, self.cfg.mask_k)
+        self.seams.push_transitions(transition_batch(obs, executed, rewards, next_obs, terminated,
+                                                     options, mask))
