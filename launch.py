@@ -129,7 +129,7 @@ def _run(ns: argparse.Namespace) -> int:
     if ns.resume is None:  # here, before torch is even imported: a typo fails at once
         config.check_run_folder()
     if config.backend == "ray":
-        from workers.ray_backend import train_ray
+        from cluster.backend import train_ray
 
         return train_ray(config, resume=ns.resume)
     from workers.resources import check_processes

@@ -11,7 +11,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 # What the package is built from; copying it keeps the build's droppings out of the checkout.
-TREE = ("pyproject.toml", "README.md", "launch.py", "a3c_ptf", "workers", "envs", "sources")
+TREE = ("pyproject.toml", "README.md", "launch.py", "a3c_ptf", "workers", "cluster", "envs",
+        "sources")
 
 
 def _venv_over_this_one(where: Path) -> Path:

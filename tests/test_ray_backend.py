@@ -1,4 +1,4 @@
-"""The Ray backend (workers/ray_backend.py): the same workers and tags over a Ray cluster.
+"""The Ray backend (cluster/backend.py): the same workers and tags over a Ray cluster.
 
 Small local Ray instances (a few logical CPUs) and tiny step budgets; one test starts a real
 two-node cluster on this machine with ``ray start``, on 127.0.0.1 only, and stops exactly its
@@ -83,8 +83,8 @@ def _actors(run) -> dict:
 # --- the parameter server and the seams' arithmetic, in one process -------------------------
 def test_the_server_applies_a_gradient_as_adam_would_and_adds_the_counts():
     _need_ray()
-    from workers.ray_actors import ParameterServer
-    from workers.ray_seams import flat_gradients, flat_parameters, load_flat_
+    from cluster.actors import ParameterServer
+    from cluster.seams import flat_gradients, flat_parameters, load_flat_
 
     cfg = Config(algo="a3c", task="grid-gprime")
     env = gym.make("ptf/GridWorld-v0")
@@ -135,7 +135,7 @@ class _FakeHandle:
 
 def test_the_learner_drops_and_counts_a_batch_its_full_queue_cannot_take():
     _need_ray()
-    from workers.ray_actors import OptionLearnerActor, ParameterServer, initial_counters
+    from cluster.actors import OptionLearnerActor, ParameterServer, initial_counters
 
     cfg = Config(algo="ptf-a3c", task="grid-gprime", option_queue_size=2)
     env = gym.make("ptf/GridWorld-v0")
@@ -155,7 +155,7 @@ def test_the_learner_drops_and_counts_a_batch_its_full_queue_cannot_take():
 
 
 def test_without_ray_the_backend_says_how_to_install_it(monkeypatch):
-    from workers.ray_backend import import_ray
+    from cluster.backend import import_ray
 
     monkeypatch.setitem(sys.modules, "ray", None)  # what a missing package looks like
     with pytest.raises(ValueError, match="pip install -r requirements-ray.txt"):
@@ -163,7 +163,7 @@ def test_without_ray_the_backend_says_how_to_install_it(monkeypatch):
 
 
 def test_a_cluster_too_small_for_the_run_is_one_clear_line(tmp_path, local_ray):
-    from workers.ray_backend import train_ray
+    from cluster.backend import train_ray
 
     cfg = _config(tmp_path, algo="ptf-a3c", workers=3, sources=fake_sources(tmp_path, names=("a", "b")))
     with pytest.raises(ValueError, match="has 4 CPUs; this run needs 5"):
@@ -171,14 +171,14 @@ def test_a_cluster_too_small_for_the_run_is_one_clear_line(tmp_path, local_ray):
     with pytest.raises(ValueError, match="runs a3c and ptf-a3c"):
         train_ray(_config(tmp_path, algo="ppo"), quiet=True)
     with pytest.raises(ValueError, match="no Ray cluster answers"):
-        from workers.ray_backend import _check_reachable
+        from cluster.backend import _check_reachable
 
         _check_reachable(f"127.0.0.1:{_free_port()}")
 
 
 # --- runs on a local Ray instance -----------------------------------------------------------
 def test_ptf_a3c_on_ray_writes_the_local_tags_and_counts_every_step(tmp_path, local_ray):
-    from workers.ray_backend import train_ray
+    from cluster.backend import train_ray
 
     cfg = _config(tmp_path, algo="ptf-a3c", total_steps=8000, sources=fake_sources(tmp_path, names=("a", "b")),
                   learning_starts=300, seed=5)
@@ -208,7 +208,7 @@ def test_ptf_a3c_on_ray_writes_the_local_tags_and_counts_every_step(tmp_path, lo
 def _run_and_kill_at(cfg, steps: int, kill, join_s: float) -> tuple[int | None, int]:
     """``train_ray(cfg)`` in a thread; once the parameter server counts ``steps`` env steps,
     ``kill(parameter_server)``. Returns (the run's exit code, the steps seen at the kill)."""
-    from workers.ray_backend import train_ray
+    from cluster.backend import train_ray
 
     result = {}
     thread = threading.Thread(target=lambda: result.update(rc=train_ray(cfg, quiet=True)))
@@ -263,7 +263,7 @@ def test_a_lost_parameter_server_ends_the_run_with_the_drivers_last_copy(tmp_pat
 
 
 def test_a_ray_checkpoint_resumes_on_the_ray_and_on_the_local_backend(tmp_path, local_ray):
-    from workers.ray_backend import train_ray
+    from cluster.backend import train_ray
     from workers.supervisor import train
 
     assert train_ray(_config(tmp_path, total_steps=2000), quiet=True) == 0
@@ -287,8 +287,8 @@ def test_a_ray_checkpoint_resumes_on_the_ray_and_on_the_local_backend(tmp_path, 
 
 
 def test_pushes_beyond_the_in_flight_bound_are_dropped_and_counted(local_ray):
-    from workers.ray_actors import ParameterServer
-    from workers.ray_seams import RaySeams
+    from cluster.actors import ParameterServer
+    from cluster.seams import RaySeams
 
     class SlowLearner:
         def pull(self, known):
@@ -383,7 +383,7 @@ def test_a_run_on_a_two_node_cluster_places_workers_on_both_nodes(tmp_path):
     node_env = {k: v for k, v in env.items() if k != "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"}
     cfg = _config(tmp_path, workers=2, total_steps=3000, ray_address=f"127.0.0.1:{port}")
     driver = ("import json, sys; from a3c_ptf.config import Config; "
-              "from workers.ray_backend import train_ray; "
+              "from cluster.backend import train_ray; "
               "sys.exit(train_ray(Config(**json.loads(sys.argv[1])), quiet=True))")
     try:
         # Free ports where Ray has fixed defaults, so another Ray on this machine does not clash.
@@ -391,7 +391,7 @@ def test_a_run_on_a_two_node_cluster_places_workers_on_both_nodes(tmp_path):
               "--include-dashboard=false", "--disable-usage-stats", f"--temp-dir={temp_dir}",
               f"--dashboard-port={_free_port()}", f"--ray-client-server-port={_free_port()}",
               f"--dashboard-agent-listen-port={_free_port()}"], env=loopback)
-        _run([sys.executable, "-m", "workers.ray_node", "start", f"--address=127.0.0.1:{port}",
+        _run([sys.executable, "-m", "cluster.node", "start", f"--address=127.0.0.1:{port}",
               "--num-cpus=2", f"--temp-dir={temp_dir}",
               f"--dashboard-agent-listen-port={_free_port()}"], env=node_env, cwd=ROOT)
         # The driver is its own process, as `python launch.py --backend ray` would be.

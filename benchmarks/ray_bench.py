@@ -1,6 +1,6 @@
 """Figures for docs/RAY.md: what one rollout sends over Ray, and how fast the server applies pushes.
 
-    python -m workers.ray_bench [--task grid-gprime] [--clients 1 2 4] [--seconds 5]
+    python benchmarks/ray_bench.py [--task grid-gprime] [--clients 1 2 4] [--seconds 5]
 
 1. Bytes per rollout, from the tensor sizes (and as Ray's pickle frames them): the gradient up,
    the fresh weights down, the transitions batch (PTF), the option network (PTF, when its
@@ -15,15 +15,19 @@ from __future__ import annotations
 import argparse
 import os
 import pickle
+import sys
 import time
+from pathlib import Path
 
-import numpy as np
-import torch
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from a3c_ptf.config import Config
-from a3c_ptf.networks import build_option_network
-from a3c_ptf.shared import SharedAdam, hand_over_gradients
-from workers.common import build_models, make_env, obs_dim
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+from a3c_ptf.config import Config  # noqa: E402
+from a3c_ptf.networks import build_option_network  # noqa: E402
+from a3c_ptf.shared import SharedAdam, hand_over_gradients  # noqa: E402
+from workers.common import build_models, make_env, obs_dim  # noqa: E402
 
 
 def rollout_bytes(config: Config, n_sources: int = 4) -> dict[str, int]:
@@ -76,7 +80,7 @@ def local_push_cost(config: Config, n: int = 2000) -> float:
 
 def ps_apply_cost(config: Config, n: int = 2000) -> float:
     """Seconds per ``ParameterServer.push`` in one process (no Ray): the server's own limit."""
-    from workers.ray_actors import ParameterServer
+    from cluster.actors import ParameterServer
 
     env, _ = _grid_models(config)
     ps = ParameterServer(config.to_dict(), env.observation_space, env.action_space)
@@ -109,7 +113,7 @@ def ray_push_rate(config: Config, clients: int, seconds: float) -> dict[str, flo
     """Pushes/s the server applies with ``clients`` pushing flat out, and its busy fraction."""
     import ray
 
-    from workers.ray_actors import ParameterServer
+    from cluster.actors import ParameterServer
 
     env, _ = _grid_models(config)
     ps = ray.remote(num_cpus=0)(ParameterServer).remote(config.to_dict(), env.observation_space,

@@ -1,7 +1,7 @@
 """``ray start`` for one more Ray node on this same machine, kept on the loopback address.
 
     RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0 ray start --head --port=6390 --num-cpus=2
-    python -m workers.ray_node start --address=127.0.0.1:6390 --num-cpus=2
+    python -m cluster.node start --address=127.0.0.1:6390 --num-cpus=2
 
 Ray 2.60's ``ray start --address=127.0.0.1:PORT`` rewrites a loopback address into the machine's
 outward-facing one before it connects, so a second node on one machine would talk over that

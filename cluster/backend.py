@@ -10,7 +10,7 @@ actors that may sit on any node:
 - ``OptionLearnerActor`` (PTF, one): the unchanged option learner, fed by fire-and-forget pushes;
 - ``MetricsSink`` (one): metric messages until the driver collects them;
 - ``RayWorker`` (one per worker, spread over the nodes): the unchanged ``A3CWorker`` on
-  :class:`workers.ray_seams.RaySeams`.
+  :class:`cluster.seams.RaySeams`.
 
 The driver waits on whichever worker returns first; a worker that died is replaced (a new
 restart count and seed, ``system/worker_restarts``); a lost parameter server or option learner
@@ -131,7 +131,7 @@ class RayRun(RunBase):
         self.ptf = config.algo == "ptf-a3c"
         # Ray (and every module that imports it) only now: import_ray sets its environment first.
         self.ray = import_ray(config.ray_address)
-        from workers.ray_actors import initial_counters
+        from cluster.actors import initial_counters
 
         self._prepare_run(checkpoint, path if checkpoint is not None else None, resume)
 
@@ -221,7 +221,7 @@ class RayRun(RunBase):
         return f"{self.run_dir.name}/{what}"
 
     def _start_actors(self) -> None:
-        from workers.ray_actors import MetricsSink, OptionLearnerActor, ParameterServer, RayWorker
+        from cluster.actors import MetricsSink, OptionLearnerActor, ParameterServer, RayWorker
 
         ray, cfg, env = self.ray, self.config.to_dict(), self._runtime_env()
         self.sink = ray.remote(num_cpus=0)(MetricsSink).options(

@@ -22,8 +22,8 @@ import torch
 from a3c_ptf.config import Config
 from a3c_ptf.networks import OptionNetwork, build_option_network
 from a3c_ptf.shared import SharedAdam
+from cluster.seams import flat_parameters, load_flat_
 from workers.common import SharedCounters, build_models
-from workers.ray_seams import flat_parameters, load_flat_
 
 #: Seconds between two batches of the option learner's counter increments to the server.
 COUNTS_EVERY = 0.2
@@ -314,8 +314,8 @@ class RayWorker:
 
     def __init__(self, rank: int, config: dict, sources: list[tuple[str, bytes]], ps, learner,
                  sink, restart: int = 0, max_inflight: int = 1):
+        from cluster.seams import RaySeams
         from workers.a3c_worker import A3CWorker
-        from workers.ray_seams import RaySeams
 
         _quiet_child()
         cfg = Config.from_dict(config)
