@@ -37,8 +37,8 @@ from a3c_ptf.config import Config
 from a3c_ptf.networks import build_option_network
 from a3c_ptf.shared import SharedAdam
 from workers.common import build_models, obs_dim
+from workers.driver import RunBase
 from workers.metrics import MetricsBoard
-from workers.supervisor import RunBase
 
 INSTALL_HINT = "pip install -r requirements-ray.txt"
 #: The algorithms whose workers run over these seams.

@@ -12,7 +12,8 @@ from tests.tb import scalars
 from tests.fakes import fake_sources
 from tests.test_ppo import FakeSeams
 from workers.caps import CapsWorker
-from workers.supervisor import n_options, train
+from workers.driver import n_options
+from workers.supervisor import train
 
 PINBALL = [(1, 0), (0, 1), (-1, 0), (0, -1), (0, 0)]
 

@@ -1,0 +1,206 @@
+"""What both backends' drivers share (the local supervisor and the Ray driver): the run folder,
+resuming, the sources, the finite checks, checkpoints and policy files, the exit status
+(docs/RELIABILITY.md)."""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import sys
+import time
+from datetime import datetime
+from pathlib import Path
+
+import torch
+
+from a3c_ptf.checkpoint import CHECKPOINT_NAME, LoadError, check_fits, save_atomic
+from a3c_ptf.config import Config
+from a3c_ptf.networks import build_option_network
+from a3c_ptf.sources import (default_source_paths, describe_space, load_source, save_source,
+                             space_mismatch)
+from workers.common import build_models, domain_of, make_env, obs_dim, resolve_task
+
+
+def n_options(config: Config, n_sources: int, action_space) -> int:
+    """PTF: one option per source; Deep-CAPS: the sources plus the primitive policies."""
+    if config.algo == "caps":
+        from a3c_ptf.caps import primitive_actions
+        return n_sources + len(primitive_actions(action_space))
+    return n_sources
+
+
+def run_name(config: Config) -> str:
+    """CleanRL-style ``{task}__{algo}__{seed}__{time}``."""
+    label, _ = resolve_task(config)
+    return f"{label.replace('/', '-')}__{config.algo}__{config.seed}__{int(time.time())}"
+
+
+class RunBase:
+    """What every backend's driver shares: talking to the user, resuming, finding the sources.
+
+    Needs ``config``, ``quiet``, ``observation_space``, ``action_space``, ``run_dir``,
+    ``fatal`` and ``signal_received``.
+    """
+
+    def say(self, line: str) -> None:
+        if not self.quiet:
+            print(line, flush=True)
+
+    def _prepare_run(self, checkpoint: dict | None, path, resume: str | None) -> None:
+        """Probe the env's spaces, check a resumed checkpoint and the sources, make the folder."""
+        config = self.config
+        probe = make_env(config)
+        self.observation_space, self.action_space = probe.observation_space, probe.action_space
+        if checkpoint is not None:
+            self._check_spaces(checkpoint, path)
+        self.source_paths = self._source_paths(probe)
+        probe.close()
+        if checkpoint is not None:
+            self._check_shapes(checkpoint, path)
+        self._check_machine()
+        if resume is None:
+            config.check_run_folder()
+            self.run_dir = Path(config.logdir) / (config.run_name or run_name(config))
+        try:
+            self.run_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as e:  # e.g. a name too long, a read-only file system, a file in the way
+            raise ValueError(f"cannot create the run folder {self.run_dir} "
+                             f"({e.strerror or type(e).__name__}); choose another --logdir or "
+                             f"--run-name") from None
+        for stale in self.run_dir.glob("*.pt.*.tmp"):  # a save cut short by a kill -9
+            stale.unlink(missing_ok=True)
+        # Every resolved value (the preset's included), readable without torch.
+        tmp = self.run_dir / "config.json.tmp"
+        try:
+            tmp.write_text(json.dumps(config.to_dict(), indent=1, sort_keys=True) + "\n")
+            os.replace(tmp, self.run_dir / "config.json")
+        except OSError as e:
+            raise ValueError(f"cannot write {self.run_dir / 'config.json'} "
+                             f"({e.strerror or type(e).__name__}); free some space or choose "
+                             f"another --logdir") from None
+
+    def _check_machine(self) -> None:
+        """ValueError if the run does not fit this machine; before any child or folder exists.
+
+        (The local supervisor's; the Ray driver checks the cluster's CPUs once Ray is up.)"""
+
+    def all_finite(self, tensors: dict, env_steps: int, what: str = "parameters") -> bool:
+        """False (and a fatal, naming the tensors and the step) if any value is NaN or inf."""
+        bad = [k for k, v in tensors.items()
+               if isinstance(v, torch.Tensor) and v.is_floating_point()
+               and not bool(torch.isfinite(v).all())]
+        if not bad:
+            return True
+        self.nonfinite = True
+        self.fatal = self.fatal or (
+            f"non-finite values (NaN or inf) in the {what} "
+            f"{', '.join(bad[:4])}{' …' if len(bad) > 4 else ''} at env step "
+            f"{env_steps:,}; the checkpoint on disk was not overwritten")
+        return False
+
+    @staticmethod
+    def load_state(checkpoint: dict, path, actor, critic, optimizer, load_counters, net) -> None:
+        """Copy a checkpoint into the fresh models; any misfit is one line (a LoadError)."""
+        try:
+            actor.load_state_dict(checkpoint["actor"])
+            critic.load_state_dict(checkpoint["critic"])
+            optimizer.load_state_dict(checkpoint["optimizer"])
+            load_counters(checkpoint["counters"])
+            if net is not None and checkpoint.get("option_network"):
+                net.load_state_dict(checkpoint["option_network"])
+        except Exception as e:  # noqa: BLE001  (a damaged file can trip any of them: one line)
+            first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+            raise LoadError(f"{path}: does not fit this run's networks ({type(e).__name__}: "
+                            f"{first})") from None
+
+    def finite_state(self, actor: dict, critic: dict, optimizer: dict, env_steps: int,
+                     option_network: dict | None = None, what: str = "parameters") -> bool:
+        """:meth:`all_finite` over every parameter and Adam moment of a checkpoint's parts."""
+        parts = {"actor": actor, "critic": critic, "option_network": option_network or {}}
+        tensors = {f"{part}.{k}": v for part, d in parts.items() for k, v in d.items()}
+        for i, st in optimizer["state"].items():
+            tensors.update({f"optimizer.state.{i}.{k}": v for k, v in st.items()})
+        return self.all_finite(tensors, env_steps, what)
+
+    def write_checkpoint(self, actor: dict, critic: dict, optimizer: dict, counters: dict,
+                         option_network: dict | None, what: str = "parameters") -> Path | None:
+        """The checkpoint both drivers write (atomically, the last one kept as ``.prev``) and
+        ``policy.pt`` beside it; nothing is written if any value is NaN or inf (returns None)."""
+        state = {
+            "format": "a3c_ptf.checkpoint/1",
+            "config": self.config.to_dict(),
+            "actor": actor, "critic": critic, "optimizer": optimizer, "counters": counters,
+            "source_paths": [str(p) for p in self.source_paths],
+            "observation_space": describe_space(self.observation_space),
+            "action_space": describe_space(self.action_space),
+            "saved_at": datetime.now().isoformat(timespec="seconds"),
+        }
+        if option_network is not None:
+            state["option_network"] = option_network
+        if not self.finite_state(actor, critic, optimizer, counters["env_steps"], option_network,
+                                 what):
+            return None
+        path = save_atomic(state, self.run_dir / CHECKPOINT_NAME, keep_previous=True)
+        self.save_policy(self.run_dir / "policy.pt")
+        return path
+
+    def save_actor(self, path: Path, actor, env_steps: int) -> Path:
+        """``actor`` as a source-policy file (SPEC §7), labelled with this run's task."""
+        label, task = resolve_task(self.config)
+        return save_source(path, actor, self.observation_space, self.action_space,
+                           task=task or label,
+                           hidden=(self.config.hidden,) * self.config.hidden_layers,
+                           activation=self.config.activation, env_steps=int(env_steps))
+
+    def exit_status(self) -> int:
+        """Say how the run ended; 1 after a fatal error, 128 + signal after a signal, else 0."""
+        if self.fatal:
+            where = (f"the last good checkpoint is in {self.run_dir}"
+                     if (self.run_dir / CHECKPOINT_NAME).exists() else "no checkpoint was written")
+            print(f"error: {self.fatal}; {where}", file=sys.stderr, flush=True)
+            return 1
+        if self.signal_received is not None:
+            self.say(f"stopped by {signal.Signals(self.signal_received).name}; "
+                     f"checkpoint in {self.run_dir}")
+            return 128 + self.signal_received
+        return 0
+
+    def _check_spaces(self, checkpoint: dict, path: Path) -> None:
+        """A checkpoint only resumes on an env with the spaces it was trained on."""
+        for what, space in (("observation", self.observation_space),
+                            ("action", self.action_space)):
+            desc = checkpoint.get(f"{what}_space")
+            why = desc and space_mismatch(desc, space)
+            if why:
+                raise LoadError(f"{path}: its {what} space does not match the env of this run "
+                                f"({why})")
+
+    def _check_shapes(self, checkpoint: dict, path: Path) -> None:
+        """The checkpoint's tensors against this run's networks, built on the meta device: a
+        file (or a flag) declaring a huge network is one line, not a huge allocation."""
+        n_in = obs_dim(self.observation_space)
+        parts = [("actor", lambda: build_models(self.config, self.observation_space,
+                                                self.action_space)[0]),
+                 ("critic", lambda: build_models(self.config, self.observation_space,
+                                                 self.action_space)[1])]
+        if self.config.uses_options and checkpoint.get("option_network"):
+            n_opt = n_options(self.config, len(self.source_paths), self.action_space)
+            parts.append(("option_network",
+                          lambda: build_option_network(self.config, n_in, n_opt)))
+        for what, make in parts:
+            check_fits(make, checkpoint[what], path, what)
+
+    def _source_paths(self, env) -> list[Path]:
+        if not self.config.uses_options:
+            return []
+        if self.config.sources:
+            paths = [Path(p) for p in self.config.sources]
+        else:
+            domain = domain_of(self.config)
+            if domain is None:
+                raise ValueError(f"--algo {self.config.algo} on a plain Gymnasium env needs "
+                                 f"--sources FILE [FILE ...]")
+            paths = default_source_paths(domain)
+        for p in paths:
+            load_source(p, env)  # fails early, with one line, on a missing or unfit file
+        return paths
