@@ -37,7 +37,7 @@ from a3c_ptf.config import Config
 from a3c_ptf.networks import build_option_network
 from a3c_ptf.shared import SharedAdam
 from workers.common import build_models, obs_dim
-from workers.driver import RunBase
+from workers.driver import RunBase, failures_in_a_row
 from workers.metrics import MetricsBoard
 
 INSTALL_HINT = "pip install -r requirements-ray.txt"
@@ -273,12 +273,6 @@ class RayRun(RunBase):
         self.incarnations.append(w)
 
     # --- the driver loop --------------------------------------------------------------------
-    def _on_signal(self, signum, _frame) -> None:
-        if self.signal_received is None:
-            self.signal_received = signum
-        else:  # a second Ctrl-C: do not wait for the workers
-            self._hurry = True
-
     def run(self) -> int:
         """Train to the step budget (or a signal); returns the process exit status."""
         main = threading.current_thread() is threading.main_thread()
@@ -297,7 +291,7 @@ class RayRun(RunBase):
                      f"Ray: {len(self.ray.nodes())} node(s), "
                      f"{self.ray.cluster_resources().get('CPU', 0):g} CPUs")
             if not self.fatal:
-                self._loop()
+                self.drive()
         finally:
             try:
                 if self.board is not None:
@@ -309,29 +303,23 @@ class RayRun(RunBase):
                     self.ray.shutdown()
         return self.exit_status()
 
-    def _loop(self) -> None:
-        last_checkpoint = time.monotonic()
-        every = self.config.policy_snapshot_every
-        next_snapshot = (self.counters.get("env_steps") // every + 1) * every if every else None
-        while True:
-            self._wait_and_handle(POLL_S)
-            self._poll()
-            self._pump()
-            steps = self.counters.get("env_steps")
-            if next_snapshot is not None and steps >= next_snapshot and not self.ps_lost:
-                self._copy_state()
-                s = self.last_state
-                if self.finite_state(s["actor"], s["critic"], s["optimizer"],
-                                     s["counters"]["env_steps"]):
-                    self.save_policy(self.run_dir / "snapshots" / f"policy_{next_snapshot}.pt")
-                next_snapshot += every
-            if self.fatal or self.stop_seen or self.signal_received is not None:
-                break
-            if self.config.budget_spent(self.counters.get) or not self.running:
-                break
-            if time.monotonic() - last_checkpoint >= self.config.checkpoint_every:
-                self.checkpoint()
-                last_checkpoint = time.monotonic()
+    def _take_in(self) -> None:
+        """Wait for a worker to return (replacing it if it died), then counters and metrics."""
+        self._wait_and_handle(POLL_S)
+        self._poll()
+        self._pump()
+
+    def _can_snapshot(self) -> bool:
+        return not self.ps_lost
+
+    def _snapshot_is_finite(self) -> bool:
+        self._copy_state()
+        s = self.last_state
+        return self.finite_state(s["actor"], s["critic"], s["optimizer"],
+                                 s["counters"]["env_steps"])
+
+    def _stopped(self) -> bool:
+        return self.stop_seen or self.signal_received is not None or not self.running
 
     def _wait_and_handle(self, timeout: float) -> None:
         """Wait for the first worker (or the learner) to return, and act on it."""
@@ -362,13 +350,10 @@ class RayRun(RunBase):
             self._poll()  # a worker that lost the server is no reason to start another
         if self.stopping or self.fatal:
             return
-        rapid = time.monotonic() - w.started_at < RAPID_S
-        self.rapid[w.rank] = self.rapid.get(w.rank, 0) + 1 if rapid else 1
-        if self.rapid[w.rank] > MAX_RAPID_RESTARTS:
-            self.fatal = (f"{name} failed {self.rapid[w.rank]} times in a row within "
-                          f"{RAPID_S:.0f} s of its start ({why}); stopping the run")
+        self.rapid[w.rank] = failures_in_a_row(self.rapid.get(w.rank, 0), w.started_at, RAPID_S)
+        if not self._restart_allowed(name, self.rapid[w.rank], why, MAX_RAPID_RESTARTS, RAPID_S,
+                                     died="failed"):
             return
-        self.board.count_restart(name)
         self.say(f"{name} {w.status} ({why}); replacing it (restart {w.restart + 1})")
         self._start_worker(w.rank, w.restart + 1)
 
@@ -419,8 +404,7 @@ class RayRun(RunBase):
         for msg in messages:
             q.put(msg)
             if msg.get("kind") == "fatal":
-                self.fatal = self.fatal or f"{msg['who']}: {msg['error']}"
-                self.nonfinite = self.nonfinite or "non-finite" in str(msg.get("error"))
+                self._on_fatal(msg)
         self.board.drain(q)
         before = self.board.last_log
         self.board.log_if_due()
@@ -462,12 +446,7 @@ class RayRun(RunBase):
             if self.sink is not None:
                 self._pump()
             self._poll()
-            if not self.nonfinite:
-                try:
-                    self.checkpoint(final=True)
-                except Exception as e:  # e.g. a full disk: say so, and exit non-zero
-                    self.fatal = self.fatal or (f"the final checkpoint failed "
-                                                f"({type(e).__name__}: {e})")
+            self._final_checkpoint()
         finally:
             self.board.close(final=True)
             self._write_actors()

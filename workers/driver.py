@@ -1,6 +1,6 @@
 """What both backends' drivers share (the local supervisor and the Ray driver): the run folder,
-resuming, the sources, the finite checks, checkpoints and policy files, the exit status
-(docs/RELIABILITY.md)."""
+resuming, the sources, the finite checks, checkpoints and policy files, the loop with its policy
+snapshots, fatal messages, signals, the restart limit and the exit status (docs/RELIABILITY.md)."""
 from __future__ import annotations
 
 import json
@@ -29,6 +29,11 @@ def n_options(config: Config, n_sources: int, action_space) -> int:
     return n_sources
 
 
+def failures_in_a_row(before: int, started_at: float, rapid_s: float) -> int:
+    """A child's failures in a row: one more if it died within ``rapid_s`` of its start, else 1."""
+    return before + 1 if time.monotonic() - started_at < rapid_s else 1
+
+
 def run_name(config: Config) -> str:
     """CleanRL-style ``{task}__{algo}__{seed}__{time}``."""
     label, _ = resolve_task(config)
@@ -36,10 +41,12 @@ def run_name(config: Config) -> str:
 
 
 class RunBase:
-    """What every backend's driver shares: talking to the user, resuming, finding the sources.
+    """What every backend's driver shares: talking to the user, resuming, finding the sources,
+    the loop and how it ends.
 
-    Needs ``config``, ``quiet``, ``observation_space``, ``action_space``, ``run_dir``,
-    ``fatal`` and ``signal_received``.
+    Needs ``config``, ``quiet``, ``observation_space``, ``action_space``, ``run_dir``, ``board``,
+    ``counters`` (``get(name)``), ``fatal``, ``nonfinite``, ``signal_received`` and ``_hurry``,
+    and the hooks of :meth:`drive`.
     """
 
     def say(self, line: str) -> None:
@@ -204,3 +211,89 @@ class RunBase:
         for p in paths:
             load_source(p, env)  # fails early, with one line, on a missing or unfit file
         return paths
+
+    # --- the loop, both backends ----------------------------------------------------------
+    def drive(self) -> None:
+        """Until the budget is spent, a fatal error or a stop: take in what the run sent, write
+        the policy snapshots that are due (every ``--policy-snapshot-every`` env steps), restart
+        what died, and checkpoint every ``--checkpoint-every`` seconds."""
+        last_checkpoint = time.monotonic()
+        every = self.config.policy_snapshot_every
+        next_snapshot = (self.counters.get("env_steps") // every + 1) * every if every else None
+        while True:
+            self._take_in()
+            if next_snapshot is not None and self.counters.get("env_steps") >= next_snapshot \
+                    and self._can_snapshot():
+                if self._snapshot_is_finite():
+                    self._periodic(self.save_policy,
+                                   self.run_dir / "snapshots" / f"policy_{next_snapshot}.pt")
+                next_snapshot += every
+            if self.fatal or self._stopped() or self.config.budget_spent(self.counters.get):
+                break
+            self._restart_dead()
+            if time.monotonic() - last_checkpoint >= self.config.checkpoint_every:
+                self._periodic(self.checkpoint)
+                last_checkpoint = time.monotonic()
+            self._pause()
+
+    def _take_in(self) -> None:
+        """The children's messages (and, where the backend learns of them so, their ends)."""
+        raise NotImplementedError
+
+    def _can_snapshot(self) -> bool:
+        """Whether the global actor can be read now (a snapshot that cannot waits its turn)."""
+        return True
+
+    def _snapshot_is_finite(self) -> bool:
+        """The global actor as a snapshot would write it has no NaN or inf (else a fatal)."""
+        raise NotImplementedError
+
+    def _stopped(self) -> bool:
+        """A stop was asked for (a signal, a child, the backend)."""
+        raise NotImplementedError
+
+    def _restart_dead(self) -> None:
+        """Restart the children that died (a backend that does so as it learns of it: nothing)."""
+
+    def _periodic(self, write, *args) -> None:
+        """A periodic write: a snapshot, a checkpoint."""
+        write(*args)
+
+    def _pause(self) -> None:
+        """Between two turns of the loop (a backend whose :meth:`_take_in` waits: nothing)."""
+
+    def _on_fatal(self, msg: dict) -> None:
+        """A child's fatal message ends the run; a non-finite one keeps the checkpoint on disk."""
+        self.fatal = self.fatal or f"{msg['who']}: {msg['error']}"
+        self.nonfinite = self.nonfinite or "non-finite" in str(msg.get("error"))
+
+    def _on_signal(self, signum, _frame) -> None:
+        if self.signal_received is None:
+            self.signal_received = signum
+            self._ask_to_stop()
+        else:  # a second Ctrl-C: stop waiting for the children (they are killed), still save
+            self._hurry = True
+
+    def _ask_to_stop(self) -> None:
+        """Tell the children to stop, on the first signal (a backend that asks at shut-down:
+        nothing)."""
+
+    def _restart_allowed(self, name: str, failures: int, why: str, limit: int, rapid_s: float,
+                         died: str = "died") -> bool:
+        """False, and a fatal error, once ``name`` has failed more than ``limit`` times in a row
+        within ``rapid_s`` of its start (it would only loop); else its restart is counted."""
+        if failures > limit:
+            self.fatal = (f"{name} {died} {failures} times in a row within {rapid_s:.0f} s of its "
+                          f"start ({why}); stopping the run")
+            return False
+        self.board.count_restart(name)
+        return True
+
+    def _final_checkpoint(self) -> None:
+        """The checkpoint at the end, unless the run went non-finite (the last good one stays)."""
+        if self.nonfinite:
+            return
+        try:
+            self.checkpoint(final=True)
+        except Exception as e:  # e.g. a full disk: say so, and exit non-zero
+            self.fatal = self.fatal or f"the final checkpoint failed ({type(e).__name__}: {e})"

@@ -31,7 +31,7 @@ from a3c_ptf.networks import build_option_network
 from a3c_ptf.shared import ParameterStore, SharedAdam
 from workers.channels import LaneQueue, StopFlag, release_orphaned_lock, transition_lane_bytes
 from workers.common import RunContext, SharedCounters, build_models, obs_dim
-from workers.driver import RunBase, n_options
+from workers.driver import RunBase, failures_in_a_row, n_options
 from workers.metrics import MetricsBoard
 from workers.resources import check_memory, check_processes, memory_needed_bytes
 
@@ -234,12 +234,12 @@ class Supervisor(RunBase):
             self.board.failures.worked(CHILDREN_FILE)
 
     # ------------------------------------------------------------------------------------
-    def _on_signal(self, signum, _frame) -> None:
-        if self.signal_received is None:
-            self.signal_received = signum
-            self.ctx.stop.set()
-        else:  # a second Ctrl-C: stop waiting for the children (they are killed), still save
-            self._hurry = True
+    @property
+    def counters(self):
+        return self.ctx.counters
+
+    def _ask_to_stop(self) -> None:
+        self.ctx.stop.set()
 
     def run(self) -> int:
         """Train to the step budget (or a signal); returns the process exit status."""
@@ -248,28 +248,7 @@ class Supervisor(RunBase):
             self.start_children()
             self.board.write_config(self.source_paths)
             self.say(f"run folder {self.run_dir}  (tensorboard --logdir {self.config.logdir})")
-            last_checkpoint = time.monotonic()
-            every = self.config.policy_snapshot_every
-            next_snapshot = (self.ctx.counters.get("env_steps") // every + 1) * every if every else None
-            while True:
-                self._pump()
-                if next_snapshot is not None and \
-                        self.ctx.counters.get("env_steps") >= next_snapshot:
-                    if self.all_finite({f"actor.{k}": v for k, v in
-                                        self.ctx.actor.state_dict().items()},
-                                       self.ctx.counters.get("env_steps"), "actor"):
-                        self._write_or_warn(self.save_policy, self.run_dir / "snapshots" /
-                                            f"policy_{next_snapshot}.pt")
-                    next_snapshot += every
-                if self.fatal or self.ctx.stop.is_set():
-                    break
-                if self.config.budget_spent(self.ctx.counters.get):
-                    break
-                self._watch_children()
-                if time.monotonic() - last_checkpoint >= self.config.checkpoint_every:
-                    self._write_or_warn(self.checkpoint)
-                    last_checkpoint = time.monotonic()
-                time.sleep(self.board.poll_interval())
+            self.drive()
         finally:
             try:
                 self._shut_down()
@@ -278,7 +257,20 @@ class Supervisor(RunBase):
                     signal.signal(s, h)
         return self.exit_status()
 
-    def _write_or_warn(self, write, *args) -> None:
+    def _snapshot_is_finite(self) -> bool:
+        return self.all_finite({f"actor.{k}": v for k, v in self.ctx.actor.state_dict().items()},
+                               self.ctx.counters.get("env_steps"), "actor")
+
+    def _stopped(self) -> bool:
+        return self.ctx.stop.is_set()
+
+    def _restart_dead(self) -> None:
+        self._watch_children()
+
+    def _pause(self) -> None:
+        time.sleep(self.board.poll_interval())
+
+    def _periodic(self, write, *args) -> None:
         """A periodic write that the disk refuses (ENOSPC, EIO, ...) is a warning and is tried
         again at its next turn; the files already on disk stay as they were (docs/RELIABILITY.md,
         "Failing disks")."""
@@ -303,11 +295,7 @@ class Supervisor(RunBase):
             if self.ctx.option_store is not None:
                 self.ctx.option_store.recover()  # a learner killed in the middle of a publish
             self._drain()
-            if not self.nonfinite:  # a non-finite run keeps its last good checkpoint instead
-                try:
-                    self.checkpoint(final=True)
-                except Exception as e:  # e.g. a full disk: say so, and exit non-zero
-                    self.fatal = self.fatal or f"the final checkpoint failed ({type(e).__name__}: {e})"
+            self._final_checkpoint()
         finally:
             self.board.close(final=True)
             (self.run_dir / CHILDREN_FILE).unlink(missing_ok=True)
@@ -317,8 +305,7 @@ class Supervisor(RunBase):
         for msg in self.board.drain(self.ctx.metrics):
             kind = msg.get("kind")
             if kind == "fatal":
-                self.fatal = self.fatal or f"{msg['who']}: {msg['error']}"
-                self.nonfinite = self.nonfinite or "non-finite" in str(msg.get("error"))
+                self._on_fatal(msg)
             elif kind == "error":
                 self.say(f"{msg['who']} crashed: {msg['error']}")
                 name = str(msg.get("who", "")).replace(" ", "-")
@@ -326,7 +313,7 @@ class Supervisor(RunBase):
                     if c.name == name:
                         c.last_error = msg["error"]
 
-    def _pump(self) -> None:
+    def _take_in(self) -> None:
         """Drain the children's messages into the board; log and print when due."""
         self._drain()
         self.board.log_if_due()
@@ -346,15 +333,12 @@ class Supervisor(RunBase):
                     self.config.budget_spent(self.ctx.counters.get):
                 continue  # finished its share
             self._release_orphaned_locks(c)
-            rapid = time.monotonic() - c.started_at < RAPID_S
-            c.rapid_failures = c.rapid_failures + 1 if rapid else 1
+            c.rapid_failures = failures_in_a_row(c.rapid_failures, c.started_at, RAPID_S)
             why = f"exit code {code}" + (f"; last error: {c.last_error}" if c.last_error else "")
-            if c.rapid_failures > MAX_RAPID_RESTARTS:
-                self.fatal = (f"{c.name} died {c.rapid_failures} times in a row within "
-                              f"{RAPID_S:.0f} s of its start ({why}); stopping the run")
+            if not self._restart_allowed(c.name, c.rapid_failures, why, MAX_RAPID_RESTARTS,
+                                         RAPID_S):
                 return
             c.restarts += 1
-            self.board.count_restart(c.name)
             if c.name == "option-learner":
                 torn = self.ctx.option_store.recover()
                 self.say(f"option learner died ({why}); restarting it from its last published "
