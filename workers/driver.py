@@ -46,7 +46,7 @@ class RunBase:
 
     Needs ``config``, ``quiet``, ``observation_space``, ``action_space``, ``run_dir``, ``board``,
     ``counters`` (``get(name)``), ``fatal``, ``nonfinite``, ``signal_received`` and ``_hurry``,
-    and the hooks of :meth:`drive`.
+    ``checkpoint(final)`` and ``save_policy(path)``, and the hooks of :meth:`drive`.
     """
 
     def say(self, line: str) -> None:
@@ -268,6 +268,7 @@ class RunBase:
         self.nonfinite = self.nonfinite or "non-finite" in str(msg.get("error"))
 
     def _on_signal(self, signum, _frame) -> None:
+        """SIGINT / SIGTERM: the first stops the run (exit 128 + signal, docs/RELIABILITY.md)."""
         if self.signal_received is None:
             self.signal_received = signum
             self._ask_to_stop()
