@@ -22,8 +22,8 @@ import torch
 from a3c_ptf.config import Config
 from a3c_ptf.networks import OptionNetwork, build_option_network
 from a3c_ptf.shared import SharedAdam
+from cluster.seams import flat_parameters, load_flat_
 from workers.common import SharedCounters, build_models
-from workers.ray_seams import flat_parameters, load_flat_
 
 #: Seconds between two batches of the option learner's counter increments to the server.
 COUNTS_EVERY = 0.2
@@ -310,12 +310,12 @@ class OptionLearnerActor:
 
 # --- an A3C / PTF-A3C worker ---------------------------------------------------------------
 class RayWorker:
-    """``ActorWorker(rank, config, sources, RaySeams(...), restart).run()`` in a Ray actor."""
+    """``A3CWorker(rank, config, sources, RaySeams(...), restart).run()`` in a Ray actor."""
 
     def __init__(self, rank: int, config: dict, sources: list[tuple[str, bytes]], ps, learner,
                  sink, restart: int = 0, max_inflight: int = 1):
-        from workers.actor import ActorWorker
-        from workers.ray_seams import RaySeams
+        from cluster.seams import RaySeams
+        from workers.a3c_worker import A3CWorker
 
         _quiet_child()
         cfg = Config.from_dict(config)
@@ -328,7 +328,7 @@ class RayWorker:
             path.write_bytes(blob)
             paths.append(str(path))
         self.seams = RaySeams(rank, cfg, ps, learner, sink, max_inflight)
-        self.worker = ActorWorker(rank, cfg, paths, self.seams, restart)
+        self.worker = A3CWorker(rank, cfg, paths, self.seams, restart)
 
     def node_id(self) -> str:
         return node_id()
