@@ -10,9 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 
-from a3c_ptf.networks import _FUNCTIONAL, MIN_STD, OptionNetwork, build_option_network
+from a3c_ptf.networks import ACTIVATIONS, OptionNetwork, build_option_network, gaussian_head
 from a3c_ptf.options import (EpsilonSchedule, applicability_mask_continuous,
                              applicability_mask_discrete, epsilon_greedy)
 from a3c_ptf.transfer import BUDGET_CLOCK
@@ -141,7 +140,7 @@ class SourceStack:
         if not self.stacked:
             return
         first = actors[0]
-        self.discrete, self.act_fn = first.discrete, _FUNCTIONAL[first.activation]
+        self.discrete, self.act_fn = first.discrete, ACTIVATIONS[first.activation].torch
         heads = ("logits_head",) if first.discrete else ("mean_head", "std_head")
 
         def stack(get):
@@ -162,7 +161,7 @@ class SourceStack:
         out = [torch.baddbmm(b, h, w).transpose(0, 1) for w, b in self.heads]
         if self.discrete:
             return (torch.softmax(out[0], dim=-1),)
-        return torch.tanh(out[0]), F.softplus(out[1]) + MIN_STD
+        return gaussian_head(out[0], out[1])
 
 
 def _same_shape(a, b) -> bool:

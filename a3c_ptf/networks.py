@@ -1,5 +1,13 @@
-"""Actor, critic and option network (SPEC §2, paper appendix "Network structure")."""
+"""Actor, critic and option network (SPEC §2, paper appendix "Network structure").
+
+One builder for all of them: the activation table (each activation as a module, a torch function,
+numpy and its numpy derivative, side by side), :func:`trunk` for the hidden layers and
+:class:`NumpyForward`, the one numpy forward (and backward) of any of them.
+"""
 from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
 
 import gymnasium
 import numpy as np
@@ -8,45 +16,111 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 from torch.distributions import Categorical, Distribution, Normal
 
-ACTIVATIONS: dict[str, type[nn.Module]] = {"relu": nn.ReLU, "relu6": nn.ReLU6, "tanh": nn.Tanh}
-# The same activations as plain functions, for the single-observation fast path of Actor.act.
-_FUNCTIONAL = {"relu": torch.relu, "relu6": F.relu6, "tanh": torch.tanh}
-
 # Lower bound of the Gaussian standard deviation (SPEC §2: softplus(linear) + 1e-5).
 MIN_STD = 1e-5
 
-# The activations in numpy, for the per-step inference of the rollout loop (NumpyForward).
-_NUMPY = {"relu": lambda h: np.maximum(h, 0.0), "relu6": lambda h: np.clip(h, 0.0, 6.0),
-          "tanh": np.tanh}
+
+@dataclass(frozen=True)
+class Activation:
+    """A hidden activation in every form it runs in: module, torch function, numpy, and numpy
+    derivative from (pre-activation z, activation h) for a hand-written backward."""
+
+    module: type[nn.Module]
+    torch: Callable[[Tensor], Tensor]
+    numpy: Callable[[np.ndarray], np.ndarray]
+    derivative: Callable[[np.ndarray, np.ndarray], np.ndarray]
+
+
+ACTIVATIONS: dict[str, Activation] = {
+    "relu": Activation(nn.ReLU, torch.relu, lambda z: np.maximum(z, 0.0),
+                       lambda z, h: (z > 0.0).astype(z.dtype)),
+    "relu6": Activation(nn.ReLU6, F.relu6, lambda z: np.clip(z, 0.0, 6.0),
+                        lambda z, h: ((z > 0.0) & (z < 6.0)).astype(z.dtype)),
+    "tanh": Activation(nn.Tanh, torch.tanh, np.tanh, lambda z, h: 1.0 - h * h),
+}
+
+
+def gaussian_head(mean: Tensor, std: Tensor) -> tuple[Tensor, Tensor]:
+    """(μ, σ) from the Gaussian's two linear heads: tanh, and softplus + MIN_STD."""
+    return torch.tanh(mean), F.softplus(std) + MIN_STD
+
+
+def numpy_std(std: np.ndarray) -> np.ndarray:
+    """:func:`gaussian_head`'s σ in numpy."""
+    return np.logaddexp(0.0, std) + MIN_STD  # softplus
+
+
+def sigmoid(x: np.ndarray) -> np.ndarray:
+    """β's output function in numpy (torch.sigmoid)."""
+    return 1.0 / (1.0 + np.exp(-x))
+
+
+def _view(layer: nn.Linear) -> tuple[np.ndarray, np.ndarray]:
+    return layer.weight.detach().numpy().T, layer.bias.detach().numpy()
 
 
 class NumpyForward:
-    """A module's linear layers as numpy views, for one observation at a time in the rollout loop.
+    """A network's linear layers as numpy views: its one numpy forward, and that forward's backward.
 
     torch's per-call overhead (~30 µs) dwarfs a 64-unit MLP; numpy on the same memory costs a
     quarter of that. The arrays alias the parameters, so in-place updates (``copy_parameters_``,
-    ``ParameterStore.pull_into``) show through without rebuilding anything.
+    ``ParameterStore.pull_into``, the option learner's numpy Adam) show through without
+    rebuilding anything. ``heads`` maps each head's name to its layer and the function of its
+    output (None: linear).
     """
 
-    def __init__(self, linears: list[nn.Linear], activation: str, heads: dict[str, nn.Linear]):
-        def view(layer):
-            return layer.weight.detach().numpy().T, layer.bias.detach().numpy()
+    def __init__(self, linears: list[nn.Linear], activation: str,
+                 heads: dict[str, tuple[nn.Linear, Callable | None]]):
+        self.layers = [_view(layer) for layer in linears]
+        self.heads = {name: (*_view(layer), out) for name, (layer, out) in heads.items()}
+        self.activation = ACTIVATIONS[activation].numpy
+        self.derivative = ACTIVATIONS[activation].derivative
 
-        self.layers = [view(layer) for layer in linears]
-        self.heads = {name: view(layer) for name, layer in heads.items()}
-        self.activation = _NUMPY[activation]
-
-    def __call__(self, obs: np.ndarray) -> dict[str, np.ndarray]:
+    def __call__(self, obs: np.ndarray, heads: tuple[str, ...] | None = None) -> dict[str, np.ndarray]:
+        """Each head's output (those in ``heads``, or all) for one observation or a batch."""
         h = np.asarray(obs, dtype=np.float32)
         for w, b in self.layers:
             h = self.activation(h @ w + b)
-        return {name: h @ w + b for name, (w, b) in self.heads.items()}
+        return self.outputs(h, heads)
+
+    def outputs(self, h: np.ndarray, heads: tuple[str, ...] | None = None) -> dict[str, np.ndarray]:
+        """The heads on the last hidden layer ``h``."""
+        out = {}
+        for name in heads or self.heads:
+            w, b, fn = self.heads[name]
+            z = h @ w + b
+            out[name] = z if fn is None else fn(z)
+        return out
+
+    def trace(self, x: np.ndarray) -> tuple[list, list, np.ndarray]:
+        """The hidden layers with what :meth:`backward` needs: (each layer's input, its
+        pre-activation, the last hidden layer)."""
+        inputs, zs, h = [], [], np.asarray(x, dtype=np.float32)
+        for w, b in self.layers:
+            inputs.append(h)
+            z = h @ w + b
+            zs.append(z)
+            h = self.activation(z)
+        return inputs, zs, h
+
+    def backward(self, inputs: list, zs: list, h: np.ndarray, head: str,
+                 d_out: np.ndarray) -> list[np.ndarray]:
+        """Gradients [W_1, b_1, …, W_head, b_head] from d loss / d (``head``'s linear output)."""
+        grads = [d_out.T @ h, d_out.sum(0)]
+        dh = d_out @ self.heads[head][0].T
+        outputs = inputs[1:] + [h]
+        for i in reversed(range(len(self.layers))):
+            dz = dh * self.derivative(zs[i], outputs[i])
+            grads[:0] = [dz.T @ inputs[i], dz.sum(0)]
+            if i:
+                dh = dz @ self.layers[i][0].T
+        return grads
 
 
 def _activation(name: str) -> type[nn.Module]:
     """Look up an activation by name (SPEC §2: ReLU by default, configurable)."""
     try:
-        return ACTIVATIONS[name]
+        return ACTIVATIONS[name].module
     except KeyError:
         raise ValueError(f"activation={name!r} is unknown; allowed: {sorted(ACTIVATIONS)}") from None
 
@@ -64,12 +138,16 @@ def trunk(in_dim: int, hidden: tuple[int, ...], activation: str = "relu") -> nn.
 def mlp(in_dim: int, hidden: tuple[int, ...], out_dim: int, activation: str = "relu") -> nn.Sequential:
     """Fully connected net with a linear output layer (SPEC §2: 2 × 64 actor / critic)."""
     body = trunk(in_dim, hidden, activation)
-    last = hidden[-1] if hidden else in_dim
-    return nn.Sequential(*body, nn.Linear(last, out_dim))
+    return nn.Sequential(*body, nn.Linear(_width(in_dim, hidden), out_dim))
 
 
 def _width(in_dim: int, hidden: tuple[int, ...]) -> int:
     return hidden[-1] if hidden else in_dim
+
+
+def linears(layers: nn.Sequential) -> list[nn.Linear]:
+    """The linear layers of a :func:`trunk`, in order."""
+    return [m for m in layers if isinstance(m, nn.Linear)]
 
 
 class Actor(nn.Module):
@@ -94,8 +172,8 @@ class Actor(nn.Module):
         self.obs_dim = int(obs_dim)
         self.trunk = trunk(obs_dim, tuple(hidden), activation)
         # act() calls F.linear on these layers directly: nn.Module.__call__ costs ~10 of ~45 µs.
-        self._linears = [m for m in self.trunk if isinstance(m, nn.Linear)]
-        self._act_fn = _FUNCTIONAL[activation]
+        self._linears = linears(self.trunk)
+        self._act_fn = ACTIVATIONS[activation].torch
         self.activation = activation
         width = _width(obs_dim, tuple(hidden))
         if self.discrete:
@@ -109,7 +187,7 @@ class Actor(nn.Module):
         h = self.trunk(obs)
         if self.discrete:
             return (self.logits_head(h),)
-        return torch.tanh(self.mean_head(h)), F.softplus(self.std_head(h)) + MIN_STD
+        return gaussian_head(self.mean_head(h), self.std_head(h))
 
     def forward(self, obs: Tensor) -> Distribution:
         """π(·|s) for a batch [B, obs_dim]: Categorical or per-dimension Normal (SPEC §2)."""
@@ -146,8 +224,8 @@ class Actor(nn.Module):
         if self.discrete:
             probs = torch.softmax(F.linear(h, self.logits_head.weight, self.logits_head.bias), dim=-1)
             return int(torch.multinomial(probs, 1, generator=generator))
-        mean = torch.tanh(F.linear(h, self.mean_head.weight, self.mean_head.bias))
-        std = F.softplus(F.linear(h, self.std_head.weight, self.std_head.bias)) + MIN_STD
+        mean, std = gaussian_head(F.linear(h, self.mean_head.weight, self.mean_head.bias),
+                                  F.linear(h, self.std_head.weight, self.std_head.bias))
         noise = torch.randn(mean.shape, generator=generator)
         return (mean + std * noise).numpy()
 
@@ -157,7 +235,7 @@ class Actor(nn.Module):
         Same distribution as ``forward`` (tested); it reads this actor's parameters live.
         """
         if self.discrete:
-            f = NumpyForward(self._linears, self.activation, {"logits": self.logits_head})
+            f = NumpyForward(self._linears, self.activation, {"logits": (self.logits_head, None)})
 
             def sample(obs, rng):
                 z = f(obs)["logits"]
@@ -165,12 +243,11 @@ class Actor(nn.Module):
                 return int(np.searchsorted(c, rng.random() * c[-1], side="right"))
         else:
             f = NumpyForward(self._linears, self.activation,
-                             {"mean": self.mean_head, "std": self.std_head})
+                             {"mean": (self.mean_head, np.tanh), "std": (self.std_head, numpy_std)})
 
             def sample(obs, rng):
                 out = f(obs)
-                mean = np.tanh(out["mean"])
-                std = np.logaddexp(0.0, out["std"]) + MIN_STD  # softplus
+                mean, std = out["mean"], out["std"]
                 return (mean + std * rng.standard_normal(mean.shape)).astype(np.float32)
         return sample
 
@@ -211,17 +288,19 @@ class OptionNetwork(nn.Module):
         self.q_head = nn.Linear(width, self.n_options)
         self.beta_head = nn.Linear(width, self.n_options)
 
+    def numpy_view(self) -> NumpyForward:
+        """This network in numpy on its own memory: heads ``q`` (tanh with ``q_tanh``) and ``beta``."""
+        return NumpyForward(linears(self.trunk), self.activation,
+                            {"q": (self.q_head, np.tanh if self.q_tanh else None),
+                             "beta": (self.beta_head, sigmoid)})
+
     def numpy_forward(self):
         """A function ``obs -> (q [n], beta [n])`` in numpy for one observation (fast path)."""
-        linears = [m for m in self.trunk if isinstance(m, nn.Linear)]
-        f = NumpyForward(linears, self.activation, {"q": self.q_head, "beta": self.beta_head})
-
-        q_tanh = self.q_tanh
+        f = self.numpy_view()
 
         def q_beta(obs):
             out = f(obs)
-            q = np.tanh(out["q"]) if q_tanh else out["q"]
-            return q, 1.0 / (1.0 + np.exp(-out["beta"]))
+            return out["q"], out["beta"]
         return q_beta
 
     def forward(self, obs: Tensor) -> tuple[Tensor, Tensor]:

@@ -18,68 +18,12 @@ import math
 
 import numpy as np
 import torch
-from torch import nn
 
-from a3c_ptf.networks import OptionNetwork
+from a3c_ptf.networks import OptionNetwork, linears
 from a3c_ptf.options import XI_RELATIVE
-
-# Activation and its derivative from (pre-activation z, activation h).
-_ACT = {
-    "relu": (lambda z: np.maximum(z, 0.0), lambda z, h: (z > 0.0).astype(z.dtype)),
-    "relu6": (lambda z: np.clip(z, 0.0, 6.0), lambda z, h: ((z > 0.0) & (z < 6.0)).astype(z.dtype)),
-    "tanh": (np.tanh, lambda z, h: 1.0 - h * h),
-}
-
-
-def _views(layer: nn.Linear) -> tuple[np.ndarray, np.ndarray]:
-    return layer.weight.detach().numpy(), layer.bias.detach().numpy()
-
 
 def _flat(arrays: list[np.ndarray]) -> np.ndarray:
     return np.concatenate([a.ravel() for a in arrays])
-
-
-def _sigmoid(x: np.ndarray) -> np.ndarray:
-    return 1.0 / (1.0 + np.exp(-x))
-
-
-class _Net:
-    """Numpy views of an OptionNetwork: forward with the intermediates a backward needs."""
-
-    def __init__(self, net: OptionNetwork):
-        self.trunk = [_views(m) for m in net.trunk if isinstance(m, nn.Linear)]
-        self.q_head, self.beta_head = _views(net.q_head), _views(net.beta_head)
-        self.act, self.act_grad = _ACT[net.activation]
-        self.q_tanh = net.q_tanh
-
-    def forward(self, x: np.ndarray, heads=("q", "beta")):
-        """(inputs of each trunk layer, pre-activations, last hidden, {head: output})."""
-        inputs, zs, h = [], [], x
-        for w, b in self.trunk:
-            inputs.append(h)
-            z = h @ w.T + b
-            zs.append(z)
-            h = self.act(z)
-        out = {}
-        if "q" in heads:
-            out["q"] = h @ self.q_head[0].T + self.q_head[1]
-            if self.q_tanh:
-                out["q"] = np.tanh(out["q"])
-        if "beta" in heads:
-            out["beta"] = _sigmoid(h @ self.beta_head[0].T + self.beta_head[1])
-        return inputs, zs, h, out
-
-    def backward(self, inputs, zs, h, head, d_out) -> list[np.ndarray]:
-        """Gradients [W_1, b_1, …, W_head, b_head] for d loss / d (head's pre-sigmoid output)."""
-        grads = [d_out.T @ h, d_out.sum(0)]
-        dh = d_out @ head[0]
-        outputs = inputs[1:] + [h]
-        for i in reversed(range(len(self.trunk))):
-            dz = dh * self.act_grad(zs[i], outputs[i])
-            grads[:0] = [dz.T @ inputs[i], dz.sum(0)]
-            if i:
-                dh = dz @ self.trunk[i][0]
-        return grads
 
 
 class _FlatAdam:
@@ -123,8 +67,7 @@ class OptionSteps:
     def __init__(self, net: OptionNetwork, target: OptionNetwork, lr: float,
                  separate_optimizers: bool = False):
         heads = {"q": [net.q_head.weight, net.q_head.bias],
-                 "trunk": [p for m in net.trunk if isinstance(m, nn.Linear)
-                           for p in (m.weight, m.bias)],
+                 "trunk": [p for m in linears(net.trunk) for p in (m.weight, m.bias)],
                  "beta": [net.beta_head.weight, net.beta_head.bias]}
         flat = torch.zeros(sum(p.numel() for ps in heads.values() for p in ps))
         segments, at = {}, 0
@@ -137,7 +80,8 @@ class OptionSteps:
                     p.data = view
                     at += p.numel()
                 segments[name] = (start, at)
-        self.net, self.target = _Net(net), _Net(target)
+        self.net, self.target = net.numpy_view(), target.numpy_view()
+        self.q_tanh = net.q_tanh
         self.adam = _FlatAdam(flat.numpy(), segments, lr)
         # The authors' two optimizers: the trunk then has one set of moments per loss.
         self.beta_adam = _FlatAdam(flat.numpy(), segments, lr) if separate_optimizers else self.adam
@@ -146,10 +90,11 @@ class OptionSteps:
                    double_max: bool = False) -> float:
         """One Algorithm 2 step on a minibatch; returns Σ m (y − Q)² / B before the step."""
         batch = len(rewards)
-        inputs, zs, h, out = self.net.forward(np.concatenate([obs, next_obs]))
+        inputs, zs, h = self.net.trace(np.concatenate([obs, next_obs]))
+        out = self.net.outputs(h)
         q, q_next_online = out["q"][:batch], out["q"][batch:]
         beta_next = out["beta"][batch:]
-        q_target_next = self.target.forward(next_obs, heads=("q",))[3]["q"]
+        q_target_next = self.target(next_obs, heads=("q",))["q"]
         if double_max:  # the authors' variant: Q′(s′, argmax_o′ Q(s′, o′))
             best = q_next_online.argmax(1)
             max_term = q_target_next[np.arange(batch), best][:, None]
@@ -160,10 +105,10 @@ class OptionSteps:
         diff = q - y
         loss = float((masks * diff * diff).sum() / batch)
         d_q = (2.0 / batch) * masks * diff
-        if self.net.q_tanh:  # through tanh: d/dz tanh z = 1 − tanh² z
+        if self.q_tanh:  # through tanh: d/dz tanh z = 1 − tanh² z
             d_q = d_q * (1.0 - q * q)
         grads = self.net.backward([x[:batch] for x in inputs], [z[:batch] for z in zs],
-                                  h[:batch], self.net.q_head, d_q)
+                                  h[:batch], "q", d_q)
         self.adam.step(("q", "trunk"), _flat(grads[-2:] + grads[:-2]))
         return loss
 
@@ -174,7 +119,8 @@ class OptionSteps:
         Returns the surrogate mean(β(s′, o)·(A(s′, o) + ξ)) before the step.
         """
         k = len(options)
-        inputs, zs, h, out = self.net.forward(next_obs)
+        inputs, zs, h = self.net.trace(next_obs)
+        out = self.net.outputs(h)
         q, beta = out["q"], out["beta"]
         rows = np.arange(k)
         advantage = q[rows, options] - q.max(1)
@@ -190,6 +136,6 @@ class OptionSteps:
         loss = float((active * weight).mean())
         d_logit = np.zeros_like(beta)
         d_logit[rows, options] = weight * active * (1.0 - active) / k
-        grads = self.net.backward(inputs, zs, h, self.net.beta_head, d_logit)
+        grads = self.net.backward(inputs, zs, h, "beta", d_logit)
         self.beta_adam.step(("trunk", "beta"), _flat(grads))
         return loss

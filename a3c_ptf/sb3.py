@@ -29,11 +29,12 @@ import torch
 from torch import Tensor, nn
 
 from a3c_ptf.checkpoint import LoadError
+from a3c_ptf.networks import ACTIVATIONS as NETWORK_ACTIVATIONS
 from a3c_ptf.networks import Actor
 
 FORMAT = "sb3.zip"
 #: SB3's activation classes (their names in ``policy_kwargs``) that this project's Actor has.
-ACTIVATIONS = {"Tanh": "tanh", "ReLU": "relu", "ReLU6": "relu6"}
+ACTIVATIONS = {a.module.__name__: name for name, a in NETWORK_ACTIVATIONS.items()}
 #: A zip entry larger than this is not an MlpPolicy; reading it whole would only risk memory.
 MAX_ENTRY_BYTES = 256 * 2**20
 _POLICY_CLASSES = ("ActorCriticPolicy",)  # what "MlpPolicy" is for PPO and A2C

@@ -15,8 +15,7 @@ import torch
 
 from a3c_ptf.checkpoint import (LoadError, check_fits, load_safe, save_atomic,
                                 tensor_dict_problem)
-from a3c_ptf.config import ACTIVATIONS
-from a3c_ptf.networks import Actor
+from a3c_ptf.networks import ACTIVATIONS, Actor
 from a3c_ptf.sb3 import is_sb3_zip, load_sb3
 
 FORMAT = "a3c_ptf.source/1"
@@ -152,7 +151,8 @@ def load_source(path, env: gym.Env | None = None) -> SourcePolicy:
     if not isinstance(arch, dict) or not isinstance(arch.get("hidden"), list) or not all(
             isinstance(h, int) and not isinstance(h, bool) and h >= 1 for h in arch["hidden"]):
         problems.append("architecture hidden is not a list of layer sizes")
-    elif arch.get("activation") not in ACTIVATIONS:
+    # The names as a tuple: a dict lookup of an unhashable value (a list) would raise.
+    elif arch.get("activation") not in tuple(ACTIVATIONS):
         problems.append(f"architecture activation {arch.get('activation')!r:.40} is not one of "
                         f"{', '.join(ACTIVATIONS)}")
     if not isinstance(obj.get("task", ""), str):

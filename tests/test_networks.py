@@ -42,6 +42,21 @@ def test_mlp_layers_and_parameter_count():
     assert set(ACTIVATIONS) == {"relu", "relu6", "tanh"}
 
 
+def test_each_activation_is_the_same_function_in_torch_and_numpy_with_its_derivative():
+    from a3c_ptf.config import ACTIVATIONS as CLI_ACTIVATIONS
+
+    assert CLI_ACTIVATIONS == tuple(ACTIVATIONS)  # what --activation offers is what is built
+    z = torch.linspace(-8.0, 8.0, 161, requires_grad=True)  # both sides of relu6's 6
+    for name, act in ACTIVATIONS.items():
+        h = act.module()(z)
+        (dh,) = torch.autograd.grad(h.sum(), z)
+        torch.testing.assert_close(act.torch(z), h)
+        zn, hn = z.detach().numpy(), h.detach().numpy()
+        np.testing.assert_allclose(act.numpy(zn), hn, rtol=1e-6, atol=1e-7, err_msg=name)
+        np.testing.assert_allclose(act.derivative(zn, hn), dh.numpy(), rtol=1e-5, atol=1e-6,
+                                   err_msg=name)
+
+
 def test_unknown_activation_names_the_allowed_ones():
     with pytest.raises(ValueError, match="relu6"):
         mlp(3, (4,), 2, activation="gelu")
