@@ -1,4 +1,4 @@
-"""The numpy option steps (Algorithm 2, Eq. 3, Adam) against torch autograd and torch's Adam."""
+"""The numpy option steps (Algorithm 2, Eq. (5), Adam) against the torch oracle and torch's Adam."""
 import copy
 
 import numpy as np
@@ -7,14 +7,14 @@ import torch
 
 from a3c_ptf.networks import OptionNetwork
 from a3c_ptf.option_steps import OptionSteps
-from a3c_ptf.options import (adaptive_xi, option_value_loss, option_value_upon_arrival,
-                             relative_xi, termination_loss)
+from tests.oracles import (adaptive_xi, option_value_loss, option_value_upon_arrival, relative_xi,
+                           termination_loss)
 
 OBS, N, B = 53, 4, 32
 
 
 def _torch_value_step(net, target, opt, b, gamma, double_max):
-    """The reference: the torch code the option learner used before (autograd + torch Adam)."""
+    """The reference: the torch oracle with autograd and torch's Adam."""
     q_both, beta_both = net(torch.cat([b["obs"], b["next_obs"]]))
     q, q_next, beta_next = q_both[:B], q_both[B:].detach(), beta_both[B:].detach()
     with torch.no_grad():

@@ -1,22 +1,25 @@
-"""The option module (SPEC §4; Eq. 1, Algorithm 2, Eq. 3), with hand-computed numbers."""
+"""The option module (Eq. (3), Algorithm 2, Eq. (5), ε-greedy, masks), with hand-computed numbers.
+
+Each equation's numbers hold for the numpy form the option learner runs (``a3c_ptf/option_steps``)
+and for the torch oracle with autograd (``tests/oracles.py``).
+"""
 import copy
 
 import numpy as np
 import pytest
 import torch
 
+from a3c_ptf import option_steps
 from a3c_ptf.networks import OptionNetwork
+from a3c_ptf.option_steps import OptionSteps
 from a3c_ptf.options import (
     EpsilonSchedule,
-    adaptive_xi,
     applicability_mask_continuous,
     applicability_mask_discrete,
     epsilon_greedy,
-    option_value_loss,
-    option_value_upon_arrival,
     sample_termination,
-    termination_loss,
 )
+from tests.oracles import adaptive_xi, option_value_loss, option_value_upon_arrival, termination_loss
 
 
 def test_upon_arrival_plain_and_double_max():
@@ -32,6 +35,12 @@ def test_upon_arrival_plain_and_double_max():
     torch.testing.assert_close(u2, torch.tensor([[1.0, 2.0]]))
     with pytest.raises(ValueError):
         option_value_upon_arrival(q_target, beta, double_max=True)
+    q_np, beta_np = q_target.detach().numpy(), beta.detach().numpy()
+    np.testing.assert_allclose(option_steps.option_value_upon_arrival(q_np, beta_np), [[1.5, 3.0]])
+    np.testing.assert_allclose(option_steps.option_value_upon_arrival(
+        q_np, beta_np, np.array([[2.0, 0.0]], np.float32), double_max=True), [[1.0, 2.0]])
+    with pytest.raises(ValueError):
+        option_steps.option_value_upon_arrival(q_np, beta_np, double_max=True)
 
 
 def test_option_value_loss_by_hand_with_a_mask():
@@ -47,6 +56,12 @@ def test_option_value_loss_by_hand_with_a_mask():
     loss.backward()
     # ∂/∂Q = −2·m·(y − Q)/B: [[−1, 0], [0.5, 0]]
     torch.testing.assert_close(q.grad, torch.tensor([[-1.0, 0.0], [0.5, 0.0]]))
+    y = option_steps.option_value_target(rewards.numpy(), terminated.float().numpy(),
+                                         upon_arrival.numpy(), gamma=0.5)
+    np.testing.assert_allclose(y, [[2.0, 3.0], [0.0, 0.0]])
+    loss_np, d_q = option_steps.option_value_loss(q.detach().numpy(), y, masks.numpy())
+    assert loss_np == pytest.approx(0.625)
+    np.testing.assert_allclose(d_q, [[-1.0, 0.0], [0.5, 0.0]])
 
 
 def test_masked_out_option_gets_no_gradient_in_the_network():
@@ -59,6 +74,14 @@ def test_masked_out_option_gets_no_gradient_in_the_network():
     assert float(net.q_head.weight.grad[1].abs().sum()) == 0.0
     assert float(net.q_head.bias.grad[1]) == 0.0
     assert float(net.q_head.bias.grad[0].abs()) > 0.0
+    # The numpy backward of what the option learner runs: the same zero row.
+    f = net.numpy_view()
+    trace = f.trace(np.random.default_rng(0).random((5, 3), dtype=np.float32))
+    q_np = f.outputs(trace[2])["q"]
+    _, d_q = option_steps.option_value_loss(q_np, np.ones((5, 2), np.float32), masks.numpy())
+    d_weight, d_bias = f.backward(*trace, "q", d_q)[-2:]
+    assert float(np.abs(d_weight[1]).sum()) == 0.0 and float(d_bias[1]) == 0.0
+    assert float(np.abs(d_bias[0])) > 0.0
 
 
 def test_termination_loss_by_hand():
@@ -71,6 +94,12 @@ def test_termination_loss_by_hand():
     torch.testing.assert_close(beta.grad, torch.tensor([-0.95, 0.05]))
     empty = termination_loss(torch.zeros(0, requires_grad=True), torch.zeros(0, 2), torch.zeros(0, dtype=torch.long), 0.1)
     assert float(empty.detach()) == 0.0
+    # numpy: the same loss; its gradient is with respect to β's logit, ∂loss/∂β · β(1 − β)
+    weight = option_steps.option_advantage(q_next.numpy(), np.array([0, 0])) + 0.1
+    np.testing.assert_allclose(weight, [-1.9, 0.1], rtol=1e-6)
+    loss_np, d_logit = option_steps.termination_loss(beta.detach().numpy(), weight)
+    assert loss_np == pytest.approx(-0.345)
+    np.testing.assert_allclose(d_logit, [-0.95 * 0.4 * 0.6, 0.05 * 0.7 * 0.3], rtol=1e-5)
 
 
 def _beta_after_one_step(net: OptionNetwork, s_next: torch.Tensor, option: int, xi: float) -> tuple[float, float]:
@@ -98,6 +127,23 @@ def test_termination_step_lowers_beta_of_the_best_option_and_raises_the_worse():
     assert after > before
     before, after = _beta_after_one_step(net, s_next, option=0, xi=0.0)  # A + ξ = 0: no step
     assert after == before
+    # The numpy step the option learner runs (Adam) moves β the same ways.
+    before, after = _numpy_beta_after_one_step(net, s_next, option=0, xi=0.01)
+    assert after < before
+    before, after = _numpy_beta_after_one_step(net, s_next, option=1, xi=0.01)
+    assert after > before
+    before, after = _numpy_beta_after_one_step(net, s_next, option=0, xi=0.0)
+    assert after == before
+
+
+def _numpy_beta_after_one_step(net: OptionNetwork, s_next: torch.Tensor, option: int,
+                               xi: float) -> tuple[float, float]:
+    net = copy.deepcopy(net)
+    with torch.no_grad():
+        before = float(net(s_next)[1][0, option])
+        OptionSteps(net, copy.deepcopy(net), lr=0.01).termination_step(s_next.numpy(),
+                                                                       np.array([option]), xi)
+        return before, float(net(s_next)[1][0, option])
 
 
 def test_adaptive_xi():
@@ -105,6 +151,10 @@ def test_adaptive_xi():
     torch.testing.assert_close(adaptive_xi(q), torch.tensor([0.8, 0.0]))  # 0.8·(3 − 2), 0.8·(5 − 5)
     torch.testing.assert_close(adaptive_xi(q, scale=0.5), torch.tensor([0.5, 0.0]))
     torch.testing.assert_close(adaptive_xi(torch.tensor([[4.0], [2.0]])), torch.tensor([0.0, 0.0]))
+    np.testing.assert_allclose(option_steps.adaptive_xi(q.numpy()), [0.8, 0.0], rtol=1e-6)
+    np.testing.assert_allclose(option_steps.adaptive_xi(q.numpy(), scale=0.5), [0.5, 0.0])
+    np.testing.assert_array_equal(option_steps.adaptive_xi(np.array([[4.0], [2.0]])), [0.0, 0.0])
+    assert option_steps.termination_xi(q.numpy(), None) == pytest.approx([0.8, 0.0])
 
 
 def test_epsilon_schedule():
@@ -167,7 +217,11 @@ def test_sample_termination():
 
 
 def test_relative_xi_is_a_thousandth_of_the_mean_absolute_option_value():
-    from a3c_ptf.options import relative_xi
+    from tests.oracles import relative_xi
 
     q = torch.tensor([[1.0, -3.0, 2.0], [1e-4, 1e-4, -1e-4]])
     torch.testing.assert_close(relative_xi(q), torch.tensor([0.002, 1e-7]))
+    np.testing.assert_allclose(option_steps.relative_xi(q.numpy()), [0.002, 1e-7], rtol=1e-5)
+    np.testing.assert_allclose(option_steps.termination_xi(q.numpy(), "relative"), [0.002, 1e-7],
+                               rtol=1e-5)
+    assert option_steps.termination_xi(q.numpy(), 0.25) == 0.25
