@@ -13,7 +13,8 @@ import torch
 
 from a3c_ptf.networks import ACTIVATIONS, OptionNetwork, build_option_network, gaussian_head
 from a3c_ptf.options import (EpsilonSchedule, applicability_mask_continuous,
-                             applicability_mask_discrete, epsilon_greedy)
+                             applicability_mask_discrete, epsilon_greedy, sample_termination,
+                             sole_argmax)
 from a3c_ptf.transfer import BUDGET_CLOCK
 
 
@@ -71,7 +72,7 @@ class CallAndReturn:
     def after_step(self, next_obs: np.ndarray) -> int:
         """Sample termination from β(s′, o); choose again at s′ if it terminated."""
         q, beta = self._q_beta(next_obs)
-        if self.rng.random() < beta[self.option]:
+        if sample_termination(beta[self.option], self.rng):
             new = epsilon_greedy(q, self.epsilon, self.rng)
             self.episode_switches += new != self.option
             self.option = new
@@ -89,19 +90,13 @@ class CallAndReturn:
         steps = len(states) - 1
         options = np.empty(steps, np.int64)
         epsilon, rng = self.epsilon, self.rng
-        # epsilon_greedy's argmax for every row at once; its draws stay the same, in order.
-        greedy = q.argmax(1)
-        unique = (q == q[np.arange(len(q)), greedy][:, None]).sum(1) == 1
+        greedy = sole_argmax(q)  # every row's at once; the draws stay the same, in order
         option = self.option
         for t in range(steps):
             options[t] = option
+            # sample_termination's draw, inline: a call per step costs more than the draw
             if (t + 1 < steps or not episode_ended) and rng.random() < beta[t + 1, option]:
-                if rng.random() < epsilon:
-                    new = int(rng.integers(self.n))
-                elif unique[t + 1]:
-                    new = int(greedy[t + 1])
-                else:  # a tie, as epsilon_greedy breaks it
-                    new = int(rng.choice(np.flatnonzero(q[t + 1] == q[t + 1].max())))
+                new = epsilon_greedy(q[t + 1], epsilon, rng, greedy[t + 1])
                 self.episode_switches += new != option
                 option = new
         self.option = option

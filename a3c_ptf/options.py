@@ -30,13 +30,27 @@ class EpsilonSchedule:
         return max(self.end, self.start - self.decay * max(0, episodes_since_learning_start))
 
 
-def epsilon_greedy(q: np.ndarray, epsilon: float, rng: np.random.Generator) -> int:
-    """Policy over options (paper §3.3): uniform with probability ε, else argmax with random tie-break."""
+def epsilon_greedy(q: np.ndarray, epsilon: float, rng: np.random.Generator,
+                   greedy: int = -1) -> int:
+    """Policy over options (paper §3.3): uniform with probability ε, else argmax with random tie-break.
+
+    ``greedy`` ≥ 0: q's argmax, from a caller that found it for many rows at once and knows it is
+    the only maximum (:func:`sole_argmax`); the draws are the same either way.
+    """
     q = np.asarray(q)
     if rng.random() < epsilon:
         return int(rng.integers(q.shape[0]))
+    if greedy >= 0:
+        return greedy
     best = np.flatnonzero(q == q.max())
     return int(best[0]) if best.size == 1 else int(rng.choice(best))
+
+
+def sole_argmax(q: np.ndarray) -> list[int]:
+    """Per row of ``q`` [T, n]: its argmax if that is its only maximum, else −1 (a tie)."""
+    greedy = q.argmax(1)
+    unique = (q == q[np.arange(len(q)), greedy][:, None]).sum(1) == 1
+    return np.where(unique, greedy, -1).tolist()
 
 
 def applicability_mask_discrete(source_probs: Tensor, actions: Tensor, options: Tensor) -> Tensor:

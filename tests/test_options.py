@@ -18,6 +18,7 @@ from a3c_ptf.options import (
     applicability_mask_discrete,
     epsilon_greedy,
     sample_termination,
+    sole_argmax,
 )
 from tests.oracles import adaptive_xi, option_value_loss, option_value_upon_arrival, termination_loss
 
@@ -175,6 +176,17 @@ def test_epsilon_greedy():
     # ε = 1: uniform over 4 options, each ≈ 500 (sd ≈ 19) despite option 2's large value
     uniform = np.bincount([epsilon_greedy(np.array([0.0, 0.0, 10.0, 0.0]), 1.0, rng) for _ in range(2000)], minlength=4)
     assert np.all(np.abs(uniform - 500) < 80)
+
+
+def test_a_known_sole_argmax_gives_epsilon_greedy_the_same_draws():
+    q = np.array([[0.1, 0.9, 0.3], [1.0, 0.0, 1.0]])
+    assert sole_argmax(q) == [1, -1]  # row 1 is a tie
+    for epsilon in (0.0, 0.5, 1.0):
+        a, b = np.random.default_rng(3), np.random.default_rng(3)
+        for row, greedy in zip(q, sole_argmax(q)):
+            got = [epsilon_greedy(row, epsilon, a, greedy) for _ in range(50)]
+            assert got == [epsilon_greedy(row, epsilon, b) for _ in range(50)]
+        assert a.random() == b.random()  # and the generators are left in the same state
 
 
 def test_applicability_mask_discrete():
