@@ -3,8 +3,8 @@
 
   python benchmarks/learner_startup.py [--capacities 1e5 1e6 1e7] [--before-upto 1e6]
 
-For each replay capacity: an ``OptionLearner`` built as a run builds it (grid-gprime, its env
-probed for the spaces), then the time until one waiting rollout batch is in its buffer, and how
+For each replay capacity: an ``OptionLearner`` built as a run builds it (grid-gprime, the
+shapes in its run context), then the time until one waiting rollout batch is in its buffer, and how
 much its resident memory grew. For comparison, the time the ring of before took to allocate
 (every column written with ``np.full``), up to ``--before-upto`` (it commits all that memory).
 The last column is ``workers.option_learner.replay_bytes``: what the ring holds when full, the
@@ -28,7 +28,7 @@ import torch  # noqa: E402
 import torch.multiprocessing as mp  # noqa: E402
 
 from a3c_ptf.config import Config  # noqa: E402
-from a3c_ptf.networks import Actor, Critic, OptionNetwork  # noqa: E402
+from a3c_ptf.networks import Actor, Critic, build_option_network  # noqa: E402
 from a3c_ptf.shared import ParameterStore, SharedAdam  # noqa: E402
 from workers.channels import LaneQueue  # noqa: E402
 from workers.common import RunContext, SharedCounters, make_env  # noqa: E402
@@ -45,10 +45,11 @@ def context(capacity: int, obs_dim: int) -> RunContext:
     spawn = mp.get_context("spawn")
     config = Config(algo="ptf-a3c", task="grid-gprime", replay_capacity=capacity)
     actor, critic = Actor(obs_dim, gym.spaces.Discrete(4)), Critic(obs_dim)
+    net = build_option_network(config, obs_dim, N_OPTIONS)
     return RunContext(config, actor, critic, SharedAdam(list(actor.parameters())),
                       SharedCounters(spawn), metrics=LaneQueue(["MainProcess"]), stop=None,
-                      n_options=N_OPTIONS, option_store=ParameterStore(OptionNetwork(obs_dim,
-                                                                                     N_OPTIONS)),
+                      obs_dim=obs_dim, action_shape=(), discrete=True, n_options=N_OPTIONS,
+                      option_store=ParameterStore(net),
                       transitions=LaneQueue(["MainProcess"], 1 << 20))
 
 

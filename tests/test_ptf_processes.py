@@ -47,7 +47,8 @@ def _context(spawn, **cfg):
     net = OptionNetwork(OBS, N)
     store = ParameterStore(net)
     return RunContext(config, actor, critic, SharedAdam(list(actor.parameters())), SharedCounters(spawn),
-                      metrics=spawn.Queue(), stop=spawn.Event(), n_options=N, option_store=store,
+                      metrics=spawn.Queue(), stop=spawn.Event(), obs_dim=OBS, action_shape=(),
+                      discrete=True, n_options=N, option_store=store,
                       transitions=spawn.Queue(maxsize=4))
 
 
@@ -58,7 +59,7 @@ def test_a_pushed_batch_arrives_in_the_buffer_and_an_update_reaches_a_worker():
     p.start()
     p.join(30)
     assert p.exitcode == 0
-    learner = OptionLearner(ctx, obs_dim=OBS, action_shape=(), action_dtype=np.int64)
+    learner = OptionLearner(ctx)
     assert learner.drain(timeout=5.0) == 1
     expected = _batch(7)
     b = learner.buffer
@@ -94,7 +95,7 @@ def test_a_learner_stopped_before_it_ran_still_learns_from_the_queue_and_reports
         p = spawn.Process(target=_worker_pushes, args=(ctx, i))
         p.start()
         p.join(30)
-    learner = OptionLearner(ctx, obs_dim=OBS, action_shape=(), action_dtype=np.int64)
+    learner = OptionLearner(ctx)
     ctx.stop.set()
     learner.run()
     assert learner.buffer.size == 15 and learner.updates == 15  # ratio 1, the first batch counts
@@ -151,7 +152,7 @@ def test_per_transition_termination_updates_step_once_per_non_terminal_transitio
     steps = {}
     for mode in ("batch", "transition"):
         ctx = _context(spawn, termination_updates=mode)
-        learner = OptionLearner(ctx, obs_dim=OBS, action_shape=(), action_dtype=np.int64)
+        learner = OptionLearner(ctx)
         learner.receive(*_batch(3, t=6))
         steps[mode] = learner.stats["n_term"]
     assert steps == {"batch": 1, "transition": 5}  # 6 transitions, the last one terminated
@@ -167,7 +168,7 @@ def test_a_learner_with_the_default_capacity_takes_its_first_batch_within_a_seco
     ctx.transitions = LaneQueue(["MainProcess"], 1 << 20)
     ctx.transitions.put_nowait(_batch(3))
     started = time.monotonic()
-    learner = OptionLearner(ctx, obs_dim=OBS, action_shape=(), action_dtype=np.int64)
+    learner = OptionLearner(ctx)
     assert learner.drain() == 1
     assert time.monotonic() - started < 1.0
     np.testing.assert_array_equal(learner.buffer.obs[:5], _batch(3)[0])

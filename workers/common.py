@@ -137,6 +137,12 @@ def obs_dim(space: gym.Space) -> int:
     return int(math.prod(space.shape))
 
 
+def space_shapes(observation_space: gym.Space, action_space: gym.Space) -> dict:
+    """:class:`RunContext`'s ``obs_dim``, ``action_shape`` and ``discrete`` for the run's env."""
+    return {"obs_dim": obs_dim(observation_space), "action_shape": tuple(action_space.shape),
+            "discrete": isinstance(action_space, gym.spaces.Discrete)}
+
+
 def build_models(config: Config, observation_space, action_space) -> tuple[Actor, Critic]:
     """The actor and critic of SPEC §2 with the run's architecture."""
     hidden = (config.hidden,) * config.hidden_layers
@@ -199,6 +205,10 @@ class RunContext:
     metrics: Any  # mp.Queue of small dicts, children → supervisor
     stop: Any  # mp.Event: set by the supervisor (or a fatal child) to end the run
     source_paths: list[str] = field(default_factory=list)
+    # The env's shapes (space_shapes), so that no child has to build an env to learn them.
+    obs_dim: int = 0
+    action_shape: tuple = ()  # () for Discrete actions
+    discrete: bool = True
     n_options: int = 0  # PTF: one per source; Deep-CAPS: the sources plus the primitives
     option_store: Any = None  # a3c_ptf.shared.ParameterStore of the option network
     transitions: Any = None  # mp.Queue of rollout batches, workers → option learner

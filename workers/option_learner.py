@@ -114,21 +114,15 @@ def run_option_learner(ctx: RunContext, restart: int = 0) -> None:
 
 
 class OptionLearner:
-    def __init__(self, ctx: RunContext, restart: int = 0, obs_dim: int | None = None,
-                 action_shape: tuple | None = None, action_dtype=np.float32):
+    """The option module's learning (Algorithm 2, Eq. (5)), sized by the run context's shapes."""
+
+    def __init__(self, ctx: RunContext, restart: int = 0):
         self.ctx, self.cfg = ctx, ctx.config
         cfg = self.cfg
         seed = cfg.seed + 7919 + 1_000_003 * restart
         torch.manual_seed(seed)
         self.rng = np.random.default_rng(seed)
-        if obs_dim is None:
-            from workers.common import make_env
-            env = make_env(cfg)
-            obs_dim = int(np.prod(env.observation_space.shape))
-            action_shape = env.action_space.shape
-            action_dtype = np.int64 if not action_shape else np.float32
-            env.close()
-        self.net = build_option_network(cfg, obs_dim, ctx.n_options)
+        self.net = build_option_network(cfg, ctx.obs_dim, ctx.n_options)
         # A restart continues from the last published parameters (the replay is lost).
         ctx.option_store.pull_into(self.net)
         self.target = copy.deepcopy(self.net)
@@ -138,8 +132,8 @@ class OptionLearner:
         self.steps = OptionSteps(self.net, self.target, lr=cfg.caps_lr if caps else cfg.option_lr,
                                  separate_optimizers=cfg.option_separate_adam)
         capacity = cfg.caps_replay_capacity if caps else cfg.replay_capacity
-        self.buffer = ReplayBuffer(capacity, obs_dim, tuple(action_shape),
-                                   ctx.n_options, action_dtype)
+        self.buffer = ReplayBuffer(capacity, ctx.obs_dim, tuple(ctx.action_shape), ctx.n_options,
+                                   np.int64 if ctx.discrete else np.float32)
         self.received = 0
         self.received_at_start = None
         self.updates = 0

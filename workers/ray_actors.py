@@ -243,9 +243,11 @@ class _RemoteMetrics:
 class _LearnerContext:
     """The part of :class:`workers.common.RunContext` that :class:`OptionLearner` reads."""
 
-    def __init__(self, config: Config, n_options: int, net: OptionNetwork, ps, sink):
+    def __init__(self, config: Config, n_options: int, net: OptionNetwork, ps, sink,
+                 obs_dim: int, action_shape: tuple, discrete: bool):
         self.config = config
         self.n_options = n_options
+        self.obs_dim, self.action_shape, self.discrete = obs_dim, tuple(action_shape), discrete
         self.option_store = VersionedWeights(net)
         self.counters = _RemoteCounters(ps)
         self.metrics = _RemoteMetrics(sink)
@@ -272,9 +274,8 @@ class OptionLearnerActor:
         if option_state:
             net.load_state_dict(option_state)
         self.obs_dim = obs_dim
-        self.ctx = _LearnerContext(cfg, n_options, net, ps, sink)
-        self.learner = OptionLearner(self.ctx, 0, obs_dim=obs_dim, action_shape=action_shape,
-                                     action_dtype=np.int64 if discrete else np.float32)
+        self.ctx = _LearnerContext(cfg, n_options, net, ps, sink, obs_dim, action_shape, discrete)
+        self.learner = OptionLearner(self.ctx)
 
     def push(self, batch: tuple) -> bool:
         try:

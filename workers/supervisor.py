@@ -35,7 +35,7 @@ from a3c_ptf.sources import (default_source_paths, describe_space, load_source, 
                              space_mismatch)
 from workers.channels import LaneQueue, StopFlag, release_orphaned_lock, transition_lane_bytes
 from workers.common import (RunContext, SharedCounters, build_models, domain_of, make_env,
-                            obs_dim, resolve_task)
+                            obs_dim, resolve_task, space_shapes)
 from workers.metrics import MetricsBoard
 from workers.resources import check_memory, check_processes, memory_needed_bytes
 
@@ -322,7 +322,8 @@ class Supervisor(RunBase):
                      f"{checkpoint['counters']['env_steps']:,}")
         self.ctx = RunContext(config, actor, critic, optimizer, counters,
                               metrics=LaneQueue(self.child_names() + ["MainProcess"]),
-                              stop=StopFlag(), source_paths=[str(p) for p in self.source_paths])
+                              stop=StopFlag(), source_paths=[str(p) for p in self.source_paths],
+                              **space_shapes(self.observation_space, self.action_space))
         if net is not None:
             self.ctx.n_options = n_opt
             self.ctx.option_store = ParameterStore(net)
