@@ -6,6 +6,7 @@ numpy and its numpy derivative, side by side), :func:`trunk` for the hidden laye
 """
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -308,6 +309,14 @@ class OptionNetwork(nn.Module):
         h = self.trunk(obs)
         q = self.q_head(h)
         return (torch.tanh(q) if self.q_tanh else q), torch.sigmoid(self.beta_head(h))
+
+
+def build_models(config, observation_space, action_space) -> tuple[Actor, Critic]:
+    """The run's actor and critic (``hidden_layers`` × ``hidden``, ``activation``)."""
+    hidden = (config.hidden,) * config.hidden_layers
+    n = int(math.prod(observation_space.shape))
+    return (Actor(n, action_space, hidden=hidden, activation=config.activation),
+            Critic(n, hidden=hidden, activation=config.activation))
 
 
 def build_option_network(config, obs_dim: int, n_options: int) -> OptionNetwork:

@@ -18,7 +18,7 @@ import torch
 
 import envs  # noqa: F401  (registers the ptf/ ids)
 from a3c_ptf.config import Config
-from a3c_ptf.networks import Actor, Critic
+from a3c_ptf.networks import Actor, Critic, build_models  # noqa: F401  (callers import it here)
 from envs.tasks import DEFAULT_TARGET, SOURCE_TASKS, get_task
 
 DOMAINS = tuple(DEFAULT_TARGET)
@@ -141,14 +141,6 @@ def space_shapes(observation_space: gym.Space, action_space: gym.Space) -> dict:
     """:class:`RunContext`'s ``obs_dim``, ``action_shape`` and ``discrete`` for the run's env."""
     return {"obs_dim": obs_dim(observation_space), "action_shape": tuple(action_space.shape),
             "discrete": isinstance(action_space, gym.spaces.Discrete)}
-
-
-def build_models(config: Config, observation_space, action_space) -> tuple[Actor, Critic]:
-    """The actor and critic of SPEC §2 with the run's architecture."""
-    hidden = (config.hidden,) * config.hidden_layers
-    n = obs_dim(observation_space)
-    return (Actor(n, action_space, hidden=hidden, activation=config.activation),
-            Critic(n, hidden=hidden, activation=config.activation))
 
 
 def default_source_names(config: Config) -> list[str]:
