@@ -30,7 +30,7 @@ from a3c_ptf.config import Config
 from a3c_ptf.networks import build_option_network
 from a3c_ptf.shared import ParameterStore, SharedAdam
 from workers.channels import LaneQueue, StopFlag, release_orphaned_lock, transition_lane_bytes
-from workers.common import RunContext, SharedCounters, build_models, obs_dim
+from workers.common import RunContext, SharedCounters, build_models, obs_dim, space_shapes
 from workers.driver import RunBase, failures_in_a_row, n_options
 from workers.metrics import MetricsBoard
 from workers.resources import check_memory, check_processes, memory_needed_bytes
@@ -133,7 +133,8 @@ class Supervisor(RunBase):
                      f"{checkpoint['counters']['env_steps']:,}")
         self.ctx = RunContext(config, actor, critic, optimizer, counters,
                               metrics=LaneQueue(self.child_names() + ["MainProcess"]),
-                              stop=StopFlag(), source_paths=[str(p) for p in self.source_paths])
+                              stop=StopFlag(), source_paths=[str(p) for p in self.source_paths],
+                              **space_shapes(self.observation_space, self.action_space))
         if net is not None:
             self.ctx.n_options = n_opt
             self.ctx.option_store = ParameterStore(net)
