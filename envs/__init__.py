@@ -1,7 +1,8 @@
 """The three PTF domains as Gymnasium environments (numpy; dm_control for the reacher; no torch).
 
 ``import envs`` registers ``ptf/GridWorld-v0``, ``ptf/Pinball-v0`` and ``ptf/Reacher-v0``
-(SPEC §1). The named tasks of SPEC §1.4 live in :mod:`envs.tasks`.
+(the paper's Sec. 5.1–5.3, as the authors' code ran them; docs/DESIGN.md gives the choices
+the paper leaves open). The named tasks live in :mod:`envs.tasks`.
 """
 import os
 

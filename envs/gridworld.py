@@ -1,4 +1,4 @@
-"""The four-room grid world ``ptf/GridWorld-v0`` of SPEC §1.1 (maps W and W′ of the PTF paper).
+"""The four-room grid world ``ptf/GridWorld-v0`` (maps W and W′ of the PTF paper, Sec. 5.1).
 
 Every per-cell quantity (observation, the four successors) is computed once in ``__init__``, so
 ``step`` is a few lookups: the env is stepped millions of times by the A3C workers.
@@ -13,11 +13,12 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-WIDTH, HEIGHT = 24, 21  # columns (x) and rows (y) of every map, SPEC §1.1
+WIDTH, HEIGHT = 24, 21  # columns (x) and rows (y) of every map (Sec. 5.1)
 DATA_DIR = Path(__file__).parent / "data"
 LAYOUTS = {"W": DATA_DIR / "W.txt", "W_prime": DATA_DIR / "W_prime.txt"}
 
-#: Action -> (dx, dy), SPEC §1.1: 0: y−1, 1: x−1, 2: y+1, 3: x+1.
+#: Action -> (dx, dy), in the order the authors' policies were trained on: 0: y−1, 1: x−1,
+#: 2: y+1, 3: x+1.
 ACTIONS = ((0, -1), (-1, 0), (0, 1), (1, 0))
 #: Neighbour offsets of the 8 wall flags, in the order the authors' policies were trained on.
 NEIGHBOURS = ((0, 1), (0, -1), (1, 0), (-1, 0), (1, 1), (-1, -1), (1, -1), (-1, 1))
@@ -33,7 +34,7 @@ _COLOURS = {
 
 
 def load_layout(layout: str | os.PathLike = "W") -> np.ndarray:
-    """The wall mask of a map (SPEC §1.1) as a bool array indexed ``[x, y]``, y = 0 at the bottom."""
+    """The wall mask of a map (``1`` wall) as a bool array indexed ``[x, y]``, y = 0 at the bottom."""
     if isinstance(layout, str) and layout in LAYOUTS:
         path = LAYOUTS[layout]
     elif isinstance(layout, (str, os.PathLike)) and Path(layout).is_file():
@@ -60,7 +61,7 @@ def load_layout(layout: str | os.PathLike = "W") -> np.ndarray:
 
 
 def free_cells(layout: str | os.PathLike = "W") -> list[tuple[int, int]]:
-    """All free cells ``(x, y)`` of a map (SPEC §1.1), sorted by x then y."""
+    """All free cells ``(x, y)`` of a map, sorted by x then y."""
     walls = load_layout(layout)
     return [(x, y) for x in range(WIDTH) for y in range(HEIGHT) if not walls[x, y]]
 
@@ -71,7 +72,7 @@ def _is_wall(walls: np.ndarray, x: int, y: int) -> bool:
 
 
 def observation_of(walls: np.ndarray, x: int, y: int) -> np.ndarray:
-    """The 53-d observation of cell (x, y), SPEC §1.1: one-hot x ++ one-hot y ++ 8 wall flags."""
+    """The 53-d observation of cell (x, y): one-hot x ++ one-hot y ++ 8 wall flags (paper appendix)."""
     obs = np.zeros(OBS_SIZE, dtype=np.float32)
     obs[x] = 1.0
     obs[WIDTH + y] = 1.0
@@ -99,7 +100,7 @@ def _cell(value, name: str, walls: np.ndarray) -> tuple[int, int]:
 
 
 class GridWorldEnv(gym.Env):
-    """``ptf/GridWorld-v0``, SPEC §1.1: reach ``goal`` on map W or W′; reward on entry, else 0."""
+    """``ptf/GridWorld-v0`` (Sec. 5.1): reach ``goal`` on map W or W′; +5 on entry, else 0."""
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
 
@@ -141,7 +142,7 @@ class GridWorldEnv(gym.Env):
 
     @staticmethod
     def layout_free_cells(layout="W") -> list[tuple[int, int]]:
-        """All free cells ``(x, y)`` of ``layout`` (for evaluation over every start), SPEC §1.1."""
+        """All free cells ``(x, y)`` of ``layout`` (for evaluation over every start)."""
         return free_cells(layout)
 
     @property

@@ -1,4 +1,4 @@
-"""Continuous Pinball ``ptf/Pinball-v0`` (Konidaris & Barto, as the PTF authors ran it; SPEC §1.2).
+"""Continuous Pinball ``ptf/Pinball-v0`` (Konidaris & Barto, as the PTF authors ran it; Sec. 5.2).
 
 The ball state lives in four Python floats and each polygon edge is a precomputed tuple, so a
 step (20 sub-steps of collision tests) runs without numpy: the A3C workers step this env millions
@@ -23,14 +23,14 @@ from gymnasium import spaces
 DATA_DIR = Path(__file__).parent / "data"
 DEFAULT_CONFIG = DATA_DIR / "pinball_ptf.cfg"
 
-SUBSTEPS = 20  # SPEC §1.2: sub-steps per step, each moving v · r / 20
+SUBSTEPS = 20  # sub-steps per step, each moving v · r / 20 (the authors' code)
 IMPULSE_SCALE = 5.0  # v += a / 5
 MAX_VELOCITY = 2.0  # each velocity component clipped to [−2, 2] after the impulse
 MAX_SPEED = 2.0 * math.sqrt(2.0)  # a reflection keeps the speed but may put it in one component
 DRAG = 0.995
 APPROACH_ANGLE = math.pi / 1.99  # an edge is hit only if the ball is not moving away from it
 GOAL_RADIUS = 0.04
-START_GRID = tuple(k / 100 for k in range(1, 100))  # 0.01 … 0.99, SPEC §1.2 random start
+START_GRID = tuple(k / 100 for k in range(1, 100))  # 0.01 … 0.99, the random start's grid
 OVERLAP_FRACTIONS = (0.25, 0.5, 0.75, 1.0)  # the points b + (±f r, ±f r) of the overlap test
 REWARDS = ("paper", "sparse")
 RENDER_SIZE = 400
@@ -46,7 +46,7 @@ _COLOURS = {
 
 @dataclass(frozen=True)
 class PinballConfig:
-    """A parsed pinball configuration file (SPEC §1.2 format)."""
+    """A parsed pinball configuration file (the authors' format)."""
 
     ball_radius: float
     target: tuple[float, float]
@@ -56,7 +56,7 @@ class PinballConfig:
 
 
 def load_config(path: str | os.PathLike | None = None) -> PinballConfig:
-    """Read ``ball r`` / ``target x y radius`` / ``start x y`` / ``polygon x1 y1 …`` (SPEC §1.2)."""
+    """Read ``ball r`` / ``target x y radius`` / ``start x y`` / ``polygon x1 y1 …`` lines."""
     path = DEFAULT_CONFIG if path is None else path
     if not isinstance(path, (str, os.PathLike)):
         raise ValueError(f"config must be the path of a pinball config file; got {path!r}")
@@ -99,7 +99,7 @@ def load_config(path: str | os.PathLike | None = None) -> PinballConfig:
 
 
 def points_in_polygon(px: np.ndarray, py: np.ndarray, polygon) -> np.ndarray:
-    """Even–odd (crossing-number) test of many points against one polygon (SPEC §1.2 start test)."""
+    """Even–odd (crossing-number) test of many points against one polygon (the random start's test)."""
     px = np.asarray(px, dtype=np.float64)
     py = np.asarray(py, dtype=np.float64)
     inside = np.zeros(np.broadcast(px, py).shape, dtype=bool)
@@ -121,7 +121,7 @@ def point_in_polygon(x: float, y: float, polygon) -> bool:
 
 
 def ball_overlaps(x: float, y: float, radius: float, polygons) -> bool:
-    """SPEC §1.2 overlap test: centre or any of b + (±f r, ±f r), f ∈ {¼,½,¾,1}, inside a polygon."""
+    """The start's overlap test: centre or any of b + (±f r, ±f r), f ∈ {¼,½,¾,1}, inside a polygon."""
     return bool(_overlap_mask(np.array([x]), np.array([y]), radius, polygons)[0])
 
 
@@ -180,7 +180,7 @@ def _edge_table(polygon):
 
 
 def _approaching(ux: float, uy: float, vx: float, vy: float) -> bool:
-    """Angle between (c − b) = (ux, uy) and v is ≤ π/1.99 (SPEC §1.2).
+    """Angle between (c − b) = (ux, uy) and v is ≤ π/1.99 (the authors' rule).
 
     Computed from the two atan2 directions, so a zero vector counts as pointing along +x, which
     keeps the rule defined when the ball is at rest or its centre lies on the edge.
@@ -205,7 +205,7 @@ def _pair(value, name: str) -> tuple[float, float]:
 
 
 class PinballEnv(gym.Env):
-    """``ptf/Pinball-v0``: guide a ball through polygons to a target circle (SPEC §1.2)."""
+    """``ptf/Pinball-v0``: guide a ball through polygons to a target circle (paper Sec. 5.2)."""
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 30}
 
@@ -226,7 +226,7 @@ class PinballEnv(gym.Env):
         if any(point_in_polygon(goal[0], goal[1], p) for p in polygons):
             raise ValueError(f"goal {goal} lies inside an obstacle; it must be in free space")
         self.goal = goal
-        self.goal_radius = GOAL_RADIUS  # SPEC §1.2: the target radius stays 0.04 for every goal
+        self.goal_radius = GOAL_RADIUS  # the target radius stays 0.04 for every goal
 
         if start is not None:
             start = _pair(start, "start")
@@ -272,7 +272,7 @@ class PinballEnv(gym.Env):
         return self._obs()
 
     def reset(self, *, seed=None, options=None):
-        """SPEC §1.2: the fixed start, or a uniform free 0.01-grid point outside the goal; v = 0."""
+        """The fixed start, or a uniform free 0.01-grid point outside the goal; v = 0."""
         super().reset(seed=seed)
         if self.start is not None:
             self.x, self.y = self.start
@@ -282,7 +282,7 @@ class PinballEnv(gym.Env):
         return self._obs(), {"is_success": False}
 
     def step(self, action):
-        """One step of SPEC §1.2: impulse, 20 collision sub-steps with the goal test, drag, bounds."""
+        """One step: impulse, 20 collision sub-steps with the goal test, drag, bounds."""
         ax = float(action[0])
         ay = float(action[1])
         ax = -1.0 if ax < -1.0 else (1.0 if ax > 1.0 else ax)
@@ -300,7 +300,7 @@ class PinballEnv(gym.Env):
 
         # Collisions keep the speed, so within this step the ball stays within 21 sub-moves of
         # where it starts: only polygons whose box meets that reach can be hit. This prefilter
-        # changes no outcome; the per-sub-step box test below is the SPEC's own.
+        # changes no outcome; the per-sub-step box test below is the authors' own.
         reach = r + (SUBSTEPS + 1) * h * math.sqrt(xd * xd + yd * yd) + 1e-9
         near = [
             p for p in self._polygons

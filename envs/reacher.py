@@ -1,4 +1,4 @@
-"""``ptf/Reacher-v0``: dm_control's two-link reacher with a target of chosen place and size (SPEC §1.3).
+"""``ptf/Reacher-v0``: dm_control's two-link reacher with a target of chosen place and size (Sec. 5.3).
 
 The physics is dm_control's own ``reacher.xml`` (control step = one 0.02 s physics step, as in
 ``dm_control.suite.reacher``); the episode start is dm_control's, drawn from the env's RNG. The
@@ -17,7 +17,7 @@ from dm_control.suite import reacher as dm_reacher
 from dm_control.suite.utils import randomizers
 from gymnasium import spaces
 
-#: SPEC §1.3: the target's distance from the arena centre is at most this (dm_control's range).
+#: The target's distance from the arena centre is at most this (dm_control's range).
 MAX_TARGET_RADIUS = 0.2
 #: The authors' code ran 250-step episodes; ``reward="dense_steps"`` truncates there itself,
 #: because the registration's TimeLimit (1000) is the paper's and is fixed.
@@ -31,7 +31,7 @@ _MAX_START_DRAWS = 1000
 
 
 class PlacedTargetReacher(dm_reacher.Reacher):
-    """dm_control's ``Reacher`` task with the target at ``(r·sin a, r·cos a)`` and radius ``size`` (SPEC §1.3)."""
+    """dm_control's ``Reacher`` task with the target at ``(r·sin a, r·cos a)`` and radius ``size``."""
 
     def __init__(self, target_angle, target_radius, target_size, random=None):
         super().__init__(target_size=target_size, random=random)
@@ -40,7 +40,7 @@ class PlacedTargetReacher(dm_reacher.Reacher):
         self._target_y = target_radius * math.cos(target_angle)
 
     def initialize_episode(self, physics):
-        """Fixed target, then dm_control's joint randomisation (SPEC §1.3)."""
+        """Fixed target, then dm_control's joint randomisation."""
         physics.named.model.geom_size["target", 0] = self._target_size
         physics.named.model.geom_pos["target", "x"] = self._target_x
         physics.named.model.geom_pos["target", "y"] = self._target_y
@@ -60,7 +60,7 @@ def _finite(name, value):
 
 
 class ReacherEnv(gym.Env):
-    """The PTF reacher (SPEC §1.3): +1 and termination when the finger touches the target sphere."""
+    """The PTF reacher (paper Sec. 5.3): +1 and termination when the finger touches the target sphere."""
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 50}
 
@@ -142,7 +142,7 @@ class ReacherEnv(gym.Env):
         return self._observation(), {"is_success": False}
 
     def step(self, action):
-        """One 0.02 s control step (SPEC §1.3); reward +1 and end on touching the target."""
+        """One 0.02 s control step; reward +1 and end on touching the target."""
         ctrl = self._ctrl
         ctrl[:] = action
         np.clip(ctrl, -1.0, 1.0, out=ctrl)

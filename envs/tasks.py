@@ -1,7 +1,7 @@
-"""The named-task table of SPEC §1.4: every source and target task of the paper's experiments.
+"""The named-task table: every source and target task of the paper's experiments (Sec. 5).
 
 The ``g`` targets are our reading of the paper's text ("g is close to G1; g′ is far from every
-source"); the paper's layout figure is not available (docs/tasks.md).
+source"); the paper's layout figure is not available (docs/DESIGN.md, "Named tasks").
 """
 from __future__ import annotations
 
