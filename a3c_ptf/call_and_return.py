@@ -1,8 +1,8 @@
 """The worker's side of the option module: which source is active, and when it terminates.
 
-SPEC §4: an option is chosen ε-greedily on ``Q_o(s, ·)`` at episode start; after every step the
-active option terminates with probability ``β(s′, o)`` and a new one is chosen at ``s′`` (it may
-be the same). The agent always acts with its own policy π (PTF); Deep-CAPS instead executes the
+Alg. 1 l. 6 and 12: an option is chosen ε-greedily on ``Q_o(s, ·)`` at episode start; after
+every step the active option terminates with probability ``β(s′, o)`` and a new one is chosen at
+``s′`` (it may be the same). The agent always acts with its own policy π (PTF); Deep-CAPS instead executes the
 option. The option network here is the worker's read-only copy of the central learner's, pulled
 when the learner's published version moves.
 """
@@ -19,7 +19,7 @@ from a3c_ptf.transfer import BUDGET_CLOCK
 
 
 class CallAndReturn:
-    """Call-and-return execution of the ε-greedy policy over options (Algorithm 1, lines 6, 12)."""
+    """Call-and-return execution of the ε-greedy policy over options (Alg. 1 l. 6, 12)."""
 
     def __init__(self, option_net: OptionNetwork, seams, epsilon: EpsilonSchedule,
                  rng: np.random.Generator, budget: tuple[int, int] | None = None):
@@ -46,7 +46,7 @@ class CallAndReturn:
 
     @property
     def epsilon(self) -> float:
-        """ε of SPEC §4: 1 until option learning starts, then falls per finished episode."""
+        """ε (Table 4): 1 until option learning starts, then falls per finished episode."""
         start = self.seams.counter("learning_start_episode")
         if start < 0:
             return self.schedule.start
@@ -83,7 +83,7 @@ class CallAndReturn:
 
         PTF acts with π, never with the option, so the options of a rollout do not steer it and
         can be played after it from one batched forward instead of one per step. Returns the
-        option active at each step ``o_0 … o_{T−1}`` and ``β(s_t, o_t)`` (Eq. 6's weight). After
+        option active at each step ``o_0 … o_{T−1}`` and ``β(s_t, o_t)`` (Eq. (7)'s weight). After
         the last step the option may terminate at ``s_T`` as usual, unless the episode ended there.
         """
         q, beta = self._forward(states)
@@ -111,7 +111,7 @@ class CallAndReturn:
 
     @torch.no_grad()
     def active_beta(self, obs: torch.Tensor, options: torch.Tensor) -> torch.Tensor:
-        """β(s_t, o_t) on a rollout batch, for the weight f(β_o, t) of Eq. 6."""
+        """β(s_t, o_t) on a rollout batch, for the weight f(β_o, t) of Eq. (7)."""
         _, beta = self.net(obs)
         return beta.gather(1, options.unsqueeze(1)).squeeze(1)
 
@@ -178,7 +178,7 @@ def active_source_params(stacked: tuple[torch.Tensor, ...], options: torch.Tenso
 
 def applicability_mask(stacked, actions: torch.Tensor, options: torch.Tensor,
                        k: float) -> torch.Tensor:
-    """m of SPEC §4 for discrete or continuous sources."""
+    """The applicability mask m (Alg. 2 l. 3) for discrete or continuous sources."""
     if len(stacked) == 1:
         return applicability_mask_discrete(stacked[0], actions, options)
     return applicability_mask_continuous(stacked[0], stacked[1], actions, options, k)
@@ -196,7 +196,7 @@ def build_call_and_return(cfg, obs_dim: int, n_options: int, seams,
 
 
 def transition_batch(obs, executed, rewards, next_obs, terminated, options, mask) -> tuple:
-    """One queue message ``(s, a, r, s′, terminated, o, m)`` of per-step numpy arrays (SPEC §4).
+    """One queue message ``(s, a, r, s′, terminated, o, m)`` of per-step numpy arrays (Alg. 1 l. 11).
 
     ``terminated`` is per step, so one batch may span several episodes (PPO rollouts, Deep-CAPS).
     """

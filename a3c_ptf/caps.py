@@ -1,10 +1,10 @@
-"""Deep-CAPS (Li et al. 2018, as the PTF paper compares it; SPEC §6): options, their actions, masks.
+"""Deep-CAPS (Li et al. 2018, as the PTF paper compares it; Sec. 5): options, their actions, masks.
 
 The options are the n source policies followed by the primitive policies (one fixed action
 each). Unlike PTF, the agent **executes** the active option: a discrete source its most probable
 action, a continuous source a sample of its Gaussian, a primitive its fixed action. Option values
-and terminations are learned by the central option learner exactly as in SPEC §4, with the
-applicability mask widened to the primitives. Pure functions, no processes.
+and terminations are learned by the central option learner exactly as in PTF (Eq. (3), Alg. 2,
+Eq. (5)), with the applicability mask widened to the primitives. Pure functions, no processes.
 """
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ from torch import Tensor
 
 
 def primitive_actions(action_space) -> list:
-    """The primitive policies' fixed actions (SPEC §6 and the paper §4).
+    """The primitive policies' fixed actions (the paper's Sec. 5.1 and 5.2).
 
     Discrete(n): one per action, ``[0, …, n−1]`` (grid: the 4 moves). Box(d,): ``+e_1 … +e_d``,
     ``−e_1 … −e_d`` and the null action 0, each clipped into the box — for Box(2,) exactly the
@@ -36,7 +36,7 @@ def primitive_actions(action_space) -> list:
 
 def option_action(option: int, obs: np.ndarray, sources, primitives: list,
                   generator: torch.Generator | None = None, action_space=None):
-    """The action the active option executes at ``obs`` (SPEC §6).
+    """The action the active option executes at ``obs`` (Deep-CAPS executes its options).
 
     Options ``0 … n−1`` are the sources (discrete: greedy; continuous: a Gaussian sample, clipped
     into ``action_space`` when given — the executed action is what the masks are tested on);
@@ -57,7 +57,7 @@ def option_action(option: int, obs: np.ndarray, sources, primitives: list,
 
 def caps_applicability_mask(source_params: tuple[Tensor, ...] | None, primitives: list,
                             actions: Tensor, options: Tensor, k: float = 1.0) -> Tensor:
-    """m of SPEC §6, [B, n_sources + n_primitives] float: m_i = 1 iff i = o or option i selects a.
+    """The mask m, [B, n_sources + n_primitives] float: m_i = 1 iff i = o or option i selects a.
 
     A discrete source selects ``a`` iff it is its most probable action (ties: the first); a
     continuous one iff ``|a_d − μ_d| ≤ k·σ_d`` in every dimension; a primitive iff its fixed

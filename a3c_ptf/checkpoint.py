@@ -1,4 +1,4 @@
-"""Atomic checkpoints and safe loading (SPEC §7, issue "Reliability").
+"""Atomic checkpoints and safe loading (docs/RELIABILITY.md).
 
 A checkpoint is written to a temporary file in the same folder, flushed to disk, then renamed
 over the old one, so a crash at any moment leaves either the old or the new file, never half of

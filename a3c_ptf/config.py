@@ -1,8 +1,8 @@
 """The run configuration: one dataclass, the paper's defaults, one help line per field.
 
 ``launch.py`` builds its command line from these fields (``--total-steps`` for ``total_steps``),
-so a new hyper-parameter is one new field here. Values the paper leaves open carry the SPEC's or
-our choice; ``docs/DESIGN.md`` says which is which.
+so a new hyper-parameter is one new field here. Values the paper leaves open carry the authors'
+code's or our choice; ``docs/DESIGN.md`` and ``docs/PRESETS.md`` say which is which.
 """
 from __future__ import annotations
 
@@ -40,7 +40,7 @@ class Config:
     env: str | None = _f(None, "grid | pinball | reacher, or any Gymnasium id with Box/Discrete "
                          "spaces (e.g. CartPole-v1); default: the task's domain, else pinball",
                          "run")
-    task: str | None = _f(None, "a named task (SPEC §1.4); default: the domain's authors' target "
+    task: str | None = _f(None, "a named task (envs/tasks.py); default: the domain's authors' target "
                           "(grid-gprime, pinball-gprime, reacher-T)", "run")
     goal: str | None = _f(None, "override the task's goal, e.g. 7,3 or 0.5,0.5", "run")
     env_kwargs: str | None = _f(None, "keyword arguments of the env as a JSON object, e.g. "
@@ -76,7 +76,7 @@ class Config:
     ray_address: str | None = _f(None, "with --backend ray: 'auto', HOST:PORT, or none for a "
                                  "local Ray instance", "run")
 
-    # --- A3C (SPEC §3; paper Table "A3C Hyperparameters") ---------------------------------
+    # --- A3C (paper Alg. 1; Table 2 "A3C Hyperparameters") --------------------------------
     gamma: float = _f(0.99, "discount factor", "a3c")
     lr: float = _f(3e-4, "Adam learning rate of the actor and critic", "a3c")
     entropy_coef: float = _f(1e-4, "entropy bonus ρ", "a3c")
@@ -91,15 +91,16 @@ class Config:
     activation: str = _f("relu", "hidden activation (the authors used relu6)", "a3c",
                          choices=ACTIVATIONS)
 
-    # --- PTF (SPEC §4; paper Table "PTF Hyperparameters") ---------------------------------
-    transfer_weight: str = _f("ptf", "ablation of Eq. 6: ptf = f(t)(1-β), time = f(t), "
+    # --- PTF (paper Sec. 4; Table 4 "PTF Hyperparameters") --------------------------------
+    transfer_weight: str = _f("ptf", "ablation of Eq. (7): ptf = f(t)(1-β), time = f(t), "
                               "constant = 1, none = no transfer", "ptf", choices=TRANSFER_WEIGHTS)
-    imitation_coef: float = _f(1.0, "λ on the transfer loss (paper 1; authors' code 0.01)", "ptf")
+    imitation_coef: float = _f(1.0, "λ on the transfer loss (paper 1; the authors' PTF-A3C 0.001, "
+                                    "pinball 0.0005: docs/PRESETS.md)", "ptf")
     f_decay: float = _f(0.001, "c in f(t) = (1 + tanh(3 - c t)) / 2", "ptf")
     transfer_clock: str = _f("episodes", "what t in f(t) counts: finished episodes (authors), "
                              "updates, or budget (env steps scaled to 0…6000 over --total-steps: with "
                              "c = 0.001 f halves at half the budget)", "ptf", choices=TRANSFER_CLOCKS)
-    transfer_scale: str = _f("absolute", "absolute: λ·f·∇L_H as Algorithm 1 writes it; "
+    transfer_scale: str = _f("absolute", "absolute: λ·f·∇L_H as Alg. 1 l. 18 writes it; "
                              "relative: the transfer gradient is λ·mean f(β,t) × the policy "
                              "gradient's norm (a share independent of the reward scale)", "ptf",
                              choices=TRANSFER_SCALES)
@@ -109,8 +110,8 @@ class Config:
                            "towards the source's; false: the source's σ is taken as at least "
                            "π's own, so imitation moves the mean and never narrows exploration",
                            "ptf")
-    termination_updates: str = _f("batch", "Eq. 5 steps: one per arriving rollout batch, or "
-                                  "one per transition (Algorithm 1 l. 19–20, the authors)", "ptf",
+    termination_updates: str = _f("batch", "Eq. (5) steps: one per arriving rollout batch, or "
+                                  "one per transition (Alg. 1 l. 19–20, the authors)", "ptf",
                                   choices=TERMINATION_UPDATES)
     xi: str = _f("0.001", "ξ of Eq. (5): a number; 'adaptive' (0.8 × gap of the two largest "
                  "option values, the authors' code); or 'relative' (0.001 × the mean |Q(s′, ·)|: "
@@ -122,14 +123,14 @@ class Config:
     option_q_tanh: bool = _f(False, "option values through tanh (the authors' code)", "ptf")
     option_separate_adam: bool = _f(False, "one Adam for the option values and another for the "
                                     "terminations (the authors' code), not one for both", "ptf")
-    option_batch: int = _f(32, "option-value minibatch N (Algorithm 2)", "ptf")
+    option_batch: int = _f(32, "option-value minibatch N (Alg. 2 l. 1)", "ptf")
     replay_capacity: int = _f(1_000_000, "option replay buffer capacity", "ptf")
     learning_starts: int = _f(1000, "transitions in the buffer before option learning starts "
                               "(authors: 10000)", "ptf")
     target_update: int = _f(1000, "option updates between target-network copies", "ptf")
-    double_max: bool = _f(False, "max term of Eq. 1 as Q'(s', argmax Q) (authors' code)", "ptf")
+    double_max: bool = _f(False, "max term of Eq. (3) as Q'(s', argmax Q) (authors' code)", "ptf")
     option_update_ratio: float = _f(1.0, "at most this many option-value updates per arriving "
-                                    "transition (Algorithm 1: one per step)", "ptf")
+                                    "transition (Alg. 1 l. 19: one per step)", "ptf")
     option_queue_size: int = _f(256, "rollout batches the learner's queue holds; a full queue "
                                 "drops the batch (never blocks a worker)", "ptf")
     learner_nice: int = _f(0, "niceness (0–19) of the option learner process; higher lets the "
@@ -143,7 +144,7 @@ class Config:
                             "ptf", choices=("episodes", "budget"))
     mask_k: float = _f(1.0, "continuous sources: a is applicable iff |a - μ| ≤ k σ", "ptf")
 
-    # --- PPO (SPEC §5) --------------------------------------------------------------------
+    # --- PPO (Schulman et al. 2017; paper Table 3 "PPO Hyperparameters") -------------------
     rollout_steps: int = _f(512, "PPO: steps per worker rollout", "ppo")
     epochs: int = _f(4, "PPO: epochs over each rollout", "ppo")
     minibatches: int = _f(4, "PPO: minibatches per epoch", "ppo")
@@ -151,7 +152,7 @@ class Config:
     gae_lambda: float = _f(0.95, "PPO GAE λ", "ppo")
     ppo_entropy_coef: float = _f(0.005, "PPO entropy coefficient", "ppo")
 
-    # --- Deep-CAPS (SPEC §6) --------------------------------------------------------------
+    # --- Deep-CAPS (Li et al. 2018; paper Table 1 "CAPS Hyperparameters") ------------------
     caps_lr: float = _f(3e-4, "Deep-CAPS option-network learning rate", "caps")
     caps_replay_capacity: int = _f(200_000, "Deep-CAPS replay capacity", "caps")
 

@@ -1,4 +1,4 @@
-"""Actor, critic and option network (SPEC §2, paper appendix "Network structure")."""
+"""Actor, critic and option network (the paper's appendix, "Network structure")."""
 from __future__ import annotations
 
 import gymnasium
@@ -12,7 +12,8 @@ ACTIVATIONS: dict[str, type[nn.Module]] = {"relu": nn.ReLU, "relu6": nn.ReLU6, "
 # The same activations as plain functions, for the single-observation fast path of Actor.act.
 _FUNCTIONAL = {"relu": torch.relu, "relu6": F.relu6, "tanh": torch.tanh}
 
-# Lower bound of the Gaussian standard deviation (SPEC §2: softplus(linear) + 1e-5).
+# Lower bound of the Gaussian standard deviation: softplus(linear) + 1e-5 (state-dependent, as the
+# authors' code).
 MIN_STD = 1e-5
 
 # The activations in numpy, for the per-step inference of the rollout loop (NumpyForward).
@@ -44,7 +45,7 @@ class NumpyForward:
 
 
 def _activation(name: str) -> type[nn.Module]:
-    """Look up an activation by name (SPEC §2: ReLU by default, configurable)."""
+    """Look up an activation by name (ReLU by default: the paper names none; the authors: relu6)."""
     try:
         return ACTIVATIONS[name]
     except KeyError:
@@ -52,7 +53,7 @@ def _activation(name: str) -> type[nn.Module]:
 
 
 def trunk(in_dim: int, hidden: tuple[int, ...], activation: str = "relu") -> nn.Sequential:
-    """Hidden layers only, each followed by the activation (SPEC §2 shared bodies)."""
+    """Hidden layers only, each followed by the activation (the shared bodies)."""
     act = _activation(activation)
     layers: list[nn.Module] = []
     for width in hidden:
@@ -62,7 +63,7 @@ def trunk(in_dim: int, hidden: tuple[int, ...], activation: str = "relu") -> nn.
 
 
 def mlp(in_dim: int, hidden: tuple[int, ...], out_dim: int, activation: str = "relu") -> nn.Sequential:
-    """Fully connected net with a linear output layer (SPEC §2: 2 × 64 actor / critic)."""
+    """Fully connected net with a linear output layer (appendix: 2 × 64 actor / critic)."""
     body = trunk(in_dim, hidden, activation)
     last = hidden[-1] if hidden else in_dim
     return nn.Sequential(*body, nn.Linear(last, out_dim))
@@ -73,7 +74,7 @@ def _width(in_dim: int, hidden: tuple[int, ...]) -> int:
 
 
 class Actor(nn.Module):
-    """Policy π(a|s): softmax (Discrete) or state-dependent Gaussian (Box) head (SPEC §2)."""
+    """Policy π(a|s): softmax (Discrete) or state-dependent Gaussian (Box) head (appendix)."""
 
     def __init__(
         self,
@@ -105,14 +106,14 @@ class Actor(nn.Module):
             self.std_head = nn.Linear(width, self.action_dim)
 
     def _heads(self, obs: Tensor) -> tuple[Tensor, ...]:
-        """(logits,) or (mean, std) for a batch (SPEC §2: mean tanh, std softplus + 1e-5)."""
+        """(logits,) or (mean, std) for a batch (mean tanh, std softplus + 1e-5)."""
         h = self.trunk(obs)
         if self.discrete:
             return (self.logits_head(h),)
         return torch.tanh(self.mean_head(h)), F.softplus(self.std_head(h)) + MIN_STD
 
     def forward(self, obs: Tensor) -> Distribution:
-        """π(·|s) for a batch [B, obs_dim]: Categorical or per-dimension Normal (SPEC §2)."""
+        """π(·|s) for a batch [B, obs_dim]: Categorical or per-dimension Normal."""
         if self.discrete:
             (logits,) = self._heads(obs)
             return Categorical(logits=logits, validate_args=False)
@@ -120,18 +121,18 @@ class Actor(nn.Module):
         return Normal(mean, std, validate_args=False)
 
     def log_prob(self, dist: Distribution, actions: Tensor) -> Tensor:
-        """log π(a|s) per step [B], summed over action dimensions for the Gaussian (SPEC §3 loss)."""
+        """log π(a|s) per step [B], summed over action dimensions for the Gaussian (Alg. 1 l. 18)."""
         if self.discrete:
             return dist.log_prob(actions.long())
         return dist.log_prob(actions).sum(-1)
 
     def entropy(self, dist: Distribution) -> Tensor:
-        """H(π(·|s)) per step [B], summed over action dimensions for the Gaussian (SPEC §3 loss)."""
+        """H(π(·|s)) per step [B], summed over action dimensions for the Gaussian (Alg. 1 l. 18)."""
         ent = dist.entropy()
         return ent if self.discrete else ent.sum(-1)
 
     def dist_params(self, obs: Tensor) -> tuple[Tensor, ...]:
-        """(probs,) or (mean, std) for a batch: how a source policy is evaluated (SPEC §4 transfer)."""
+        """(probs,) or (mean, std) for a batch: how a source policy is evaluated (for L_H)."""
         if self.discrete:
             (logits,) = self._heads(obs)
             return (torch.softmax(logits, dim=-1),)
@@ -139,7 +140,7 @@ class Actor(nn.Module):
 
     @torch.no_grad()
     def act(self, obs: np.ndarray, generator: torch.Generator | None = None) -> np.ndarray | int:
-        """Sample a ~ π(·|s) for one observation (Algorithm 1 line 8); continuous samples are unclipped."""
+        """Sample a ~ π(·|s) for one observation (Alg. 1 l. 8); continuous samples are unclipped."""
         h = torch.as_tensor(obs, dtype=torch.float32)
         for layer in self._linears:
             h = self._act_fn(F.linear(h, layer.weight, layer.bias))
@@ -184,7 +185,7 @@ class Actor(nn.Module):
 
 
 class Critic(nn.Module):
-    """State value V(s), a separate MLP with one output (SPEC §2)."""
+    """State value V(s), a separate MLP with one output (appendix)."""
 
     def __init__(self, obs_dim: int, hidden: tuple[int, ...] = (64, 64), activation: str = "relu") -> None:
         super().__init__()
@@ -196,7 +197,7 @@ class Critic(nn.Module):
 
 
 class OptionNetwork(nn.Module):
-    """Option values Q_o(s,·) and terminations β(s,·) on a shared 2 × 32 trunk (SPEC §2, paper appendix)."""
+    """Option values Q_o(s,·) and terminations β(s,·) on a shared 2 × 32 trunk (paper appendix)."""
 
     def __init__(
         self, obs_dim: int, n_options: int, hidden: tuple[int, ...] = (32, 32), activation: str = "relu",

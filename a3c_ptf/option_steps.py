@@ -1,4 +1,4 @@
-"""The option learner's gradient steps — Algorithm 2 and Eq. 3 with Adam — in numpy.
+"""The option learner's gradient steps — Alg. 2 and Eq. (5) with Adam — in numpy.
 
 The option network is a 2 × 32 MLP; a torch step on a batch of 32 (forward, autograd, Adam over
 eight tensors) is ~0.7 ms of which almost all is per-call overhead, and the central learner
@@ -114,7 +114,7 @@ class _FlatAdam:
 
 
 class OptionSteps:
-    """Algorithm 2's option-value step and Eq. 3's termination step on ``net`` (numpy, Adam).
+    """Alg. 2's option-value step and Eq. (5)'s termination step on ``net`` (numpy, Adam).
 
     ``net``'s parameters are moved into one flat buffer (Q head, trunk, β head, in that order,
     so that each step's tensors are contiguous); the module keeps working as before.
@@ -144,7 +144,7 @@ class OptionSteps:
 
     def value_step(self, obs, rewards, next_obs, terminated, masks, gamma: float,
                    double_max: bool = False) -> float:
-        """One Algorithm 2 step on a minibatch; returns Σ m (y − Q)² / B before the step."""
+        """One Alg. 2 step on a minibatch; returns Σ m (y − Q)² / B before the step."""
         batch = len(rewards)
         inputs, zs, h, out = self.net.forward(np.concatenate([obs, next_obs]))
         q, q_next_online = out["q"][:batch], out["q"][batch:]
@@ -155,7 +155,7 @@ class OptionSteps:
             max_term = q_target_next[np.arange(batch), best][:, None]
         else:
             max_term = q_target_next.max(1, keepdims=True)
-        u = (1.0 - beta_next) * q_target_next + beta_next * max_term  # Eq. 1
+        u = (1.0 - beta_next) * q_target_next + beta_next * max_term  # Eq. (3)
         y = rewards[:, None] + gamma * (1.0 - terminated)[:, None] * u
         diff = q - y
         loss = float((masks * diff * diff).sum() / batch)
@@ -168,7 +168,7 @@ class OptionSteps:
         return loss
 
     def termination_step(self, next_obs, options, xi: float | str | None) -> float:
-        """One Eq. 3 step on arrived non-terminal transitions; ``xi`` None: the authors' gap rule;
+        """One Eq. (5) step on arrived non-terminal transitions; ``xi`` None: the authors' gap rule;
         "relative": ``XI_RELATIVE`` × mean |Q(s′, ·)| per row.
 
         Returns the surrogate mean(β(s′, o)·(A(s′, o) + ξ)) before the step.

@@ -1,4 +1,4 @@
-"""The option module: U (Eq. 1), option values (Algorithm 2), termination (Eq. 3), ε-greedy, masks (SPEC §4).
+"""The option module: U (Eq. (3)), option values (Alg. 2), termination (Eq. (5)), ε-greedy, masks.
 
 These torch functions are the reference, checked by hand in the tests; the option learner runs
 their numpy translation with a hand-written backward (``a3c_ptf/option_steps.py``), which a test
@@ -14,10 +14,10 @@ from torch import Tensor
 def option_value_upon_arrival(
     q_target_next: Tensor, beta_next: Tensor, q_online_next: Tensor | None = None, double_max: bool = False
 ) -> Tensor:
-    """Eq. 1: U(s′,o) = (1 − β(s′,o))·Q′(s′,o) + β(s′,o)·max_o′ Q′(s′,o′), [B, n], no gradient.
+    """Eq. (3): U(s′,o) = (1 − β(s′,o))·Q′(s′,o) + β(s′,o)·max_o′ Q′(s′,o′), [B, n], no gradient.
 
     With ``double_max`` the max term is Q′(s′, argmax_o′ Q(s′,o′)) with the online Q (the authors'
-    double-DQN variant, SPEC §4).
+    double-DQN variant, ``--double-max``).
     """
     with torch.no_grad():
         q_target_next = q_target_next.detach()
@@ -35,21 +35,21 @@ def option_value_upon_arrival(
 def option_value_loss(
     q: Tensor, rewards: Tensor, terminated: Tensor, masks: Tensor, upon_arrival: Tensor, gamma: float
 ) -> Tensor:
-    """Algorithm 2: y = r + γ(1 − terminated)·U; loss = Σ_b Σ_o m_{b,o}(y_{b,o} − Q_{b,o})² / B."""
+    """Alg. 2 l. 5–6: y = r + γ(1 − terminated)·U; loss = Σ_b Σ_o m_{b,o}(y_{b,o} − Q_{b,o})² / B."""
     not_done = 1.0 - terminated.to(q.dtype)
     y = rewards.to(q.dtype)[:, None] + gamma * not_done[:, None] * upon_arrival.detach()
     return (masks.to(q.dtype) * (y - q).pow(2)).sum() / q.shape[0]
 
 
 def option_advantage(q_next: Tensor, options: Tensor) -> Tensor:
-    """A(s′,o) = Q(s′,o) − max_o′ Q(s′,o′) per row [B] (paper, after Eq. 2); 0 for the best option."""
+    """A(s′,o) = Q(s′,o) − max_o′ Q(s′,o′) per row [B] (paper, after Eq. (4)); 0 for the best option."""
     q_next = q_next.detach()
     q_active = q_next.gather(1, options.long()[:, None]).squeeze(1)
     return q_active - q_next.max(dim=1).values
 
 
 def termination_loss(beta_next_active: Tensor, q_next: Tensor, options: Tensor, xi: float | Tensor) -> Tensor:
-    """Surrogate mean(β(s′,o)·(A(s′,o) + ξ)) whose gradient step is Eq. 3 (SPEC §4).
+    """Surrogate mean(β(s′,o)·(A(s′,o) + ξ)) whose gradient step is Eq. (5).
 
     A descent step θ ← θ − α∂loss/∂θ is θ_β ← θ_β − α/B Σ ∂β(s′,o)/∂θ_β·(A + ξ): it lowers β for
     the best option (A = 0, ξ > 0) and raises it for one worse by more than ξ. The caller drops
@@ -81,7 +81,7 @@ def adaptive_xi(q_next: Tensor, scale: float = 0.8) -> Tensor:
 
 
 class EpsilonSchedule:
-    """ε of the policy over options: linear from ``start`` by ``decay`` per episode to ``end`` (SPEC §4)."""
+    """ε of the policy over options: linear from ``start`` by ``decay`` per episode to ``end`` (Table 4)."""
 
     def __init__(self, start: float = 1.0, end: float = 0.05, decay: float = 1e-3) -> None:
         self.start, self.end, self.decay = float(start), float(end), float(decay)
@@ -92,7 +92,7 @@ class EpsilonSchedule:
 
 
 def epsilon_greedy(q: np.ndarray, epsilon: float, rng: np.random.Generator) -> int:
-    """Policy over options (paper §3.3): uniform with probability ε, else argmax with random tie-break."""
+    """Policy over options (Sec. 4.4): uniform with probability ε, else argmax with random tie-break."""
     q = np.asarray(q)
     if rng.random() < epsilon:
         return int(rng.integers(q.shape[0]))
@@ -101,7 +101,7 @@ def epsilon_greedy(q: np.ndarray, epsilon: float, rng: np.random.Generator) -> i
 
 
 def applicability_mask_discrete(source_probs: Tensor, actions: Tensor, options: Tensor) -> Tensor:
-    """m_i = 1 iff i = o or argmax_a π_i(a|s) = a, [B, n] float (SPEC §4; Algorithm 2 line 3).
+    """m_i = 1 iff i = o or argmax_a π_i(a|s) = a, [B, n] float (Alg. 2 l. 3).
 
     Ties between a source's most probable actions go to the first one (torch.argmax).
     """
@@ -114,12 +114,12 @@ def applicability_mask_discrete(source_probs: Tensor, actions: Tensor, options: 
 def applicability_mask_continuous(
     source_mean: Tensor, source_std: Tensor, actions: Tensor, options: Tensor, k: float = 1.0
 ) -> Tensor:
-    """m_i = 1 iff i = o or |a_d − μ_i,d(s)| ≤ k·σ_i,d(s) in every dimension d, [B, n] float (SPEC §4)."""
+    """m_i = 1 iff i = o or |a_d − μ_i,d(s)| ≤ k·σ_i,d(s) in every dimension d, [B, n] float (Alg. 2 l. 3)."""
     inside = ((actions[:, None, :] - source_mean).abs() <= k * source_std).all(dim=-1)
     inside[torch.arange(inside.shape[0]), options.long()] = True
     return inside.float()
 
 
 def sample_termination(beta: float, rng: np.random.Generator) -> bool:
-    """Call-and-return: the active option ends at s′ with probability β(s′,o) (SPEC §4)."""
+    """Call-and-return: the active option ends at s′ with probability β(s′,o) (Alg. 1 l. 12)."""
     return bool(rng.random() < beta)

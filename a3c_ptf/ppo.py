@@ -1,4 +1,4 @@
-"""The clipped PPO surrogate and its minibatch split (SPEC §5; Schulman et al. 2017, Eq. 7)."""
+"""The clipped PPO surrogate and its minibatch split (Schulman et al. 2017's L^CLIP; paper Table 3)."""
 from __future__ import annotations
 
 from collections.abc import Iterator
@@ -16,7 +16,7 @@ def ppo_loss(
     entropy_coef: float,
     normalize_advantages: bool = True,
 ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-    """(policy_loss, entropy, approx_kl, clipfrac) of PPO-clip (SPEC §5); the last three detached.
+    """(policy_loss, entropy, approx_kl, clipfrac) of PPO-clip; the last three detached.
 
     policy_loss = −mean(min(r·A, clip(r, 1−ε, 1+ε)·A)) − c_ent·mean(H), r = π_new/π_old;
     approx_kl = mean((r − 1) − log r) (the low-variance estimator); clipfrac = mean(|r − 1| > ε).
@@ -38,12 +38,12 @@ def ppo_loss(
 
 
 def minibatches(n: int, minibatch_size: int, generator: torch.Generator | None = None) -> Iterator[Tensor]:
-    """Index tensors of one epoch: a random permutation of range(n) cut into minibatches (SPEC §5)."""
+    """Index tensors of one epoch: a random permutation of range(n) cut into minibatches."""
     order = torch.randperm(n, generator=generator)
     for start in range(0, n, minibatch_size):
         yield order[start : start + minibatch_size]
 
 
 def value_loss(values: Tensor, returns: Tensor, coef: float = 0.5) -> Tensor:
-    """coef · mean((R − V(s))²) with the GAE returns R held fixed (SPEC §5; no value clipping)."""
+    """coef · mean((R − V(s))²) with the GAE returns R held fixed (no value clipping)."""
     return coef * (returns.detach() - values).pow(2).mean()

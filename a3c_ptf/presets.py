@@ -5,7 +5,7 @@ and the preset's name, are what the run records (its checkpoint, the TensorBoard
 ``config.json`` in the run folder). docs/PRESETS.md gives each value with where it comes from.
 
 - ``default``: this project's defaults (the ``Config`` field defaults).
-- ``paper``: the paper's text, literally (its §4 and the appendix's tables; Algorithm 1 with
+- ``paper``: the paper's text, literally (its Sec. 4 and the appendix's Tables 1–4; Alg. 1 with
   λ = 1 since it writes no λ).
 - ``authors``: the authors' published commands and code, per domain, as far as each setting can
   be expressed here (docs/PRESETS.md lists each, and what is left out).

@@ -10,7 +10,7 @@ def _floats(x: Tensor) -> list[float]:
 
 
 def n_step_returns(rewards: Tensor, bootstrap_value: float | Tensor, gamma: float) -> Tensor:
-    """R_t = r_t + γ R_{t+1}, R_T = bootstrap (Algorithm 1 lines 14–16; SPEC §3).
+    """R_t = r_t + γ R_{t+1}, R_T = bootstrap (Alg. 1 l. 14–16).
 
     The caller passes 0 when the rollout ended by termination and V(s_T) otherwise (truncation
     included). The result is a constant target (no gradient).
@@ -33,7 +33,7 @@ def gae(
     gamma: float,
     lam: float,
 ) -> tuple[Tensor, Tensor]:
-    """Generalised advantage estimation (Schulman et al. 2016; SPEC §5): (advantages, returns).
+    """Generalised advantage estimation (Schulman et al. 2016; for PPO): (advantages, returns).
 
     delta_t = r_t + γ(1 − term_t)·V(s_{t+1}) − V(s_t); A_t = delta_t + γλ(1 − end_t)·A_{t+1};
     returns = A + V. ``next_values[t]`` is V of the real next observation (also for a truncated

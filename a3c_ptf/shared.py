@@ -1,4 +1,4 @@
-"""Hogwild building blocks on shared memory: SharedAdam, gradient hand-over, ParameterStore (SPEC §3, §4).
+"""Hogwild building blocks on shared memory: SharedAdam, gradient hand-over, ParameterStore (Alg. 1 l. 4, 22).
 
 Everything here must reach the child processes through ``torch.multiprocessing`` (its pickler
 sends shared-memory handles); a plain ``pickle`` would copy the tensors instead.
@@ -17,7 +17,7 @@ Params = nn.Module | list[Tensor]
 
 
 class SharedAdam(torch.optim.Adam):
-    """Adam whose moments and step counts live in shared memory, the A3C paper's shared statistics (SPEC §3).
+    """Adam whose moments and step counts live in shared memory, the A3C paper's shared statistics.
 
     The state is created eagerly (``step`` a float32 scalar tensor, ``exp_avg`` / ``exp_avg_sq``
     zeros) and ``share_memory_()``'d, so every worker that received this object updates the same
@@ -117,7 +117,7 @@ class SharedAdam(torch.optim.Adam):
 
 
 def hand_over_gradients(local: Params, shared: Params) -> None:
-    """Make each shared parameter's ``.grad`` this update's local gradient (SPEC §3 Hogwild step).
+    """Make each shared parameter's ``.grad`` this update's local gradient (Alg. 1 l. 22, Hogwild).
 
     The shared ``.grad`` is rebound to the local gradient tensor (no copy, no accumulation): the
     classic "set only if None" aliasing piles gradients up across updates on torch ≥ 2.0, whose
@@ -129,7 +129,7 @@ def hand_over_gradients(local: Params, shared: Params) -> None:
 
 @torch.no_grad()
 def copy_parameters_(dst: Params, src: Params) -> None:
-    """In place ``dst ← src`` parameter by parameter (Algorithm 1 line 4: θ′ = θ); cheap in hot loops."""
+    """In place ``dst ← src`` parameter by parameter (Alg. 1 l. 4: θ′ = θ); cheap in hot loops."""
     dst, src = _params(dst), _params(src)
     if len(dst) != len(src):
         raise ValueError(f"copy_parameters_: {len(dst)} parameters vs {len(src)}")
@@ -142,7 +142,7 @@ def _params(x: Params) -> list[Tensor]:
 
 
 class ParameterStore:
-    """A versioned copy of a module's parameters in shared memory (SPEC §4: the option network).
+    """A versioned copy of a module's parameters in shared memory (the option network, for the workers).
 
     One writer (the option learner) ``publish``es, many readers ``pull_into`` their local copy.
     A seqlock keeps reads whole: the raw sequence number is odd while a publication is being

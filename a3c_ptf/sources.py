@@ -1,4 +1,4 @@
-"""Source policies (SPEC §7): save, load without running code, and check against an env.
+"""Source policies (docs/SOURCES.md): save, load without running code, and check against an env.
 
 A source file is a plain ``torch.save`` dict — the actor's weights and the metadata needed to
 rebuild and validate it (spaces, architecture, task) — loaded with ``weights_only=True``.

@@ -1,4 +1,4 @@
-"""The transfer term: f(t), f(β_o, t) and the cross-entropy H(π_o‖π) (SPEC §4; paper §3.4, Eq. 4–6)."""
+"""The transfer term: f(t), f(β_o, t) and the cross-entropy H(π_o‖π) (Sec. 4.5, Eq. (7); Alg. 1 l. 18)."""
 from __future__ import annotations
 
 import math
@@ -33,7 +33,7 @@ def transfer_time(clock: str, counter, total_steps: int) -> float:
 
 
 def transfer_weight(beta_active: Tensor, t: float, mode: str, c: float = 0.001) -> Tensor:
-    """Per-step weight of L_H (Eq. 6 and SPEC §4 ablation): ptf f(t)(1−β), time f(t), constant 1, none 0.
+    """Per-step weight of L_H (Eq. (7); Sec. 5.4's ablation): ptf f(t)(1−β), time f(t), constant 1, none 0.
 
     β is detached: the transfer loss trains the actor only, never the termination network.
     """
@@ -50,19 +50,19 @@ def transfer_weight(beta_active: Tensor, t: float, mode: str, c: float = 0.001) 
 
 
 def cross_entropy_categorical(source_probs: Tensor, logits: Tensor) -> Tensor:
-    """H(π_o‖π) = −Σ_a π_o(a|s) log π(a|s) per row [B] (SPEC §4, discrete actions)."""
+    """H(π_o‖π) = −Σ_a π_o(a|s) log π(a|s) per row [B] (discrete actions)."""
     return -(source_probs * torch.log_softmax(logits, dim=-1)).sum(-1)
 
 
 def cross_entropy_gaussian(source_mean: Tensor, source_std: Tensor, mean: Tensor, std: Tensor) -> Tensor:
-    """Closed-form H(N_o‖N) = Σ_d log σ + ½log 2π + (σ_o² + (μ_o − μ)²) / (2σ²), per row [B] (SPEC §4)."""
+    """Closed-form H(N_o‖N) = Σ_d log σ + ½log 2π + (σ_o² + (μ_o − μ)²) / (2σ²), per row [B]."""
     per_dim = torch.log(std) + _HALF_LOG_2PI + (source_std.pow(2) + (source_mean - mean).pow(2)) / (2.0 * std.pow(2))
     return per_dim.sum(-1)
 
 
 def transfer_loss(actor_dist: Distribution, source_params: tuple[Tensor, ...], weights: Tensor,
                   std_floor: float = 0.0, imitate_std: bool = True) -> Tensor:
-    """mean_t weight_t · H(π_o‖π)_t with the active option's source held fixed (Algorithm 1 line 18).
+    """mean_t weight_t · H(π_o‖π)_t with the active option's source held fixed (Alg. 1 l. 18).
 
     ``source_params`` is ``(probs,)`` or ``(mean, std)`` of the source active at each step.
     ``std_floor``: a Gaussian source's σ is taken as at least this, so a near-deterministic source
@@ -88,7 +88,7 @@ def transfer_loss(actor_dist: Distribution, source_params: tuple[Tensor, ...], w
 def transfer_gradients(params: list[Tensor], l_transfer: Tensor,
                        scale: str) -> tuple[Tensor, ...] | None:
     """∇L_H for :func:`apply_transfer_gradient` (``relative`` only; ``absolute`` adds λ·L_H to
-    the loss instead, as Algorithm 1 l. 18 writes it, and gets None). ``relative`` makes λ the
+    the loss instead, as Alg. 1 l. 18 writes it, and gets None). ``relative`` makes λ the
     share of the policy gradient that imitation takes, whatever the domain's reward scale
     (docs/TRANSFER.md). Call before the loss's backward (it keeps the graph)."""
     if scale == "absolute" or not l_transfer.requires_grad:
