@@ -1,4 +1,4 @@
-"""An A3C / PTF-A3C actor worker process (the paper's Algorithm 1, one thread of it).
+"""An A3C / PTF-A3C actor worker process (the paper's Alg. 1, one thread of it).
 
 Each rollout: copy the global actor and critic → act ``t_max`` steps with π (and, for PTF, run
 the options' call-and-return) → n-step returns → A3C loss (+ the f(β,t)-weighted transfer loss,
@@ -30,7 +30,7 @@ REPORT_EVERY = 1.0
 
 
 class EpisodeTracker:
-    """Per-episode statistics of SPEC §8: discounted and plain return, length, success."""
+    """Per-episode statistics: discounted (the paper's y-axis) and plain return, length, success."""
 
     def __init__(self, gamma: float):
         self.gamma = gamma
@@ -72,7 +72,7 @@ class LossAverager:
 
 
 def episode_message(who, episode: EpisodeTracker, success: bool | None, options=None) -> dict:
-    """A finished episode's statistics for the supervisor (SPEC §8); ``success`` None = unknown."""
+    """A finished episode's statistics for the supervisor; ``success`` None = unknown."""
     msg = {"kind": "episode", "who": who, "discounted_return": episode.discounted,
            "return": episode.undiscounted, "length": episode.length}
     if success is not None:

@@ -1,11 +1,11 @@
-"""A Deep-CAPS worker process (SPEC §6): the agent executes the options it chooses.
+"""A Deep-CAPS worker process (the paper's Sec. 5 baseline): the agent executes the options it chooses.
 
 Options = the source policies + the primitive policies (``a3c_ptf.caps``). Each rollout of
 ``t_max`` steps (across episode ends): refresh the option network → the active option picks the
 action (discrete source: greedy; continuous source: a Gaussian sample; primitive: its fixed
 action) → call-and-return on β(s′, o) with the ε-greedy policy over options → push the steps'
 ``(s, a, r, s′, terminated, o, m)`` to the central option learner, which learns the option values
-and terminations as in SPEC §4. No policy network of its own: nothing is pushed to the shared
+and terminations as in PTF (Eq. (3), Alg. 2, Eq. (5)). No policy network of its own: nothing is pushed to the shared
 actor and critic (they stay as the supervisor created them).
 """
 from __future__ import annotations
@@ -33,7 +33,7 @@ def run_caps(rank: int, ctx: RunContext, restart: int = 0) -> None:
 
 
 class CapsWorker:
-    """One Deep-CAPS actor: executes the options, feeds the option learner (SPEC §6)."""
+    """One Deep-CAPS actor: executes the options, feeds the option learner."""
 
     def __init__(self, rank: int, config, source_paths, seams, restart: int = 0):
         self.rank, self.cfg, self.seams = rank, config, seams

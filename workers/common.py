@@ -138,7 +138,7 @@ def obs_dim(space: gym.Space) -> int:
 
 
 def build_models(config: Config, observation_space, action_space) -> tuple[Actor, Critic]:
-    """The actor and critic of SPEC §2 with the run's architecture."""
+    """The actor and critic (paper appendix, "Network structure") with the run's architecture."""
     hidden = (config.hidden,) * config.hidden_layers
     n = obs_dim(observation_space)
     return (Actor(n, action_space, hidden=hidden, activation=config.activation),

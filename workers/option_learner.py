@@ -1,4 +1,4 @@
-"""The central option learner process (SPEC §4): replay buffer, option values, terminations.
+"""The central option learner process (Alg. 1 l. 19–20, Alg. 2): replay buffer, option values, terminations.
 
 Workers push each rollout's ``(s, a, r, s′, terminated, o, m)`` as one batch into a bounded queue;
 this process owns the replay buffer (a numpy ring whose memory is committed as it fills), the
@@ -6,9 +6,9 @@ option network, its target copy and their Adam, and publishes the network into s
 with a version counter. It never blocks a worker: a full queue makes the worker drop its batch
 (counted).
 
-Per arriving batch: the termination update of Eq. 3 on its non-terminal transitions. Then
-option-value updates of Algorithm 2 on uniform minibatches, at most ``option_update_ratio`` per
-transition received since learning started (Algorithm 1 does one per step). The steps are numpy
+Per arriving batch: the termination update of Eq. (5) on its non-terminal transitions. Then
+option-value updates of Alg. 2 on uniform minibatches, at most ``option_update_ratio`` per
+transition received since learning started (Alg. 1 l. 19 does one per step). The steps are numpy
 (``a3c_ptf/option_steps.py``): on 2 cores the learner's CPU comes out of the workers' share.
 """
 from __future__ import annotations
@@ -134,7 +134,7 @@ class OptionLearner:
         self.target = copy.deepcopy(self.net)
         for p in self.target.parameters():
             p.requires_grad_(False)
-        caps = cfg.algo == "caps"  # Deep-CAPS has its own option hyper-parameters (SPEC §6)
+        caps = cfg.algo == "caps"  # Deep-CAPS has its own option hyper-parameters (Table 1)
         self.steps = OptionSteps(self.net, self.target, lr=cfg.caps_lr if caps else cfg.option_lr,
                                  separate_optimizers=cfg.option_separate_adam)
         capacity = cfg.caps_replay_capacity if caps else cfg.replay_capacity
@@ -205,7 +205,7 @@ class OptionLearner:
 
     def update_termination(self, next_obs, terminated, options) -> None:
         """Eq. (5) on the arriving non-terminal transitions: one gradient step on the batch, or
-        (``--termination-updates transition``) one per transition, as Algorithm 1 l. 19–20."""
+        (``--termination-updates transition``) one per transition, as Alg. 1 l. 19–20."""
         keep = terminated < 0.5
         if not keep.any():
             return
@@ -222,7 +222,7 @@ class OptionLearner:
         self.changed = True
 
     def update_values(self, max_updates: int) -> int:
-        """Algorithm 2 on uniform minibatches, within the update budget; returns updates done."""
+        """Alg. 2 on uniform minibatches, within the update budget; returns updates done."""
         if not self.learning:
             return 0
         budget = self.cfg.option_update_ratio * (self.received - self.received_at_start)

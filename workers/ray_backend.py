@@ -513,7 +513,7 @@ class RayRun(RunBase):
                                      option)
 
     def save_policy(self, path: Path) -> Path:
-        """The latest copy of the global actor as a source-policy file (SPEC §7)."""
+        """The latest copy of the global actor as a source-policy file (docs/SOURCES.md)."""
         self.actor.load_state_dict(self.last_state["actor"])
         return self.save_actor(path, self.actor, self.last_state["counters"]["env_steps"])
 

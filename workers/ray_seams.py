@@ -1,4 +1,4 @@
-"""The two seams (ARCHITECTURE.md), Ray flavour: a worker's view of the server and the learner.
+"""The two seams (docs/DESIGN.md), Ray flavour: a worker's view of the server and the learner.
 
 A worker calls the same methods as on :class:`workers.seams.LocalSeams`; here they are remote
 calls to Ray actors, arranged so that a worker makes one blocking round trip per rollout:

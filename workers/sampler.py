@@ -1,4 +1,4 @@
-"""A PPO / PTF-PPO worker process (SPEC §5): asynchronous PPO-clip on the A3C workers' seams.
+"""A PPO / PTF-PPO worker process (Schulman et al. 2017): asynchronous PPO-clip on the A3C workers' seams.
 
 Each rollout: copy the global actor and critic — this snapshot is π_old → act ``rollout_steps``
 steps with π, across episode ends (PTF-PPO: the options' call-and-return runs alongside) → GAE

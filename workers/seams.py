@@ -1,4 +1,4 @@
-"""The two seams of the design (ARCHITECTURE.md), local flavour: shared memory and queues.
+"""The two seams of the design (docs/DESIGN.md), local flavour: shared memory and queues.
 
 Workers talk to the rest of the run only through a seams object:
 - parameters: ``pull_parameters`` (global → local copy) and ``push_gradients`` (Hogwild step);
@@ -33,13 +33,13 @@ class LocalSeams:
         return got
 
     def pull_parameters(self, actor: nn.Module, critic: nn.Module) -> None:
-        """Algorithm 1 line 4: θ′ = θ, θ′_v = θ_v (in place)."""
+        """Alg. 1 l. 4: θ′ = θ, θ′_v = θ_v (in place)."""
         p = self._params
         copy_parameters_(p(actor), p(self.ctx.actor))
         copy_parameters_(p(critic), p(self.ctx.critic))
 
     def push_gradients(self, actor: nn.Module, critic: nn.Module) -> None:
-        """Algorithm 1 line 22: apply this update's local gradients to θ, θ_v without a lock."""
+        """Alg. 1 l. 22: apply this update's local gradients to θ, θ_v without a lock."""
         p = self._params
         hand_over_gradients(p(actor), p(self.ctx.actor))
         hand_over_gradients(p(critic), p(self.ctx.critic))

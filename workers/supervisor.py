@@ -231,7 +231,7 @@ class RunBase:
         return path
 
     def save_actor(self, path: Path, actor, env_steps: int) -> Path:
-        """``actor`` as a source-policy file (SPEC §7), labelled with this run's task."""
+        """``actor`` as a source-policy file (docs/SOURCES.md), labelled with this run's task."""
         label, task = resolve_task(self.config)
         return save_source(path, actor, self.observation_space, self.action_space,
                            task=task or label,
@@ -609,7 +609,7 @@ class Supervisor(RunBase):
             "shared parameters")
 
     def save_policy(self, path: Path) -> Path:
-        """The current global actor as a source-policy file (SPEC §7)."""
+        """The current global actor as a source-policy file (docs/SOURCES.md)."""
         return self.save_actor(path, self.ctx.actor, self.ctx.counters.get("env_steps"))
 
 def train(config: Config, resume: str | None = None, quiet: bool = False) -> int:
