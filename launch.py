@@ -15,8 +15,9 @@ from dataclasses import fields
 
 from a3c_ptf.config import Config, config_fields
 
-GROUPS = {"run": "the run", "a3c": "A3C (SPEC §3)", "ptf": "PTF (SPEC §4)",
-          "ppo": "PPO (SPEC §5)", "caps": "Deep-CAPS (SPEC §6)"}
+GROUPS = {"run": "the run", "a3c": "A3C (paper Alg. 1, Table 2)",
+          "ptf": "PTF (paper Sec. 4, Table 4)", "ppo": "PPO (paper Table 3)",
+          "caps": "Deep-CAPS (paper Table 1)"}
 
 
 def _bool(text: str) -> bool:

@@ -1,4 +1,5 @@
-"""One definition per experiment of SPEC §9: task, methods (Config overrides), panels, budget, seeds.
+"""One definition per experiment (the paper's Figs. 3–6 and 8–12, beside a sensitivity panel):
+task, methods (Config overrides), panels, budget, seeds.
 
 Budgets and seed counts are sized for a 2-core machine (the paper averages 20 seeds at larger
 budgets); ``python -m experiments run FIG --seeds N --budget STEPS`` overrides both.
@@ -13,7 +14,8 @@ from dataclasses import dataclass
 BUDGET = {"grid": 300_000, "pinball": 1_000_000, "reacher": 2_000_000}
 #: Default seeds per domain (the paper used 20).
 SEEDS = {"grid": 10, "pinball": 10, "reacher": 10}
-#: Optimal average discounted return of the grid targets (SPEC §1.1): the curves' ceiling.
+#: Optimal average discounted return of the grid targets (γ = 0.99, uniform start; computed for
+#: g′ = (15, 9) on W and on W′): the curves' ceiling.
 GRID_OPTIMUM = {"W": 4.25, "W_prime": 4.26}
 
 A3C = {"algo": "a3c"}
@@ -232,7 +234,7 @@ FIGURES: dict[str, Figure] = {f.name: f for f in [
                 "PTF-PPO reaches a higher return than PPO")),
     Figure(
         name="fig11", paper="Figure 11", task="grid-g",
-        title="Influence of the weighting factor f(β_o, t) (Eq. 6) on PTF-A3C, task g, W",
+        title="Influence of the weighting factor f(β_o, t) (Eq. (7)) on PTF-A3C, task g, W",
         methods={"A3C": A3C, "PTF-A3C": PTF_A3C,
                  "PTF-A3C f(t)": {**PTF_A3C, "transfer_weight": "time"},
                  "PTF-A3C constant": {**PTF_A3C, "transfer_weight": "constant"}},

@@ -256,20 +256,22 @@ default budgets and seed counts fit a 2-core machine (see each figure)."""
 
 
 DIFFERENCES = """\
-What differs from the paper's setting (SPEC settles each; the sensitivity panel measures four):
+What differs from the paper's setting (docs/DESIGN.md and docs/PRESETS.md give each choice; the
+sensitivity panel measures four):
 - Seeds: the paper averages 20; the seed counts here are the ones each figure states (the
   budget of one 2-core machine), so the intervals are wide and a verdict on a small gap is weak.
 - Workers: the paper's A3C runs 8 processes; every run here has 1 worker (+ the option learner
   for PTF and Deep-CAPS), so two runs share the 2 cores without competing. More workers on 2
   cores only make gradients staler and starve the option learner (scaling section).
 - The option learner runs in its own process and learns as fast as it can, never blocking the
-  workers (Algorithm 1 interleaves one update per step); with 1 worker it makes about 0.7
+  workers (Alg. 1 l. 19–20 interleave one update per step); with 1 worker it makes about 0.7
   updates per transition here.
 - Budgets: the paper's figures are not in its source, so their x-axes are unknown; the budgets
   are the ones each figure states (grid 300k steps, pinball 1M; reacher's is given there).
 - Paper over authors' code where they part: λ = 1, ξ = 0.001, the plain max in U, t counted in
   finished episodes, option learning from 1,000 transitions (the authors': 10,000).
-- Rewards as SPEC §1: pinball's normalised paper reward, reacher's sparse +1 at the target."""
+- Rewards as the paper's text (Sec. 5.2, 5.3): pinball's normalised reward, reacher's sparse
+  +1 at the target."""
 
 
 def suite_section(out: Path, figures) -> str:

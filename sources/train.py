@@ -1,12 +1,12 @@
 #!/usr/bin/env python3
-"""Regenerate the shipped source policies (SPEC §7) with this project's own A3C.
+"""Regenerate the shipped source policies (docs/SOURCES.md) with this project's own A3C.
 
   python sources/train.py                      # all 11 source tasks + the imperfect grid ones
   python sources/train.py grid-G1 pinball-G2   # just these
 
 Each task is trained by ``launch.py --algo a3c`` with the settings in RECIPES, then measured
 (grid: greedy from every free cell; pinball and reacher: sampled episodes from the task's
-start distribution) and copied to ``sources/<task>.pt`` only if it meets SPEC §7's bar. For the
+start distribution) and copied to ``sources/<task>.pt`` only if it meets the bar (``BAR``). For the
 grid, policy snapshots taken during training give the "imperfect" sources of the paper's
 Figure 6: the earliest snapshot reaching its goal from 40–70 % of the free cells, copied to
 ``sources/imperfect/<task>.pt``. The table of measured success rates goes to
@@ -34,7 +34,7 @@ from envs.tasks import SOURCE_TASKS, get_task  # noqa: E402
 from workers.evaluator import evaluate  # noqa: E402
 from workers.supervisor import train  # noqa: E402
 
-#: SPEC §7's bar per domain, and how each source is trained (flags of launch.py).
+#: The success a shipped source must reach per domain, and how each source is trained (flags of launch.py).
 BAR = {"grid": 0.95, "pinball": 0.90, "reacher": 0.80}
 RECIPES = {
     "grid": dict(total_steps=1_000_000, policy_snapshot_every=10_000),
@@ -50,7 +50,7 @@ IMPERFECT = (0.40, 0.70)
 
 
 def measure(path: Path, task_name: str, seed: int = 12345, layout: str | None = None) -> float:
-    """SPEC §7's success rate of a source file on its own task (grid: on ``layout`` if given)."""
+    """The success rate of a source file on its own task (grid: on ``layout`` if given)."""
     task = get_task(task_name)
     env = task.make()
     policy = load_source(path, env)
@@ -122,8 +122,8 @@ def write_table(rows: list[dict]) -> None:
     lines = ["# Source policies", "",
              "Trained by this project's A3C (`python sources/train.py`); success is measured by "
              "`sources/train.py` itself: grid = greedy from every free cell but the goal; pinball "
-             "and reacher = sampled episodes from the task's start (100 and 50). SPEC §7's bar: "
-             "grid ≥ 95 %, pinball ≥ 90 %, reacher ≥ 80 %.", "",
+             "and reacher = sampled episodes from the task's start (100 and 50). The bar a shipped "
+             "source must meet: grid ≥ 95 %, pinball ≥ 90 %, reacher ≥ 80 %.", "",
              "| source | success | shipped policy | imperfect snapshot (steps, success) | wall time | command |",
              "|---|---|---|---|---|---|"]
     for name in [t for d in SOURCE_TASKS.values() for t in d]:
