@@ -1,4 +1,4 @@
-"""The A3C loss (SPEC §3) on a two-step rollout, values and gradients by hand; global-norm clipping."""
+"""The A3C loss (Alg. 1 l. 17–18) on a two-step rollout, values and gradients by hand; global-norm clipping."""
 import math
 
 import torch

@@ -66,7 +66,7 @@ def test_a_rollout_played_after_it_is_the_step_by_step_call_and_return(episode_e
     assert batch.episode_switches == stepwise.episode_switches > 0
     np.testing.assert_array_equal(batch.episode_option_steps, stepwise.episode_option_steps)
     assert batch.episode_option_steps.sum() == 32
-    # β(s_t, o_t) for Eq. 6, as the torch network gives it on the rollout batch
+    # β(s_t, o_t) for Eq. (7), as the torch network gives it on the rollout batch
     want_beta = batch.active_beta(torch.as_tensor(states[:32]), torch.as_tensor(got))
     np.testing.assert_allclose(got_beta, want_beta.numpy(), rtol=1e-5, atol=1e-6)
 

@@ -1,4 +1,4 @@
-"""Deep-CAPS (SPEC §6): primitives, the executed option's action (grid and pinball), the widened
+"""Deep-CAPS (the paper's baseline, Sec. 5): primitives, the executed option's action (grid and pinball), the widened
 applicability mask by hand, and a short end-to-end run."""
 import gymnasium as gym
 import numpy as np

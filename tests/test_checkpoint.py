@@ -137,7 +137,7 @@ def test_source_files_are_checked_against_the_env(tmp_path):
 
 
 def test_nothing_in_the_code_base_loads_a_file_with_pickle():
-    """Files are read by torch.load(weights_only=True) only (SPEC §7). workers/channels.py
+    """Files are read by torch.load(weights_only=True) only (docs/SOURCES.md). workers/channels.py
     unpickles messages between the run's own processes, as multiprocessing.Queue does."""
     allowed = {ROOT / "workers" / "channels.py"}
     files = [ROOT / "launch.py", *ROOT.glob("a3c_ptf/*.py"), *ROOT.glob("workers/*.py"),

@@ -1,4 +1,4 @@
-"""ptf/GridWorld-v0 (SPEC §1.1): moves, walls, observations, reward, truncation, seeding, errors."""
+"""ptf/GridWorld-v0 (Sec. 5.1): moves, walls, observations, reward, truncation, seeding, errors."""
 import numpy as np
 import pytest
 import gymnasium as gym

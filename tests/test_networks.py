@@ -1,4 +1,4 @@
-"""Actor, Critic, OptionNetwork (SPEC §2): shapes, heads, and hand-set weights with hand-computed outputs."""
+"""Actor, Critic, OptionNetwork (paper appendix): shapes, heads, and hand-set weights with hand-computed outputs."""
 import math
 
 import numpy as np

@@ -1,4 +1,4 @@
-"""The numpy option steps (Algorithm 2, Eq. 3, Adam) against torch autograd and torch's Adam."""
+"""The numpy option steps (Alg. 2, Eq. (5), Adam) against torch autograd and torch's Adam."""
 import copy
 
 import numpy as np

@@ -1,4 +1,4 @@
-"""The option module (SPEC §4; Eq. 1, Algorithm 2, Eq. 3), with hand-computed numbers."""
+"""The option module (Eq. (3), Alg. 2, Eq. (5)), with hand-computed numbers."""
 import copy
 
 import numpy as np

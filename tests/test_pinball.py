@@ -1,8 +1,8 @@
-"""Tests of ``ptf/Pinball-v0`` (SPEC §1.2).
+"""Tests of ``ptf/Pinball-v0`` (Sec. 5.2, with the authors' collision rules).
 
 States are built directly through the unwrapped env's ``set_state(x, y, xdot, ydot)`` (it sets
 the attributes ``x``, ``y``, ``xdot``, ``ydot``). With r = 0.02 a sub-step moves the ball by
-0.001 · v, so the numbers below follow by hand from the SPEC's rules.
+0.001 · v, so the numbers below follow by hand from the env's rules.
 """
 import math
 
@@ -201,7 +201,7 @@ def test_random_starts_avoid_obstacles_and_goal():
     assert 4150 < len(unique) < 4420  # 10,000 uniform draws of 4938: ≈ 4286 distinct expected
     for x, y in unique:
         assert round(x * 100) == pytest.approx(x * 100, abs=1e-9)  # on the 0.01 grid
-        assert not ball_overlaps(x, y, R, polygons)  # the SPEC's 17-point test
+        assert not ball_overlaps(x, y, R, polygons)  # the start's 17-point test
         assert math.hypot(x - 0.1, y - 0.1) >= 0.04
     xs, ys = np.array(unique).T
     dist = _edge_distances(xs, ys, polygons)
@@ -210,7 +210,7 @@ def test_random_starts_avoid_obstacles_and_goal():
         if d > 1e-9:
             assert all(_winding_number(x, y, p) == 0 for p in polygons)
     # Independent check 2: the ball clears every edge, except at the few grid points where a
-    # sharp vertex pokes between the SPEC's sample points (an accepted property of the rule,
+    # sharp vertex pokes between the start test's sample points (an accepted property of the rule,
     # 18 of the 4983 free grid points of this map; docs): there the centre is still outside.
     close = dist < R - 1e-9
     assert close.sum() <= 18

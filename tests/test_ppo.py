@@ -1,4 +1,4 @@
-"""PPO / PTF-PPO workers (SPEC §5): the value loss by hand, the asynchronous minibatch loop whose
+"""PPO / PTF-PPO workers: the value loss by hand, the asynchronous minibatch loop whose
 ratio moves across epochs, rollouts across episode ends, PTF-PPO's transfer term and
 transitions, and short end-to-end runs."""
 import copy

@@ -1,4 +1,4 @@
-"""PPO-clip loss (SPEC §5) against hand numbers: clipping, gradients, approx_kl, clipfrac."""
+"""PPO-clip loss (Schulman et al. 2017) against hand numbers: clipping, gradients, approx_kl, clipfrac."""
 import math
 
 import torch

@@ -146,7 +146,7 @@ def test_the_replay_ring_wraps_around_and_keeps_the_newest():
 
 
 def test_per_transition_termination_updates_step_once_per_non_terminal_transition():
-    """--termination-updates transition: Algorithm 1 l. 19–20, one Eq. (5) step per transition."""
+    """--termination-updates transition: Alg. 1 l. 19–20, one Eq. (5) step per transition."""
     spawn = mp.get_context("spawn")
     steps = {}
     for mode in ("batch", "transition"):

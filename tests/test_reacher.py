@@ -1,4 +1,4 @@
-"""ptf/Reacher-v0 (SPEC §1.3): target placement, reward and end, seeding, dm_control equivalence."""
+"""ptf/Reacher-v0 (Sec. 5.3): target placement, reward and end, seeding, dm_control equivalence."""
 import math
 import warnings
 
@@ -197,7 +197,7 @@ def test_bad_arguments_raise(kwargs, name):
 
 def test_check_env_passes():
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # the SPEC's infinite observation bounds draw a warning
+        warnings.simplefilter("ignore")  # the infinite observation bounds draw a warning
         check_env(gym.make("ptf/Reacher-v0").unwrapped)
 
 

@@ -1,4 +1,4 @@
-"""n-step returns (Algorithm 1 lines 14–16) and GAE, with termination vs truncation, by hand."""
+"""n-step returns (Alg. 1 l. 14–16) and GAE, with termination vs truncation, by hand."""
 import torch
 
 from a3c_ptf.returns import gae, n_step_returns

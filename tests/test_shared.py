@@ -1,4 +1,4 @@
-"""SharedAdam, gradient hand-over, parameter copy and ParameterStore (SPEC §3 Hogwild), across spawn'ed processes."""
+"""SharedAdam, gradient hand-over, parameter copy and ParameterStore (Alg. 1 l. 4, 22, Hogwild), across spawn'ed processes."""
 import copy
 import io
 

@@ -1,5 +1,6 @@
-"""The shipped sources meet SPEC §7's bar on their own tasks; on the changed map W′ they mostly fail
-(what fig5 asks PTF to cope with). Measured by sources/train.py's own success measure."""
+"""The shipped sources meet their bar (docs/SOURCES.md) on their own tasks; on the changed map W′
+they mostly fail (what fig5 asks PTF to cope with). Measured by sources/train.py's own success
+measure."""
 import importlib.util
 from pathlib import Path
 

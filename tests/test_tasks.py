@@ -1,4 +1,4 @@
-"""The named-task table (SPEC §1.4): every task builds, passes check_env, and has its goal."""
+"""The named-task table (envs/tasks.py): every task builds, passes check_env, and has its goal."""
 import math
 import warnings
 

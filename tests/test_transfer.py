@@ -1,4 +1,4 @@
-"""f(t), f(β, t) and the cross-entropies of the transfer term (SPEC §4; paper Eq. 6), by hand."""
+"""f(t), f(β, t) and the cross-entropies of the transfer term (paper Eq. (7), Alg. 1 l. 18), by hand."""
 import math
 
 import numpy as np
