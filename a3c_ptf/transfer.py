@@ -14,7 +14,7 @@ _HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
 
 
 def f_time(t: float | np.ndarray, c: float = 0.001) -> float | np.ndarray:
-    """f(t) = (1 + tanh(3 − c·t)) / 2, the slow decay of transfer (paper appendix, PTF table)."""
+    """f(t) = (1 + tanh(3 − c·t)) / 2, the slow decay of transfer (paper Table 4)."""
     value = (1.0 + np.tanh(3.0 - c * np.asarray(t, dtype=np.float64))) / 2.0
     return float(value) if np.ndim(value) == 0 else value
 
