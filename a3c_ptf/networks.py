@@ -1,4 +1,4 @@
-"""Actor, critic and option network (SPEC §2, paper appendix "Network structure").
+"""Actor, critic and option network (the paper's appendix, "Network structure").
 
 One builder for all of them: the activation table (each activation as a module, a torch function,
 numpy and its numpy derivative, side by side), :func:`trunk` for the hidden layers and
@@ -17,7 +17,8 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 from torch.distributions import Categorical, Distribution, Normal
 
-# Lower bound of the Gaussian standard deviation (SPEC §2: softplus(linear) + 1e-5).
+# Lower bound of the Gaussian standard deviation: softplus(linear) + 1e-5 (state-dependent, as the
+# authors' code).
 MIN_STD = 1e-5
 
 
@@ -119,7 +120,7 @@ class NumpyForward:
 
 
 def _activation(name: str) -> type[nn.Module]:
-    """Look up an activation by name (SPEC §2: ReLU by default, configurable)."""
+    """Look up an activation by name (ReLU by default: the paper names none; the authors: relu6)."""
     try:
         return ACTIVATIONS[name].module
     except KeyError:
@@ -127,7 +128,7 @@ def _activation(name: str) -> type[nn.Module]:
 
 
 def trunk(in_dim: int, hidden: tuple[int, ...], activation: str = "relu") -> nn.Sequential:
-    """Hidden layers only, each followed by the activation (SPEC §2 shared bodies)."""
+    """Hidden layers only, each followed by the activation (the shared bodies)."""
     act = _activation(activation)
     layers: list[nn.Module] = []
     for width in hidden:
@@ -137,7 +138,7 @@ def trunk(in_dim: int, hidden: tuple[int, ...], activation: str = "relu") -> nn.
 
 
 def mlp(in_dim: int, hidden: tuple[int, ...], out_dim: int, activation: str = "relu") -> nn.Sequential:
-    """Fully connected net with a linear output layer (SPEC §2: 2 × 64 actor / critic)."""
+    """Fully connected net with a linear output layer (appendix: 2 × 64 actor / critic)."""
     body = trunk(in_dim, hidden, activation)
     return nn.Sequential(*body, nn.Linear(_width(in_dim, hidden), out_dim))
 
@@ -152,7 +153,7 @@ def linears(layers: nn.Sequential) -> list[nn.Linear]:
 
 
 class Actor(nn.Module):
-    """Policy π(a|s): softmax (Discrete) or state-dependent Gaussian (Box) head (SPEC §2)."""
+    """Policy π(a|s): softmax (Discrete) or state-dependent Gaussian (Box) head (appendix)."""
 
     def __init__(
         self,
@@ -184,14 +185,14 @@ class Actor(nn.Module):
             self.std_head = nn.Linear(width, self.action_dim)
 
     def _heads(self, obs: Tensor) -> tuple[Tensor, ...]:
-        """(logits,) or (mean, std) for a batch (SPEC §2: mean tanh, std softplus + 1e-5)."""
+        """(logits,) or (mean, std) for a batch (mean tanh, std softplus + 1e-5)."""
         h = self.trunk(obs)
         if self.discrete:
             return (self.logits_head(h),)
         return gaussian_head(self.mean_head(h), self.std_head(h))
 
     def forward(self, obs: Tensor) -> Distribution:
-        """π(·|s) for a batch [B, obs_dim]: Categorical or per-dimension Normal (SPEC §2)."""
+        """π(·|s) for a batch [B, obs_dim]: Categorical or per-dimension Normal."""
         if self.discrete:
             (logits,) = self._heads(obs)
             return Categorical(logits=logits, validate_args=False)
@@ -199,18 +200,18 @@ class Actor(nn.Module):
         return Normal(mean, std, validate_args=False)
 
     def log_prob(self, dist: Distribution, actions: Tensor) -> Tensor:
-        """log π(a|s) per step [B], summed over action dimensions for the Gaussian (SPEC §3 loss)."""
+        """log π(a|s) per step [B], summed over action dimensions for the Gaussian (Alg. 1 l. 18)."""
         if self.discrete:
             return dist.log_prob(actions.long())
         return dist.log_prob(actions).sum(-1)
 
     def entropy(self, dist: Distribution) -> Tensor:
-        """H(π(·|s)) per step [B], summed over action dimensions for the Gaussian (SPEC §3 loss)."""
+        """H(π(·|s)) per step [B], summed over action dimensions for the Gaussian (Alg. 1 l. 18)."""
         ent = dist.entropy()
         return ent if self.discrete else ent.sum(-1)
 
     def dist_params(self, obs: Tensor) -> tuple[Tensor, ...]:
-        """(probs,) or (mean, std) for a batch: how a source policy is evaluated (SPEC §4 transfer)."""
+        """(probs,) or (mean, std) for a batch: how a source policy is evaluated (for L_H)."""
         if self.discrete:
             (logits,) = self._heads(obs)
             return (torch.softmax(logits, dim=-1),)
@@ -218,7 +219,7 @@ class Actor(nn.Module):
 
     @torch.no_grad()
     def act(self, obs: np.ndarray, generator: torch.Generator | None = None) -> np.ndarray | int:
-        """Sample a ~ π(·|s) for one observation (Algorithm 1 line 8); continuous samples are unclipped."""
+        """Sample a ~ π(·|s) for one observation (Alg. 1 l. 8); continuous samples are unclipped."""
         h = torch.as_tensor(obs, dtype=torch.float32)
         for layer in self._linears:
             h = self._act_fn(F.linear(h, layer.weight, layer.bias))
@@ -262,7 +263,7 @@ class Actor(nn.Module):
 
 
 class Critic(nn.Module):
-    """State value V(s), a separate MLP with one output (SPEC §2)."""
+    """State value V(s), a separate MLP with one output (appendix)."""
 
     def __init__(self, obs_dim: int, hidden: tuple[int, ...] = (64, 64), activation: str = "relu") -> None:
         super().__init__()
@@ -274,7 +275,7 @@ class Critic(nn.Module):
 
 
 class OptionNetwork(nn.Module):
-    """Option values Q_o(s,·) and terminations β(s,·) on a shared 2 × 32 trunk (SPEC §2, paper appendix)."""
+    """Option values Q_o(s,·) and terminations β(s,·) on a shared 2 × 32 trunk (paper appendix)."""
 
     def __init__(
         self, obs_dim: int, n_options: int, hidden: tuple[int, ...] = (32, 32), activation: str = "relu",

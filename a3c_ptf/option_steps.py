@@ -161,7 +161,7 @@ class OptionSteps:
 
     def value_step(self, obs, rewards, next_obs, terminated, masks, gamma: float,
                    double_max: bool = False) -> float:
-        """One Algorithm 2 step on a minibatch; returns Σ m (y − Q)² / B before the step."""
+        """One Alg. 2 step on a minibatch; returns Σ m (y − Q)² / B before the step."""
         batch = len(rewards)
         inputs, zs, h = self.net.trace(np.concatenate([obs, next_obs]))
         out = self.net.outputs(h)

@@ -20,7 +20,7 @@ XI_RELATIVE = 0.001
 
 
 class EpsilonSchedule:
-    """ε of the policy over options: linear from ``start`` by ``decay`` per episode to ``end`` (SPEC §4)."""
+    """ε of the policy over options: linear from ``start`` by ``decay`` per episode to ``end`` (Table 4)."""
 
     def __init__(self, start: float = 1.0, end: float = 0.05, decay: float = 1e-3) -> None:
         self.start, self.end, self.decay = float(start), float(end), float(decay)
@@ -54,7 +54,7 @@ def sole_argmax(q: np.ndarray) -> list[int]:
 
 
 def applicability_mask_discrete(source_probs: Tensor, actions: Tensor, options: Tensor) -> Tensor:
-    """m_i = 1 iff i = o or argmax_a π_i(a|s) = a, [B, n] float (SPEC §4; Algorithm 2 line 3).
+    """m_i = 1 iff i = o or argmax_a π_i(a|s) = a, [B, n] float (Alg. 2 l. 3).
 
     Ties between a source's most probable actions go to the first one (torch.argmax).
     """
@@ -67,12 +67,12 @@ def applicability_mask_discrete(source_probs: Tensor, actions: Tensor, options: 
 def applicability_mask_continuous(
     source_mean: Tensor, source_std: Tensor, actions: Tensor, options: Tensor, k: float = 1.0
 ) -> Tensor:
-    """m_i = 1 iff i = o or |a_d − μ_i,d(s)| ≤ k·σ_i,d(s) in every dimension d, [B, n] float (SPEC §4)."""
+    """m_i = 1 iff i = o or |a_d − μ_i,d(s)| ≤ k·σ_i,d(s) in every dimension d, [B, n] float (Alg. 2 l. 3)."""
     inside = ((actions[:, None, :] - source_mean).abs() <= k * source_std).all(dim=-1)
     inside[torch.arange(inside.shape[0]), options.long()] = True
     return inside.float()
 
 
 def sample_termination(beta: float, rng: np.random.Generator) -> bool:
-    """Call-and-return: the active option ends at s′ with probability β(s′,o) (SPEC §4)."""
+    """Call-and-return: the active option ends at s′ with probability β(s′,o) (Alg. 1 l. 12)."""
     return bool(rng.random() < beta)

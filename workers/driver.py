@@ -152,7 +152,7 @@ class RunBase:
         return path
 
     def save_actor(self, path: Path, actor, env_steps: int) -> Path:
-        """``actor`` as a source-policy file (SPEC §7), labelled with this run's task."""
+        """``actor`` as a source-policy file (docs/SOURCES.md), labelled with this run's task."""
         label, task = resolve_task(self.config)
         return save_source(path, actor, self.observation_space, self.action_space,
                            task=task or label,

@@ -405,7 +405,7 @@ class Supervisor(RunBase):
             "shared parameters")
 
     def save_policy(self, path: Path) -> Path:
-        """The current global actor as a source-policy file (SPEC §7)."""
+        """The current global actor as a source-policy file (docs/SOURCES.md)."""
         return self.save_actor(path, self.ctx.actor, self.ctx.counters.get("env_steps"))
 
 def train(config: Config, resume: str | None = None, quiet: bool = False) -> int:

@@ -18,7 +18,7 @@ REPORT_EVERY = 1.0
 
 
 class EpisodeTracker:
-    """Per-episode statistics of SPEC §8: discounted and plain return, length, success."""
+    """Per-episode statistics: discounted (the paper's y-axis) and plain return, length, success."""
 
     def __init__(self, gamma: float):
         self.gamma = gamma
@@ -60,7 +60,7 @@ class LossAverager:
 
 
 def episode_message(who, episode: EpisodeTracker, success: bool | None, options=None) -> dict:
-    """A finished episode's statistics for the supervisor (SPEC §8); ``success`` None = unknown."""
+    """A finished episode's statistics for the supervisor; ``success`` None = unknown."""
     msg = {"kind": "episode", "who": who, "discounted_return": episode.discounted,
            "return": episode.undiscounted, "length": episode.length}
     if success is not None:
