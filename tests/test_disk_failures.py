@@ -105,9 +105,16 @@ def _no_temp_files(run_dir: Path, of: str = "") -> bool:
     """No temp file (of the files whose names start with ``of``) is left in the run folder.
 
     During an outage of one file the others are still written, each through its own temp file,
-    so a check taken then names the file whose writes fail."""
-    return not [p for p in run_dir.rglob("*") if p.name.endswith(".tmp")
-                and p.name.startswith(of)]
+    so a check taken then names the file whose writes fail. A refused write in flight has its temp
+    file for a moment before it removes it (seen on a loaded machine), so a temp file counts as
+    left only if it is still there a second later."""
+    def temps():
+        return {p for p in run_dir.rglob("*") if p.name.endswith(".tmp") and p.name.startswith(of)}
+
+    first = temps()
+    if first:
+        time.sleep(1.0)
+    return not (first & temps())
 
 
 def _resume(run_dir: Path):
