@@ -12,6 +12,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from a3c_ptf.contract import Counter, Seams
 from a3c_ptf.networks import _FUNCTIONAL, MIN_STD, OptionNetwork, build_option_network
 from a3c_ptf.options import (EpsilonSchedule, applicability_mask_continuous,
                              applicability_mask_discrete, epsilon_greedy)
@@ -21,10 +22,10 @@ from a3c_ptf.transfer import BUDGET_CLOCK
 class CallAndReturn:
     """Call-and-return execution of the ε-greedy policy over options (Algorithm 1, lines 6, 12)."""
 
-    def __init__(self, option_net: OptionNetwork, seams, epsilon: EpsilonSchedule,
+    def __init__(self, option_net: OptionNetwork, seams: Seams, epsilon: EpsilonSchedule,
                  rng: np.random.Generator, budget: tuple[int, int] | None = None):
         self.net = option_net
-        self.seams = seams  # workers.seams: option network versions and the global counters
+        self.seams = seams  # option network versions and the global counters
         self.schedule = epsilon
         # (total_steps, learning_starts) with the budget clock: ε then counts the clock's t
         # since learning started, not finished episodes (whose length differs per domain).
@@ -47,14 +48,14 @@ class CallAndReturn:
     @property
     def epsilon(self) -> float:
         """ε of SPEC §4: 1 until option learning starts, then falls per finished episode."""
-        start = self.seams.counter("learning_start_episode")
+        start = self.seams.counter(Counter.LEARNING_START_EPISODE)
         if start < 0:
             return self.schedule.start
         if self.budget is not None:
             total, learning_starts = self.budget
-            since = self.seams.counter("env_steps") - learning_starts
+            since = self.seams.counter(Counter.ENV_STEPS) - learning_starts
             return self.schedule.value(max(0.0, BUDGET_CLOCK * since / max(total, 1)))
-        return self.schedule.value(max(0, self.seams.counter("episodes") - start))
+        return self.schedule.value(max(0, self.seams.counter(Counter.EPISODES) - start))
 
     def _q_beta(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return self._forward(obs)
@@ -184,7 +185,7 @@ def applicability_mask(stacked, actions: torch.Tensor, options: torch.Tensor,
     return applicability_mask_continuous(stacked[0], stacked[1], actions, options, k)
 
 
-def build_call_and_return(cfg, obs_dim: int, n_options: int, seams,
+def build_call_and_return(cfg, obs_dim: int, n_options: int, seams: Seams,
                           rng: np.random.Generator) -> CallAndReturn:
     """A worker's CallAndReturn over a fresh local option network, synced with the learner's."""
     net = build_option_network(cfg, obs_dim, n_options)

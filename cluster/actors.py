@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from a3c_ptf import contract
 from a3c_ptf.config import Config
 from a3c_ptf.networks import OptionNetwork, build_option_network
 from a3c_ptf.shared import SharedAdam
@@ -48,7 +49,7 @@ def node_id() -> str:
 
 def initial_counters() -> dict[str, int]:
     counters = dict.fromkeys(SharedCounters.NAMES, 0)
-    counters["learning_start_episode"] = -1
+    counters[contract.Counter.LEARNING_START_EPISODE] = -1
     return counters
 
 
@@ -112,9 +113,10 @@ class ParameterServer:
 
     def mark_learning_start(self) -> int:
         """Record the episode at which option learning started (kept across learner restarts)."""
-        if self.counters["learning_start_episode"] < 0:
-            self.counters["learning_start_episode"] = self.counters["episodes"]
-        return self.counters["learning_start_episode"]
+        start, episodes = contract.Counter.LEARNING_START_EPISODE, contract.Counter.EPISODES
+        if self.counters[start] < 0:
+            self.counters[start] = self.counters[episodes]
+        return self.counters[start]
 
     def snapshot(self) -> tuple[dict, bool]:
         return dict(self.counters), self.stop

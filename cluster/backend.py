@@ -34,6 +34,7 @@ import torch
 
 from a3c_ptf.checkpoint import LoadError, load_checkpoint
 from a3c_ptf.config import Config
+from a3c_ptf.contract import Counter, Kind
 from a3c_ptf.networks import build_option_network
 from a3c_ptf.shared import SharedAdam
 from workers.common import build_models, obs_dim
@@ -284,7 +285,7 @@ class RayRun(RunBase):
             self._check_resources()
             self.board = MetricsBoard(self.run_dir, self.config, self.counters,
                                       [p.stem for p in self.source_paths],
-                                      start_step=self.counters.get("env_steps"), quiet=self.quiet)
+                                      start_step=self.counters.get(Counter.ENV_STEPS), quiet=self.quiet)
             self._start_actors()
             self.board.write_config(self.source_paths)
             self.say(f"run folder {self.run_dir}  (tensorboard --logdir {self.config.logdir}); "
@@ -316,7 +317,7 @@ class RayRun(RunBase):
         self._copy_state()
         s = self.last_state
         return self.finite_state(s["actor"], s["critic"], s["optimizer"],
-                                 s["counters"]["env_steps"])
+                                 s["counters"][Counter.ENV_STEPS])
 
     def _stopped(self) -> bool:
         return self.stop_seen or self.signal_received is not None or not self.running
@@ -403,7 +404,7 @@ class RayRun(RunBase):
         q: queue.SimpleQueue = queue.SimpleQueue()
         for msg in messages:
             q.put(msg)
-            if msg.get("kind") == "fatal":
+            if msg.get("kind") == Kind.FATAL:
                 self._on_fatal(msg)
         self.board.drain(q)
         before = self.board.last_log
@@ -494,7 +495,7 @@ class RayRun(RunBase):
     def save_policy(self, path: Path) -> Path:
         """The latest copy of the global actor as a source-policy file (SPEC §7)."""
         self.actor.load_state_dict(self.last_state["actor"])
-        return self.save_actor(path, self.actor, self.last_state["counters"]["env_steps"])
+        return self.save_actor(path, self.actor, self.last_state["counters"][Counter.ENV_STEPS])
 
 
 def _check_reachable(address: str, timeout_s: float = 5.0) -> None:

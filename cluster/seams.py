@@ -25,10 +25,12 @@ import ray
 import torch
 from torch import nn
 
+from a3c_ptf.contract import Kind, check_counters
+
 #: Seconds between two metric batches a worker sends to the sink.
 SEND_EVERY = 0.25
 #: Messages the driver must see at once (a worker asking to stop the run).
-URGENT = ("fatal", "error")
+URGENT = (Kind.FATAL, Kind.ERROR)
 
 
 def flat_gradients(params: list[nn.Parameter]) -> tuple[np.ndarray, list[int]]:
@@ -60,7 +62,8 @@ def load_flat_(params, flat: np.ndarray) -> None:
 
 
 class RaySeams:
-    """What an :class:`workers.a3c_worker.A3CWorker` touches, over Ray actor handles."""
+    """What an :class:`workers.a3c_worker.A3CWorker` touches, over Ray actor handles; a
+    :class:`a3c_ptf.contract.Seams`."""
 
     def __init__(self, rank: int, config, ps, learner=None, sink=None, max_inflight: int = 1):
         self.rank, self.cfg = rank, config
@@ -154,6 +157,7 @@ class RaySeams:
         return int(self._counters[name]) + self._unsent.get(name, 0)
 
     def add_counters(self, **amounts: int) -> None:
+        check_counters(amounts)  # the server would only find a typo after the rollout
         self._unsent.update({k: int(v) for k, v in amounts.items() if v})
 
     def send(self, message: dict) -> None:

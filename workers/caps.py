@@ -17,6 +17,7 @@ import torch
 
 from a3c_ptf.call_and_return import SourceStack, build_call_and_return, transition_batch
 from a3c_ptf.caps import caps_applicability_mask, option_action, primitive_actions
+from a3c_ptf.contract import Counter
 from a3c_ptf.sources import load_source
 from workers.common import RunContext, obs_dim
 from workers.worker_kit import Rollout, Worker, episode_message, run_worker
@@ -78,7 +79,7 @@ class CapsWorker(Worker):
             time.sleep(0.002)
 
     def lag(self) -> float:
-        return self.seams.counter("env_steps") - self.processed() - self.lag_offset
+        return self.seams.counter(Counter.ENV_STEPS) - self.processed() - self.lag_offset
 
     def act(self) -> int | np.ndarray:
         """The active option's action at the current observation (what the env receives)."""

@@ -18,6 +18,7 @@ import torch
 
 import envs  # noqa: F401  (registers the ptf/ ids)
 from a3c_ptf.config import Config
+from a3c_ptf.contract import COUNTER_NAMES, Counter
 from a3c_ptf.networks import Actor, Critic
 from envs.tasks import DEFAULT_TARGET, SOURCE_TASKS, get_task
 
@@ -153,13 +154,12 @@ def default_source_names(config: Config) -> list[str]:
 class SharedCounters:
     """Global counters in shared memory, each increment under one lock (once per rollout)."""
 
-    NAMES = ("env_steps", "episodes", "updates", "batches_pushed", "batches_dropped",
-             "learning_start_episode", "option_updates", "transitions_received")
+    NAMES = COUNTER_NAMES
 
     def __init__(self, ctx):
         self._array = ctx.Array("q", len(self.NAMES))  # int64, with its own lock
         self._index = {n: i for i, n in enumerate(self.NAMES)}
-        self.set("learning_start_episode", -1)
+        self.set(Counter.LEARNING_START_EPISODE, -1)
 
     def add(self, **amounts: int) -> tuple[int, ...]:
         """Add to several counters atomically; returns the new values in NAMES order."""

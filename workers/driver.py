@@ -15,6 +15,7 @@ import torch
 
 from a3c_ptf.checkpoint import CHECKPOINT_NAME, LoadError, check_fits, save_atomic
 from a3c_ptf.config import Config
+from a3c_ptf.contract import Counter
 from a3c_ptf.networks import build_option_network
 from a3c_ptf.sources import (default_source_paths, describe_space, load_source, save_source,
                              space_mismatch)
@@ -144,7 +145,7 @@ class RunBase:
         }
         if option_network is not None:
             state["option_network"] = option_network
-        if not self.finite_state(actor, critic, optimizer, counters["env_steps"], option_network,
+        if not self.finite_state(actor, critic, optimizer, counters[Counter.ENV_STEPS], option_network,
                                  what):
             return None
         path = save_atomic(state, self.run_dir / CHECKPOINT_NAME, keep_previous=True)
@@ -219,10 +220,10 @@ class RunBase:
         what died, and checkpoint every ``--checkpoint-every`` seconds."""
         last_checkpoint = time.monotonic()
         every = self.config.policy_snapshot_every
-        next_snapshot = (self.counters.get("env_steps") // every + 1) * every if every else None
+        next_snapshot = (self.counters.get(Counter.ENV_STEPS) // every + 1) * every if every else None
         while True:
             self._take_in()
-            if next_snapshot is not None and self.counters.get("env_steps") >= next_snapshot \
+            if next_snapshot is not None and self.counters.get(Counter.ENV_STEPS) >= next_snapshot \
                     and self._can_snapshot():
                 if self._snapshot_is_finite():
                     self._periodic(self.save_policy,

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from a3c_ptf.config import Config
+from a3c_ptf.contract import Counter, Kind
 from workers.disk import CsvAppender, SafeSummaryWriter, WriteFailures
 from workers.hparams import write_hparams
 
@@ -92,7 +93,7 @@ class MetricsBoard:
     def count_restart(self, name: str) -> None:
         self.restarts += 1
         self.writer.add_scalar("system/worker_restarts", self.restarts,
-                               self.counters.get("env_steps"))
+                               self.counters.get(Counter.ENV_STEPS))
 
     def drain(self, q) -> list[dict]:
         """Read every waiting message; keep metric ones, return them all for the supervisor."""
@@ -106,16 +107,16 @@ class MetricsBoard:
                 return out
             out.append(msg)
             kind = msg.get("kind")
-            if kind == "episode":
+            if kind == Kind.EPISODE:
                 self.episodes.append(msg)
                 self.recent.append(msg["discounted_return"])
                 self.recent_undiscounted.append(msg["return"])
                 if "success" in msg:  # plain Gymnasium envs do not say
                     self.recent_success.append(msg["success"])
-            elif kind == "row":
-                self.row_marks.append(int(msg["env_steps"]))
-            elif kind in ("losses", "option"):
-                target = self.losses if kind == "losses" else self.option
+            elif kind == Kind.ROW:
+                self.row_marks.append(int(msg[Counter.ENV_STEPS]))
+            elif kind in (Kind.LOSSES, Kind.OPTION):
+                target = self.losses if kind == Kind.LOSSES else self.option
                 for k, v in msg.items():
                     if k not in ("kind", "who") and v is not None:
                         target.setdefault(k, []).append(v)
@@ -123,7 +124,7 @@ class MetricsBoard:
     def due(self) -> bool:
         """Whether the next row is due: by env steps with ``log_every_steps``, else by wall time."""
         if self.next_log_step is not None:
-            return bool(self.row_marks) or self.counters.get("env_steps") >= self.next_log_step
+            return bool(self.row_marks) or self.counters.get(Counter.ENV_STEPS) >= self.next_log_step
         return time.monotonic() - self.last_log >= self.config.log_every
 
     def poll_interval(self, longest: float = 0.05) -> float:
@@ -134,7 +135,7 @@ class MetricsBoard:
         """
         if self.next_log_step is None:
             return longest
-        step = self.counters.get("env_steps")
+        step = self.counters.get(Counter.ENV_STEPS)
         remaining = self.next_log_step - step
         since = time.monotonic() - self.last_log  # the rate right now, also before the first row
         rate = max(self.last_sps, (step - self.last_steps) / since if since > 0 else 0.0, 1.0)

@@ -23,6 +23,7 @@ import traceback
 import numpy as np
 import torch
 
+from a3c_ptf.contract import Counter, Kind
 from a3c_ptf.networks import build_option_network
 from a3c_ptf.option_steps import OptionSteps
 from workers.common import RunContext
@@ -108,7 +109,7 @@ def run_option_learner(ctx: RunContext, restart: int = 0) -> None:
     except KeyboardInterrupt:
         pass
     except Exception as e:
-        ctx.metrics.put({"kind": "error", "who": "option learner",
+        ctx.metrics.put({"kind": Kind.ERROR, "who": "option learner",
                          "error": f"{type(e).__name__}: {e}", "traceback": traceback.format_exc()})
         raise
 
@@ -193,8 +194,9 @@ class OptionLearner:
         self.ctx.counters.add(transitions_received=n)
         if not self.learning and self.buffer.size >= self.cfg.learning_starts:
             self.received_at_start = self.received - n  # the batch that starts learning counts
-            if self.ctx.counters.get("learning_start_episode") < 0:  # not after a restart
-                self.ctx.counters.set("learning_start_episode", self.ctx.counters.get("episodes"))
+            start = Counter.LEARNING_START_EPISODE
+            if self.ctx.counters.get(start) < 0:  # not after a restart
+                self.ctx.counters.set(start, self.ctx.counters.get(Counter.EPISODES))
         if self.learning:
             self.update_termination(next_obs, terminated, options)
 
@@ -256,7 +258,7 @@ class OptionLearner:
         except NotImplementedError:  # macOS has no qsize
             backlog = -1
         self.ctx.metrics.put({
-            "kind": "option",
+            "kind": Kind.OPTION,
             "q_loss": s["q_loss"] / s["n_q"] if s["n_q"] else None,
             "termination_loss": s["termination_loss"] / s["n_term"] if s["n_term"] else None,
             "updates_per_s": d_updates / dt,

@@ -9,6 +9,7 @@ import torch
 from a3c_ptf.a3c import clip_grad_norm
 from a3c_ptf.call_and_return import (SourceStack, active_source_params, applicability_mask,
                                      build_call_and_return, transition_batch)
+from a3c_ptf.contract import Counter, Kind
 from a3c_ptf.sources import load_source
 from a3c_ptf.transfer import (apply_transfer_gradient, f_time, transfer_gradients, transfer_loss,
                               transfer_time, transfer_weight)
@@ -118,9 +119,9 @@ class PolicyWorker(Worker):
         if torch.isfinite(loss):
             return False
         bad = [k for k, v in report.items() if not np.isfinite(v)] or ["loss"]
-        self.seams.send({"kind": "fatal", "who": f"worker {self.rank}",
+        self.seams.send({"kind": Kind.FATAL, "who": f"worker {self.rank}",
                          "error": f"non-finite {', '.join(bad)} at env step "
-                                  f"{self.seams.counter('env_steps')}"})
+                                  f"{self.seams.counter(Counter.ENV_STEPS)}"})
         self.seams.request_stop()
         return True
 

@@ -13,12 +13,14 @@ import queue
 
 from torch import nn
 
+from a3c_ptf.contract import Counter, Kind
 from a3c_ptf.shared import copy_parameters_, hand_over_gradients
 from workers.common import RunContext
 
 
 class LocalSeams:
-    """Seams over one machine's shared memory (the default ``local`` backend)."""
+    """Seams over one machine's shared memory (the default ``local`` backend); a
+    :class:`a3c_ptf.contract.Seams`."""
 
     def __init__(self, ctx: RunContext):
         self.ctx = ctx
@@ -70,12 +72,12 @@ class LocalSeams:
     def add_counters(self, **amounts: int) -> None:
         values = self.ctx.counters.add(**amounts)
         every = self.ctx.config.log_every_steps
-        if every and amounts.get("env_steps"):
+        if every and amounts.get(Counter.ENV_STEPS):
             # This rollout crossed a multiple of --log-every-steps: the row is labelled with the
             # count right after it, however late the supervisor gets to write it.
-            new = values[self.ctx.counters.NAMES.index("env_steps")]
-            if new // every > (new - amounts["env_steps"]) // every:
-                self.ctx.metrics.put({"kind": "row", "env_steps": int(new)})
+            new = values[self.ctx.counters.NAMES.index(Counter.ENV_STEPS)]
+            if new // every > (new - amounts[Counter.ENV_STEPS]) // every:
+                self.ctx.metrics.put({"kind": Kind.ROW, Counter.ENV_STEPS: int(new)})
 
     def send(self, message: dict) -> None:
         self.ctx.metrics.put(message)

@@ -27,6 +27,7 @@ import torch.multiprocessing as mp
 
 from a3c_ptf.checkpoint import load_checkpoint
 from a3c_ptf.config import Config
+from a3c_ptf.contract import Counter, Kind
 from a3c_ptf.networks import build_option_network
 from a3c_ptf.shared import ParameterStore, SharedAdam
 from workers.channels import LaneQueue, StopFlag, release_orphaned_lock, transition_lane_bytes
@@ -149,7 +150,7 @@ class Supervisor(RunBase):
             self._option_net = net  # a scratch copy to read the store into for checkpoints
         self.board = MetricsBoard(self.run_dir, config, counters,
                                   [Path(p).stem for p in self.source_paths],
-                                  start_step=counters.get("env_steps"), quiet=quiet)
+                                  start_step=counters.get(Counter.ENV_STEPS), quiet=quiet)
         self.children: list[Child] = []
         self.signal_received: int | None = None
         self.fatal: str | None = None
@@ -259,7 +260,7 @@ class Supervisor(RunBase):
 
     def _snapshot_is_finite(self) -> bool:
         return self.all_finite({f"actor.{k}": v for k, v in self.ctx.actor.state_dict().items()},
-                               self.ctx.counters.get("env_steps"), "actor")
+                               self.ctx.counters.get(Counter.ENV_STEPS), "actor")
 
     def _stopped(self) -> bool:
         return self.ctx.stop.is_set()
@@ -304,9 +305,9 @@ class Supervisor(RunBase):
         """Read the children's messages into the board; act on crashes and fatal errors."""
         for msg in self.board.drain(self.ctx.metrics):
             kind = msg.get("kind")
-            if kind == "fatal":
+            if kind == Kind.FATAL:
                 self._on_fatal(msg)
-            elif kind == "error":
+            elif kind == Kind.ERROR:
                 self.say(f"{msg['who']} crashed: {msg['error']}")
                 name = str(msg.get("who", "")).replace(" ", "-")
                 for c in self.children:
@@ -405,7 +406,7 @@ class Supervisor(RunBase):
 
     def save_policy(self, path: Path) -> Path:
         """The current global actor as a source-policy file (SPEC §7)."""
-        return self.save_actor(path, self.ctx.actor, self.ctx.counters.get("env_steps"))
+        return self.save_actor(path, self.ctx.actor, self.ctx.counters.get(Counter.ENV_STEPS))
 
 def train(config: Config, resume: str | None = None, quiet: bool = False) -> int:
     """Build everything, train, and return the exit status (0, 1, 130 or 143)."""

@@ -10,6 +10,7 @@ import traceback
 import numpy as np
 import torch
 
+from a3c_ptf.contract import Kind
 from workers.common import RunContext, make_env, worker_seed
 from workers.seams import LocalSeams
 
@@ -56,12 +57,12 @@ class LossAverager:
             return
         out = {k: v / self.count for k, v in self.sums.items()}
         self.sums, self.count, self.last = {}, 0, time.monotonic()
-        seams.send({"kind": "losses", "who": who, **out})
+        seams.send({"kind": Kind.LOSSES, "who": who, **out})
 
 
 def episode_message(who, episode: EpisodeTracker, success: bool | None, options=None) -> dict:
     """A finished episode's statistics for the supervisor (SPEC §8); ``success`` None = unknown."""
-    msg = {"kind": "episode", "who": who, "discounted_return": episode.discounted,
+    msg = {"kind": Kind.EPISODE, "who": who, "discounted_return": episode.discounted,
            "return": episode.undiscounted, "length": episode.length}
     if success is not None:
         msg["success"] = float(success)
@@ -81,7 +82,7 @@ def run_worker(worker_class, rank: int, ctx: RunContext, restart: int = 0) -> No
     except KeyboardInterrupt:
         pass
     except Exception as e:  # a child's crash must reach the supervisor as one clear message
-        ctx.metrics.put({"kind": "error", "who": f"worker {rank}", "error": f"{type(e).__name__}: {e}",
+        ctx.metrics.put({"kind": Kind.ERROR, "who": f"worker {rank}", "error": f"{type(e).__name__}: {e}",
                          "traceback": traceback.format_exc()})
         raise
 
