@@ -157,13 +157,18 @@ class OptionLearner:
     def run(self) -> None:
         parent = os.getppid()
         while not self.ctx.stop.is_set() and os.getppid() == parent:
-            got = self.drain()
-            did = self.update_values(UPDATES_PER_DRAIN)
-            self.publish_if_changed()  # not per batch: every new version costs each worker a pull
-            if not (got or did):
+            if not self.step():
                 time.sleep(IDLE_S)
             self.report_if_due()
         self.finish()
+
+    def step(self, max_updates: float = UPDATES_PER_DRAIN) -> bool:
+        """One turn (the process's loop and ``--serial``): the waiting batches in (Eq. (5) on
+        each), up to ``max_updates`` option-value updates (Alg. 2), publish; False: idle."""
+        got = self.drain()
+        did = self.update_values(max_updates)
+        self.publish_if_changed()  # not per batch: every new version costs each worker a pull
+        return bool(got or did)
 
     def finish(self, seconds: float = FINISH_S) -> None:
         """On stop: learn from what is still queued (briefly), so a short run's report is real."""
@@ -223,7 +228,7 @@ class OptionLearner:
             self.stats["n_term"] += 1
         self.changed = True
 
-    def update_values(self, max_updates: int) -> int:
+    def update_values(self, max_updates: float) -> int:
         """Algorithm 2 on uniform minibatches, within the update budget; returns updates done."""
         if not self.learning:
             return 0
@@ -245,10 +250,11 @@ class OptionLearner:
             self.ctx.counters.add(option_updates=done)
         return done
 
-    def report_if_due(self, force: bool = False) -> None:
+    def report_if_due(self, force: bool = False, every: float = REPORT_EVERY) -> None:
+        """The summary, once ``every`` seconds (0, ``--serial``: now, so rows are by steps)."""
         now = time.monotonic()
         dt = now - self.last_report
-        if dt < REPORT_EVERY and not (force and (self.stats["n_q"] or self.stats["n_term"])):
+        if dt < every and not (force and (self.stats["n_q"] or self.stats["n_term"])):
             return
         s = self.stats
         d_updates = self.updates - self.updates_at_report
@@ -261,7 +267,7 @@ class OptionLearner:
             "kind": Kind.OPTION,
             "q_loss": s["q_loss"] / s["n_q"] if s["n_q"] else None,
             "termination_loss": s["termination_loss"] / s["n_term"] if s["n_term"] else None,
-            "updates_per_s": d_updates / dt,
+            "updates_per_s": d_updates / dt if dt > 0 else 0.0,
             "updates_per_transition": d_updates / d_received if d_received else 0.0,
             "queue_backlog": backlog,
             "buffer_size": self.buffer.size,
