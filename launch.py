@@ -89,6 +89,8 @@ def build_parser() -> argparse.ArgumentParser:
 def config_from_args(ns: argparse.Namespace, base: Config | None = None) -> Config:
     """Explicitly given flags override ``base`` (a resumed run's config) or the defaults."""
     given = {f.name: getattr(ns, f.name) for f in fields(Config) if hasattr(ns, f.name)}
+    if given.get("serial"):
+        given.setdefault("workers", 1)  # a serial run has one worker; the default is per core
     if base is None:
         from a3c_ptf.presets import resolve
 

@@ -75,6 +75,11 @@ class Config:
                       "run", choices=BACKENDS)
     ray_address: str | None = _f(None, "with --backend ray: 'auto', HOST:PORT, or none for a "
                                  "local Ray instance", "run")
+    serial: bool = _f(False, "debugging: one process runs the worker's rollouts, the option "
+                      "learner's updates and the logging in turn, the same for a seed, and "
+                      "breakpoint() works; only with --backend local and --workers 1 (its "
+                      "default then); rows every --log-every-steps (default: total steps / 100)",
+                      "run")
 
     # --- A3C (SPEC §3; paper Table "A3C Hyperparameters") ---------------------------------
     gamma: float = _f(0.99, "discount factor", "a3c")
@@ -186,6 +191,10 @@ class Config:
             raise ValueError(f"--algo {self.algo!r} is unknown; allowed: {', '.join(ALGOS)}")
         if self.workers < 1:
             raise ValueError(f"--workers must be at least 1 (got {self.workers})")
+        if self.serial and (self.backend != "local" or self.workers != 1):
+            raise ValueError(f"--serial runs one worker in this process: it allows --backend "
+                             f"local and --workers 1 only (got --backend {self.backend}, "
+                             f"--workers {self.workers})")
         if self.max_procs_per_core < 0:
             raise ValueError(f"--max-procs-per-core must be ≥ 0, 0 for no limit "
                              f"(got {self.max_procs_per_core})")

@@ -410,4 +410,8 @@ class Supervisor(RunBase):
 
 def train(config: Config, resume: str | None = None, quiet: bool = False) -> int:
     """Build everything, train, and return the exit status (0, 1, 130 or 143)."""
+    if config.serial:
+        from workers.serial import train_serial
+
+        return train_serial(config, resume=resume, quiet=quiet)
     return Supervisor(config, resume=resume, quiet=quiet).run()

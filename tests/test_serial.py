@@ -1,0 +1,48 @@
+"""``--serial`` (workers/serial.py): one process, the same run folder, the same rows for a seed."""
+import csv
+
+import pytest
+
+import launch
+
+#: progress.csv's columns computed from wall time: the only ones two serial runs may differ in.
+WALL_COLUMNS = {"wall_s", "sps", "updates_per_s"}
+
+
+def _train(tmp_path, name, *args):
+    code = launch.main(["--serial", "--task", "grid-gprime", "--seed", "1",
+                        "--logdir", str(tmp_path), "--run-name", name, *args])
+    assert code == 0
+    return tmp_path / name
+
+
+def _rows(run_dir):
+    with open(run_dir / "progress.csv", newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def test_serial_ptf_a3c_is_deterministic(tmp_path):
+    runs = [_train(tmp_path, name, "--algo", "ptf-a3c", "--total-steps", "20000")
+            for name in ("first", "second")]
+    first, second = (_rows(r) for r in runs)
+    assert len(first) == len(second) > 90  # rows every total_steps // 100 env steps
+    for a, b in zip(first, second):
+        assert {k for k in a if a[k] != b[k]} <= WALL_COLUMNS, a["env_steps"]
+    assert [int(r["env_steps"]) for r in first[:3]] == [200, 400, 600]
+    assert any(r["q_loss"] for r in first)  # the option learner learned in the same process
+    for name in ("progress.csv", "config.json", "checkpoint.pt", "policy.pt"):
+        assert (runs[0] / name).is_file()
+    assert list(runs[0].glob("events.out.tfevents.*"))
+
+
+def test_serial_a3c_runs(tmp_path):
+    rows = _rows(_train(tmp_path, "a3c", "--algo", "a3c", "--total-steps", "2000"))
+    assert int(rows[-1]["env_steps"]) >= 2000 and any(r["policy_loss"] for r in rows)
+
+
+@pytest.mark.parametrize("flags", [["--workers", "2"], ["--backend", "ray"]])
+def test_serial_refuses_more_than_one_local_worker(tmp_path, capsys, flags):
+    code = launch.main(["--serial", "--algo", "a3c", "--logdir", str(tmp_path), *flags])
+    assert code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--serial" in err[0] and "--workers 1" in err[0]
