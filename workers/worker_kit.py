@@ -10,7 +10,7 @@ import traceback
 import numpy as np
 import torch
 
-from a3c_ptf.contract import Kind
+from a3c_ptf.contract import Kind, Seams
 from workers.common import RunContext, make_env, worker_seed
 from workers.seams import LocalSeams
 
@@ -100,7 +100,7 @@ class Worker:
     """A worker's start, whatever its algorithm: one seed (per rank and restart) for torch, numpy
     and the env, the env at its first observation, and the episode and loss bookkeeping."""
 
-    def __init__(self, rank: int, config, seams, restart: int = 0):
+    def __init__(self, rank: int, config, seams: Seams, restart: int = 0):
         self.rank, self.cfg, self.seams = rank, config, seams
         seed = worker_seed(config, rank, restart)
         torch.manual_seed(seed)
