@@ -17,21 +17,7 @@ import torch
 
 from a3c_ptf.config import Config
 from workers.seams import LocalSeams
-from workers.supervisor import Supervisor
-
-
-def worker_class(algo: str):
-    """The worker class of an algorithm (the processes run it through ``run_worker``)."""
-    if algo in ("a3c", "ptf-a3c"):
-        from workers.a3c_worker import A3CWorker
-        return A3CWorker
-    if algo in ("ppo", "ptf-ppo"):
-        from workers.ppo_worker import PPOWorker
-        return PPOWorker
-    if algo == "caps":
-        from workers.caps import CapsWorker
-        return CapsWorker
-    raise ValueError(f"unknown algorithm {algo!r}")
+from workers.supervisor import Supervisor, worker_class
 
 
 class SerialRun(Supervisor):

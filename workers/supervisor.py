@@ -11,6 +11,7 @@ child's pid. docs/RELIABILITY.md has the table of failure cases.
 """
 from __future__ import annotations
 
+import importlib
 import json
 import math
 import os
@@ -52,18 +53,29 @@ TRANSITIONS_MAX_BYTES = 64 << 20
 CHILDREN_FILE = "children.json"
 
 
+#: Per algorithm: the module of its workers, their class and their process entry point.
+WORKERS = {"a3c": ("workers.a3c_worker", "A3CWorker", "run_a3c_worker"),
+           "ptf-a3c": ("workers.a3c_worker", "A3CWorker", "run_a3c_worker"),
+           "ppo": ("workers.ppo_worker", "PPOWorker", "run_ppo_worker"),
+           "ptf-ppo": ("workers.ppo_worker", "PPOWorker", "run_ppo_worker"),
+           "caps": ("workers.caps", "CapsWorker", "run_caps")}
+
+
+def _worker_part(algo: str, part: int):
+    if algo not in WORKERS:
+        raise ValueError(f"unknown algorithm {algo!r}")
+    module = WORKERS[algo][0]
+    return getattr(importlib.import_module(module), WORKERS[algo][part])
+
+
 def worker_target(algo: str):
     """The process entry point of an algorithm's workers."""
-    if algo in ("a3c", "ptf-a3c"):
-        from workers.a3c_worker import run_a3c_worker
-        return run_a3c_worker
-    if algo in ("ppo", "ptf-ppo"):
-        from workers.ppo_worker import run_ppo_worker
-        return run_ppo_worker
-    if algo == "caps":
-        from workers.caps import run_caps
-        return run_caps
-    raise ValueError(f"unknown algorithm {algo!r}")
+    return _worker_part(algo, 2)
+
+
+def worker_class(algo: str):
+    """The class of an algorithm's workers (what ``worker_target`` runs; ``--serial`` too)."""
+    return _worker_part(algo, 1)
 
 
 def child_main(target, args: tuple) -> None:
