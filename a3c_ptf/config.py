@@ -10,6 +10,8 @@ import math
 import os
 from dataclasses import MISSING, asdict, dataclass, field, fields
 
+from a3c_ptf.contract import Counter
+
 ALGOS = ("a3c", "ptf-a3c", "ppo", "ptf-ppo", "caps")
 TRANSFER_WEIGHTS = ("ptf", "time", "constant", "none")
 TRANSFER_CLOCKS = ("episodes", "updates", "budget")
@@ -178,8 +180,8 @@ class Config:
 
     def budget_spent(self, counter) -> bool:
         """The step budget, or the episode budget if one is set, is reached (``counter(name)``)."""
-        return counter("env_steps") >= self.total_steps or \
-            (self.total_episodes > 0 and counter("episodes") >= self.total_episodes)
+        return counter(Counter.ENV_STEPS) >= self.total_steps or \
+            (self.total_episodes > 0 and counter(Counter.EPISODES) >= self.total_episodes)
 
     @property
     def uses_options(self) -> bool:

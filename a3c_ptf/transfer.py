@@ -8,6 +8,8 @@ import torch
 from torch import Tensor
 from torch.distributions import Categorical, Distribution, Normal
 
+from a3c_ptf.contract import Counter
+
 TRANSFER_WEIGHTS = ("ptf", "time", "constant", "none")
 
 _HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
@@ -28,8 +30,8 @@ def transfer_time(clock: str, counter, total_steps: int) -> float:
     """The t of f(t): finished episodes or updates (global counts), or ``budget``: env steps
     scaled to 0 … ``BUDGET_CLOCK`` over ``total_steps``, whatever the episode length."""
     if clock == "budget":
-        return BUDGET_CLOCK * counter("env_steps") / max(total_steps, 1)
-    return float(counter("episodes" if clock == "episodes" else "updates"))
+        return BUDGET_CLOCK * counter(Counter.ENV_STEPS) / max(total_steps, 1)
+    return float(counter(Counter.EPISODES if clock == "episodes" else Counter.UPDATES))
 
 
 def transfer_weight(beta_active: Tensor, t: float, mode: str, c: float = 0.001) -> Tensor:

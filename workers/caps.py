@@ -57,11 +57,11 @@ class CapsWorker(Worker):
     def processed(self) -> float:
         """Env steps the option learner has caught up with: ingested, and updated on at its ratio."""
         seams, cfg = self.seams, self.cfg
-        received = seams.counter("transitions_received")
-        if seams.counter("learning_start_episode") < 0 or cfg.option_update_ratio <= 0:
+        received = seams.counter(Counter.TRANSITIONS_RECEIVED)
+        if seams.counter(Counter.LEARNING_START_EPISODE) < 0 or cfg.option_update_ratio <= 0:
             return received
         return min(received, cfg.learning_starts +
-                   seams.counter("option_updates") / cfg.option_update_ratio)
+                   seams.counter(Counter.OPTION_UPDATES) / cfg.option_update_ratio)
 
     def pace(self) -> None:
         """Wait while the env steps run more than PACE_SLACK ahead of the option learner.
