@@ -48,11 +48,10 @@ class CapsWorker(Worker):
         self.options.begin_episode(self.obs)
         self.lag_offset = 0.0
 
-    def run(self) -> None:
-        while not self.seams.should_stop():
-            self.pace()
-            self.rollout()
-        self.losses.send_due(self.seams, self.rank, force=True)
+    def rollout_and_update(self) -> None:
+        """One turn of the worker's loop (``Worker.run``, ``--serial``): keep pace, then act."""
+        self.pace()
+        self.rollout()
 
     def processed(self) -> float:
         """Env steps the option learner has caught up with: ingested, and updated on at its ratio."""
