@@ -39,6 +39,15 @@ class SerialRun(Supervisor):
     def child_names(self) -> list[str]:
         return []
 
+    def run(self) -> int:
+        """Train; the process-wide torch settings a child would take are undone after."""
+        threads, validate = torch.get_num_threads(), torch.distributions.Distribution._validate_args
+        try:
+            return super().run()
+        finally:  # an in-process caller (a test, a notebook) gets its own settings back
+            torch.set_num_threads(threads)
+            torch.distributions.Distribution.set_default_validate_args(validate)
+
     def start_children(self) -> None:
         """The worker and the learner, built as their processes build them, but here."""
         torch.set_num_threads(1)
