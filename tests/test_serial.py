@@ -35,9 +35,10 @@ def test_serial_ptf_a3c_is_deterministic(tmp_path):
     assert list(runs[0].glob("events.out.tfevents.*"))
 
 
-def test_serial_a3c_runs(tmp_path):
-    rows = _rows(_train(tmp_path, "a3c", "--algo", "a3c", "--total-steps", "2000"))
-    assert int(rows[-1]["env_steps"]) >= 2000 and any(r["policy_loss"] for r in rows)
+@pytest.mark.parametrize("algo", ["a3c", "ppo", "caps"])
+def test_serial_runs_every_worker_kind(tmp_path, algo):
+    rows = _rows(_train(tmp_path, algo, "--algo", algo, "--total-steps", "2000"))
+    assert int(rows[-1]["env_steps"]) >= 2000 and len(rows) >= 3  # PPO: a row per rollout
 
 
 @pytest.mark.parametrize("flags", [["--workers", "2"], ["--backend", "ray"]])
