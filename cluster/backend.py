@@ -285,7 +285,8 @@ class RayRun(RunBase):
             self._check_resources()
             self.board = MetricsBoard(self.run_dir, self.config, self.counters,
                                       [p.stem for p in self.source_paths],
-                                      start_step=self.counters.get(Counter.ENV_STEPS), quiet=self.quiet)
+                                      start_step=self.counters.get(Counter.ENV_STEPS),
+                                      quiet=self.quiet)
             self._start_actors()
             self.board.write_config(self.source_paths)
             self.say(f"run folder {self.run_dir}  (tensorboard --logdir {self.config.logdir}); "

@@ -145,8 +145,8 @@ class RunBase:
         }
         if option_network is not None:
             state["option_network"] = option_network
-        if not self.finite_state(actor, critic, optimizer, counters[Counter.ENV_STEPS], option_network,
-                                 what):
+        if not self.finite_state(actor, critic, optimizer, counters[Counter.ENV_STEPS],
+                                 option_network, what):
             return None
         path = save_atomic(state, self.run_dir / CHECKPOINT_NAME, keep_previous=True)
         self.save_policy(self.run_dir / "policy.pt")
@@ -220,7 +220,8 @@ class RunBase:
         what died, and checkpoint every ``--checkpoint-every`` seconds."""
         last_checkpoint = time.monotonic()
         every = self.config.policy_snapshot_every
-        next_snapshot = (self.counters.get(Counter.ENV_STEPS) // every + 1) * every if every else None
+        steps = self.counters.get(Counter.ENV_STEPS)
+        next_snapshot = (steps // every + 1) * every if every else None
         while True:
             self._take_in()
             if next_snapshot is not None and self.counters.get(Counter.ENV_STEPS) >= next_snapshot \

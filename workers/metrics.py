@@ -124,7 +124,8 @@ class MetricsBoard:
     def due(self) -> bool:
         """Whether the next row is due: by env steps with ``log_every_steps``, else by wall time."""
         if self.next_log_step is not None:
-            return bool(self.row_marks) or self.counters.get(Counter.ENV_STEPS) >= self.next_log_step
+            return bool(self.row_marks) or \
+                self.counters.get(Counter.ENV_STEPS) >= self.next_log_step
         return time.monotonic() - self.last_log >= self.config.log_every
 
     def poll_interval(self, longest: float = 0.05) -> float:

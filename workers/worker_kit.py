@@ -82,8 +82,8 @@ def run_worker(worker_class, rank: int, ctx: RunContext, restart: int = 0) -> No
     except KeyboardInterrupt:
         pass
     except Exception as e:  # a child's crash must reach the supervisor as one clear message
-        ctx.metrics.put({"kind": Kind.ERROR, "who": f"worker {rank}", "error": f"{type(e).__name__}: {e}",
-                         "traceback": traceback.format_exc()})
+        ctx.metrics.put({"kind": Kind.ERROR, "who": f"worker {rank}",
+                         "error": f"{type(e).__name__}: {e}", "traceback": traceback.format_exc()})
         raise
 
 
