@@ -12,7 +12,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from a3c_ptf.contract import Counter, Seams
+from a3c_ptf.contract import TRANSITION_FIELDS, Counter, Seams
 from a3c_ptf.networks import _FUNCTIONAL, MIN_STD, OptionNetwork, build_option_network
 from a3c_ptf.options import (EpsilonSchedule, applicability_mask_continuous,
                              applicability_mask_discrete, epsilon_greedy)
@@ -197,7 +197,8 @@ def build_call_and_return(cfg, obs_dim: int, n_options: int, seams: Seams,
 
 
 def transition_batch(obs, executed, rewards, next_obs, terminated, options, mask) -> tuple:
-    """One queue message ``(s, a, r, s′, terminated, o, m)`` of per-step numpy arrays (SPEC §4).
+    """One queue message ``(s, a, r, s′, terminated, o, m)`` of per-step numpy arrays (SPEC §4),
+    laid out as ``a3c_ptf.contract.TRANSITION_FIELDS`` says.
 
     ``terminated`` is per step, so one batch may span several episodes (PPO rollouts, Deep-CAPS).
     """
@@ -205,6 +206,5 @@ def transition_batch(obs, executed, rewards, next_obs, terminated, options, mask
         x = x.numpy() if isinstance(x, torch.Tensor) else np.asarray(x)
         return x if dtype is None else x.astype(dtype, copy=False)
 
-    return (as_np(obs, np.float32), as_np(executed), as_np(rewards, np.float32),
-            as_np(next_obs, np.float32), as_np(terminated, np.float32),
-            as_np(options, np.int64), as_np(mask, np.float32))
+    columns = (obs, executed, rewards, next_obs, terminated, options, mask)
+    return tuple(as_np(x, dtype) for x, (_, dtype, _) in zip(columns, TRANSITION_FIELDS))
