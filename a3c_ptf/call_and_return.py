@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from a3c_ptf.contract import TRANSITION_FIELDS, Counter, Seams
 from a3c_ptf.networks import ACTIVATIONS, OptionNetwork, build_option_network, gaussian_head
 from a3c_ptf.options import (EpsilonSchedule, applicability_mask_continuous,
                              applicability_mask_discrete, epsilon_greedy, sample_termination,
@@ -21,10 +22,10 @@ from a3c_ptf.transfer import BUDGET_CLOCK
 class CallAndReturn:
     """Call-and-return execution of the ε-greedy policy over options (Alg. 1 l. 6, 12)."""
 
-    def __init__(self, option_net: OptionNetwork, seams, epsilon: EpsilonSchedule,
+    def __init__(self, option_net: OptionNetwork, seams: Seams, epsilon: EpsilonSchedule,
                  rng: np.random.Generator, budget: tuple[int, int] | None = None):
         self.net = option_net
-        self.seams = seams  # workers.seams: option network versions and the global counters
+        self.seams = seams  # option network versions and the global counters
         self.schedule = epsilon
         # (total_steps, learning_starts) with the budget clock: ε then counts the clock's t
         # since learning started, not finished episodes (whose length differs per domain).
@@ -47,14 +48,14 @@ class CallAndReturn:
     @property
     def epsilon(self) -> float:
         """ε (Table 4): 1 until option learning starts, then falls per finished episode."""
-        start = self.seams.counter("learning_start_episode")
+        start = self.seams.counter(Counter.LEARNING_START_EPISODE)
         if start < 0:
             return self.schedule.start
         if self.budget is not None:
             total, learning_starts = self.budget
-            since = self.seams.counter("env_steps") - learning_starts
+            since = self.seams.counter(Counter.ENV_STEPS) - learning_starts
             return self.schedule.value(max(0.0, BUDGET_CLOCK * since / max(total, 1)))
-        return self.schedule.value(max(0, self.seams.counter("episodes") - start))
+        return self.schedule.value(max(0, self.seams.counter(Counter.EPISODES) - start))
 
     def _q_beta(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return self._forward(obs)
@@ -178,7 +179,7 @@ def applicability_mask(stacked, actions: torch.Tensor, options: torch.Tensor,
     return applicability_mask_continuous(stacked[0], stacked[1], actions, options, k)
 
 
-def build_call_and_return(cfg, obs_dim: int, n_options: int, seams,
+def build_call_and_return(cfg, obs_dim: int, n_options: int, seams: Seams,
                           rng: np.random.Generator) -> CallAndReturn:
     """A worker's CallAndReturn over a fresh local option network, synced with the learner's."""
     net = build_option_network(cfg, obs_dim, n_options)
@@ -190,7 +191,8 @@ def build_call_and_return(cfg, obs_dim: int, n_options: int, seams,
 
 
 def transition_batch(obs, executed, rewards, next_obs, terminated, options, mask) -> tuple:
-    """One queue message ``(s, a, r, s′, terminated, o, m)`` of per-step numpy arrays (Alg. 1 l. 11).
+    """One queue message ``(s, a, r, s′, terminated, o, m)`` of per-step numpy arrays (Alg. 1 l. 11),
+    laid out as ``a3c_ptf.contract.TRANSITION_FIELDS`` says.
 
     ``terminated`` is per step, so one batch may span several episodes (PPO rollouts, Deep-CAPS).
     """
@@ -198,6 +200,5 @@ def transition_batch(obs, executed, rewards, next_obs, terminated, options, mask
         x = x.numpy() if isinstance(x, torch.Tensor) else np.asarray(x)
         return x if dtype is None else x.astype(dtype, copy=False)
 
-    return (as_np(obs, np.float32), as_np(executed), as_np(rewards, np.float32),
-            as_np(next_obs, np.float32), as_np(terminated, np.float32),
-            as_np(options, np.int64), as_np(mask, np.float32))
+    columns = (obs, executed, rewards, next_obs, terminated, options, mask)
+    return tuple(as_np(x, dtype) for x, (_, dtype, _) in zip(columns, TRANSITION_FIELDS))

@@ -10,6 +10,8 @@ import math
 import os
 from dataclasses import MISSING, asdict, dataclass, field, fields
 
+from a3c_ptf.contract import Counter
+
 ALGOS = ("a3c", "ptf-a3c", "ppo", "ptf-ppo", "caps")
 TRANSFER_WEIGHTS = ("ptf", "time", "constant", "none")
 TRANSFER_CLOCKS = ("episodes", "updates", "budget")
@@ -75,6 +77,11 @@ class Config:
                       "run", choices=BACKENDS)
     ray_address: str | None = _f(None, "with --backend ray: 'auto', HOST:PORT, or none for a "
                                  "local Ray instance", "run")
+    serial: bool = _f(False, "debugging: one process runs the worker's rollouts, the option "
+                      "learner's updates and the logging in turn, the same for a seed, and "
+                      "breakpoint() works; only with --backend local and --workers 1 (its "
+                      "default then); rows every --log-every-steps (default: total steps / 100)",
+                      "run")
 
     # --- A3C (paper Alg. 1; Table 2 "A3C Hyperparameters") --------------------------------
     gamma: float = _f(0.99, "discount factor", "a3c")
@@ -174,8 +181,8 @@ class Config:
 
     def budget_spent(self, counter) -> bool:
         """The step budget, or the episode budget if one is set, is reached (``counter(name)``)."""
-        return counter("env_steps") >= self.total_steps or \
-            (self.total_episodes > 0 and counter("episodes") >= self.total_episodes)
+        return counter(Counter.ENV_STEPS) >= self.total_steps or \
+            (self.total_episodes > 0 and counter(Counter.EPISODES) >= self.total_episodes)
 
     @property
     def uses_options(self) -> bool:
@@ -187,6 +194,10 @@ class Config:
             raise ValueError(f"--algo {self.algo!r} is unknown; allowed: {', '.join(ALGOS)}")
         if self.workers < 1:
             raise ValueError(f"--workers must be at least 1 (got {self.workers})")
+        if self.serial and (self.backend != "local" or self.workers != 1):
+            raise ValueError(f"--serial runs one worker in this process: it allows --backend "
+                             f"local and --workers 1 only (got --backend {self.backend}, "
+                             f"--workers {self.workers})")
         if self.max_procs_per_core < 0:
             raise ValueError(f"--max-procs-per-core must be ≥ 0, 0 for no limit "
                              f"(got {self.max_procs_per_core})")

@@ -17,6 +17,7 @@ import torch
 
 from a3c_ptf.call_and_return import SourceStack, build_call_and_return, transition_batch
 from a3c_ptf.caps import caps_applicability_mask, option_action, primitive_actions
+from a3c_ptf.contract import Counter
 from a3c_ptf.sources import load_source
 from workers.common import RunContext, obs_dim
 from workers.worker_kit import Rollout, Worker, episode_message, run_worker
@@ -47,20 +48,19 @@ class CapsWorker(Worker):
         self.options.begin_episode(self.obs)
         self.lag_offset = 0.0
 
-    def run(self) -> None:
-        while not self.seams.should_stop():
-            self.pace()
-            self.rollout()
-        self.losses.send_due(self.seams, self.rank, force=True)
+    def rollout_and_update(self) -> None:
+        """One turn of the worker's loop (``Worker.run``, ``--serial``): keep pace, then act."""
+        self.pace()
+        self.rollout()
 
     def processed(self) -> float:
         """Env steps the option learner has caught up with: ingested, and updated on at its ratio."""
         seams, cfg = self.seams, self.cfg
-        received = seams.counter("transitions_received")
-        if seams.counter("learning_start_episode") < 0 or cfg.option_update_ratio <= 0:
+        received = seams.counter(Counter.TRANSITIONS_RECEIVED)
+        if seams.counter(Counter.LEARNING_START_EPISODE) < 0 or cfg.option_update_ratio <= 0:
             return received
         return min(received, cfg.learning_starts +
-                   seams.counter("option_updates") / cfg.option_update_ratio)
+                   seams.counter(Counter.OPTION_UPDATES) / cfg.option_update_ratio)
 
     def pace(self) -> None:
         """Wait while the env steps run more than PACE_SLACK ahead of the option learner.
@@ -78,7 +78,7 @@ class CapsWorker(Worker):
             time.sleep(0.002)
 
     def lag(self) -> float:
-        return self.seams.counter("env_steps") - self.processed() - self.lag_offset
+        return self.seams.counter(Counter.ENV_STEPS) - self.processed() - self.lag_offset
 
     def act(self) -> int | np.ndarray:
         """The active option's action at the current observation (what the env receives)."""

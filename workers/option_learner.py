@@ -23,6 +23,7 @@ import traceback
 import numpy as np
 import torch
 
+from a3c_ptf.contract import Counter, Kind
 from a3c_ptf.networks import build_option_network
 from a3c_ptf.option_steps import OptionSteps
 from workers.common import RunContext
@@ -108,7 +109,7 @@ def run_option_learner(ctx: RunContext, restart: int = 0) -> None:
     except KeyboardInterrupt:
         pass
     except Exception as e:
-        ctx.metrics.put({"kind": "error", "who": "option learner",
+        ctx.metrics.put({"kind": Kind.ERROR, "who": "option learner",
                          "error": f"{type(e).__name__}: {e}", "traceback": traceback.format_exc()})
         raise
 
@@ -150,13 +151,18 @@ class OptionLearner:
     def run(self) -> None:
         parent = os.getppid()
         while not self.ctx.stop.is_set() and os.getppid() == parent:
-            got = self.drain()
-            did = self.update_values(UPDATES_PER_DRAIN)
-            self.publish_if_changed()  # not per batch: every new version costs each worker a pull
-            if not (got or did):
+            if not self.step():
                 time.sleep(IDLE_S)
             self.report_if_due()
         self.finish()
+
+    def step(self, max_updates: float = UPDATES_PER_DRAIN) -> bool:
+        """One turn (the process's loop and ``--serial``): the waiting batches in (Eq. (5) on
+        each), up to ``max_updates`` option-value updates (Alg. 2), publish; False: idle."""
+        got = self.drain()
+        did = self.update_values(max_updates)
+        self.publish_if_changed()  # not per batch: every new version costs each worker a pull
+        return bool(got or did)
 
     def finish(self, seconds: float = FINISH_S) -> None:
         """On stop: learn from what is still queued (briefly), so a short run's report is real."""
@@ -187,8 +193,9 @@ class OptionLearner:
         self.ctx.counters.add(transitions_received=n)
         if not self.learning and self.buffer.size >= self.cfg.learning_starts:
             self.received_at_start = self.received - n  # the batch that starts learning counts
-            if self.ctx.counters.get("learning_start_episode") < 0:  # not after a restart
-                self.ctx.counters.set("learning_start_episode", self.ctx.counters.get("episodes"))
+            start = Counter.LEARNING_START_EPISODE
+            if self.ctx.counters.get(start) < 0:  # not after a restart
+                self.ctx.counters.set(start, self.ctx.counters.get(Counter.EPISODES))
         if self.learning:
             self.update_termination(next_obs, terminated, options)
 
@@ -215,7 +222,7 @@ class OptionLearner:
             self.stats["n_term"] += 1
         self.changed = True
 
-    def update_values(self, max_updates: int) -> int:
+    def update_values(self, max_updates: float) -> int:
         """Alg. 2 on uniform minibatches, within the update budget; returns updates done."""
         if not self.learning:
             return 0
@@ -237,10 +244,11 @@ class OptionLearner:
             self.ctx.counters.add(option_updates=done)
         return done
 
-    def report_if_due(self, force: bool = False) -> None:
+    def report_if_due(self, force: bool = False, every: float = REPORT_EVERY) -> None:
+        """The summary, once ``every`` seconds (0, ``--serial``: now, so rows are by steps)."""
         now = time.monotonic()
         dt = now - self.last_report
-        if dt < REPORT_EVERY and not (force and (self.stats["n_q"] or self.stats["n_term"])):
+        if dt < every and not (force and (self.stats["n_q"] or self.stats["n_term"])):
             return
         s = self.stats
         d_updates = self.updates - self.updates_at_report
@@ -250,10 +258,10 @@ class OptionLearner:
         except NotImplementedError:  # macOS has no qsize
             backlog = -1
         self.ctx.metrics.put({
-            "kind": "option",
+            "kind": Kind.OPTION,
             "q_loss": s["q_loss"] / s["n_q"] if s["n_q"] else None,
             "termination_loss": s["termination_loss"] / s["n_term"] if s["n_term"] else None,
-            "updates_per_s": d_updates / dt,
+            "updates_per_s": d_updates / dt if dt > 0 else 0.0,
             "updates_per_transition": d_updates / d_received if d_received else 0.0,
             "queue_backlog": backlog,
             "buffer_size": self.buffer.size,

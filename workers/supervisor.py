@@ -11,6 +11,7 @@ child's pid. docs/RELIABILITY.md has the table of failure cases.
 """
 from __future__ import annotations
 
+import importlib
 import json
 import math
 import os
@@ -27,6 +28,7 @@ import torch.multiprocessing as mp
 
 from a3c_ptf.checkpoint import load_checkpoint
 from a3c_ptf.config import Config
+from a3c_ptf.contract import Counter, Kind
 from a3c_ptf.networks import build_option_network
 from a3c_ptf.shared import ParameterStore, SharedAdam
 from workers.channels import LaneQueue, StopFlag, release_orphaned_lock, transition_lane_bytes
@@ -51,18 +53,29 @@ TRANSITIONS_MAX_BYTES = 64 << 20
 CHILDREN_FILE = "children.json"
 
 
+#: Per algorithm: the module of its workers, their class and their process entry point.
+WORKERS = {"a3c": ("workers.a3c_worker", "A3CWorker", "run_a3c_worker"),
+           "ptf-a3c": ("workers.a3c_worker", "A3CWorker", "run_a3c_worker"),
+           "ppo": ("workers.ppo_worker", "PPOWorker", "run_ppo_worker"),
+           "ptf-ppo": ("workers.ppo_worker", "PPOWorker", "run_ppo_worker"),
+           "caps": ("workers.caps", "CapsWorker", "run_caps")}
+
+
+def _worker_part(algo: str, part: int):
+    if algo not in WORKERS:
+        raise ValueError(f"unknown algorithm {algo!r}")
+    module = WORKERS[algo][0]
+    return getattr(importlib.import_module(module), WORKERS[algo][part])
+
+
 def worker_target(algo: str):
     """The process entry point of an algorithm's workers."""
-    if algo in ("a3c", "ptf-a3c"):
-        from workers.a3c_worker import run_a3c_worker
-        return run_a3c_worker
-    if algo in ("ppo", "ptf-ppo"):
-        from workers.ppo_worker import run_ppo_worker
-        return run_ppo_worker
-    if algo == "caps":
-        from workers.caps import run_caps
-        return run_caps
-    raise ValueError(f"unknown algorithm {algo!r}")
+    return _worker_part(algo, 2)
+
+
+def worker_class(algo: str):
+    """The class of an algorithm's workers (what ``worker_target`` runs; ``--serial`` too)."""
+    return _worker_part(algo, 1)
 
 
 def child_main(target, args: tuple) -> None:
@@ -150,7 +163,7 @@ class Supervisor(RunBase):
             self._option_net = net  # a scratch copy to read the store into for checkpoints
         self.board = MetricsBoard(self.run_dir, config, counters,
                                   [Path(p).stem for p in self.source_paths],
-                                  start_step=counters.get("env_steps"), quiet=quiet)
+                                  start_step=counters.get(Counter.ENV_STEPS), quiet=quiet)
         self.children: list[Child] = []
         self.signal_received: int | None = None
         self.fatal: str | None = None
@@ -260,7 +273,7 @@ class Supervisor(RunBase):
 
     def _snapshot_is_finite(self) -> bool:
         return self.all_finite({f"actor.{k}": v for k, v in self.ctx.actor.state_dict().items()},
-                               self.ctx.counters.get("env_steps"), "actor")
+                               self.ctx.counters.get(Counter.ENV_STEPS), "actor")
 
     def _stopped(self) -> bool:
         return self.ctx.stop.is_set()
@@ -305,9 +318,9 @@ class Supervisor(RunBase):
         """Read the children's messages into the board; act on crashes and fatal errors."""
         for msg in self.board.drain(self.ctx.metrics):
             kind = msg.get("kind")
-            if kind == "fatal":
+            if kind == Kind.FATAL:
                 self._on_fatal(msg)
-            elif kind == "error":
+            elif kind == Kind.ERROR:
                 self.say(f"{msg['who']} crashed: {msg['error']}")
                 name = str(msg.get("who", "")).replace(" ", "-")
                 for c in self.children:
@@ -406,8 +419,12 @@ class Supervisor(RunBase):
 
     def save_policy(self, path: Path) -> Path:
         """The current global actor as a source-policy file (docs/SOURCES.md)."""
-        return self.save_actor(path, self.ctx.actor, self.ctx.counters.get("env_steps"))
+        return self.save_actor(path, self.ctx.actor, self.ctx.counters.get(Counter.ENV_STEPS))
 
 def train(config: Config, resume: str | None = None, quiet: bool = False) -> int:
     """Build everything, train, and return the exit status (0, 1, 130 or 143)."""
+    if config.serial:
+        from workers.serial import train_serial
+
+        return train_serial(config, resume=resume, quiet=quiet)
     return Supervisor(config, resume=resume, quiet=quiet).run()

@@ -10,6 +10,7 @@ import traceback
 import numpy as np
 import torch
 
+from a3c_ptf.contract import Kind, Seams
 from workers.common import RunContext, make_env, worker_seed
 from workers.seams import LocalSeams
 
@@ -56,12 +57,12 @@ class LossAverager:
             return
         out = {k: v / self.count for k, v in self.sums.items()}
         self.sums, self.count, self.last = {}, 0, time.monotonic()
-        seams.send({"kind": "losses", "who": who, **out})
+        seams.send({"kind": Kind.LOSSES, "who": who, **out})
 
 
 def episode_message(who, episode: EpisodeTracker, success: bool | None, options=None) -> dict:
     """A finished episode's statistics for the supervisor; ``success`` None = unknown."""
-    msg = {"kind": "episode", "who": who, "discounted_return": episode.discounted,
+    msg = {"kind": Kind.EPISODE, "who": who, "discounted_return": episode.discounted,
            "return": episode.undiscounted, "length": episode.length}
     if success is not None:
         msg["success"] = float(success)
@@ -81,8 +82,8 @@ def run_worker(worker_class, rank: int, ctx: RunContext, restart: int = 0) -> No
     except KeyboardInterrupt:
         pass
     except Exception as e:  # a child's crash must reach the supervisor as one clear message
-        ctx.metrics.put({"kind": "error", "who": f"worker {rank}", "error": f"{type(e).__name__}: {e}",
-                         "traceback": traceback.format_exc()})
+        ctx.metrics.put({"kind": Kind.ERROR, "who": f"worker {rank}",
+                         "error": f"{type(e).__name__}: {e}", "traceback": traceback.format_exc()})
         raise
 
 
@@ -99,7 +100,7 @@ class Worker:
     """A worker's start, whatever its algorithm: one seed (per rank and restart) for torch, numpy
     and the env, the env at its first observation, and the episode and loss bookkeeping."""
 
-    def __init__(self, rank: int, config, seams, restart: int = 0):
+    def __init__(self, rank: int, config, seams: Seams, restart: int = 0):
         self.rank, self.cfg, self.seams = rank, config, seams
         seed = worker_seed(config, rank, restart)
         torch.manual_seed(seed)
