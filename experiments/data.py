@@ -96,7 +96,8 @@ def runs_with_old_sources(figure: Figure, out: Path, budget: int) -> dict[str, i
     """method → how many of its runs at ``budget`` were made with sources retrained since."""
     found = {}
     for method in figure.methods:
-        dones = [read_json(d / "done.json") for d in seed_dirs(figure_dir(out, figure) / slug(method))]
+        dirs = seed_dirs(figure_dir(out, figure) / slug(method))
+        dones = [read_json(d / "done.json") for d in dirs]
         n = sum(1 for done in dones if done and done.get("env_steps", 0) >= budget
                 and not made_with_current_sources(done))
         if n:

@@ -158,11 +158,12 @@ HYPOTHESES = {
         "f_decay": 0.002, "epsilon_clock": "budget"},
     "PTF-A3C relative λ=0.3 ξ adaptive quarter clock ε budget": {
         "transfer_scale": "relative", "imitation_coef": 0.3, "xi": "adaptive",
-        "transfer_clock": "budget", "f_decay": 0.002, "epsilon_clock": "budget"},    "PTF-A3C relative λ=0.1 ξ adaptive quarter clock ε budget": {
+        "transfer_clock": "budget", "f_decay": 0.002, "epsilon_clock": "budget"},
+    "PTF-A3C relative λ=0.1 ξ adaptive quarter clock ε budget": {
         "transfer_scale": "relative", "imitation_coef": 0.1, "xi": "adaptive",
         "transfer_clock": "budget", "f_decay": 0.002, "epsilon_clock": "budget"},
     # ... with f halving at half the budget: the early lead (success 0.54 at 134k steps on
-    # pinball-g, A3C 0.45) was lost once f had decayed by a quarter of the budget.
+    # pinball-g; A3C 0.41 at 106k) was lost once f had decayed by a quarter of the budget.
     "PTF-A3C relative ξ adaptive budget clock ε budget": {
         "transfer_scale": "relative", "xi": "adaptive", "transfer_clock": "budget",
         "epsilon_clock": "budget"},

@@ -167,8 +167,8 @@ def figure_section(figure: Figure, out: Path, verdicts: dict, doc: Path = RESULT
         head.append(figure.notes)
     old_sources = runs_with_old_sources(figure, out, budget)
     if old_sources:
-        head.append("Left out until rerun (made with source policies retrained since): "
-                    + ", ".join(f"{m} {n} run{'s' * (n > 1)}" for m, n in old_sources.items()) + ".")
+        runs = ", ".join(f"{m} {n} run{'s' * (n > 1)}" for m, n in old_sources.items())
+        head.append(f"Left out until rerun (made with source policies retrained since): {runs}.")
     body = []
     if n_runs == 0:
         body.append(f"_No completed runs at budget {budget:,} yet._")
