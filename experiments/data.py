@@ -92,16 +92,21 @@ def made_with_current_sources(done: dict) -> bool:
     return not used or source_digests(list(used)) == used
 
 
+def _finished(figure: Figure, out: Path, budget: int):
+    """(method, done.json) of every run of the figure that reached ``budget`` steps."""
+    for method in figure.methods:
+        for d in seed_dirs(figure_dir(out, figure) / slug(method)):
+            done = read_json(d / "done.json")
+            if done and done.get("budget", 0) >= budget and done.get("env_steps", 0) >= budget:
+                yield method, done
+
+
 def runs_with_old_sources(figure: Figure, out: Path, budget: int) -> dict[str, int]:
     """method → how many of its runs at ``budget`` were made with sources retrained since."""
-    found = {}
-    for method in figure.methods:
-        dirs = seed_dirs(figure_dir(out, figure) / slug(method))
-        dones = [read_json(d / "done.json") for d in dirs]
-        n = sum(1 for done in dones if done and done.get("env_steps", 0) >= budget
-                and not made_with_current_sources(done))
-        if n:
-            found[method] = n
+    found: dict[str, int] = {}
+    for method, done in _finished(figure, out, budget):
+        if not made_with_current_sources(done):
+            found[method] = found.get(method, 0) + 1
     return found
 
 
@@ -109,17 +114,11 @@ def completed(figure: Figure, out: Path, budget: int) -> dict[str, dict[int, dic
     """method → {seed: done.json} for the runs that reached at least ``budget`` steps, made with
     the source files as they are now (a run made with sources retrained since is left out: its
     curve belongs to other sources; ``python -m experiments run`` sets it aside and reruns it)."""
-    found: dict[str, dict[int, dict]] = {}
-    for method in figure.methods:
-        base = figure_dir(out, figure) / slug(method)
-        by_seed = {}
-        for d in seed_dirs(base):
-            done = read_json(d / "done.json")
-            if done and done.get("budget", 0) >= budget and done.get("env_steps", 0) >= budget \
-                    and made_with_current_sources(done):
-                by_seed[int(done["seed"])] = done
-        found[method] = dict(sorted(by_seed.items()))
-    return found
+    found: dict[str, dict[int, dict]] = {m: {} for m in figure.methods}
+    for method, done in _finished(figure, out, budget):
+        if made_with_current_sources(done):
+            found[method][int(done["seed"])] = done
+    return {m: dict(sorted(by_seed.items())) for m, by_seed in found.items()}
 
 
 def load_progress(figure: Figure, out: Path, budget: int):
