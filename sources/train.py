@@ -85,10 +85,7 @@ def action_std(path: Path, task_name: str, seed: int = 12345) -> dict | None:
     policy = load_source(path, env)
     stds = []
 
-    class Recorder:
-        def greedy(self, obs):
-            return policy.greedy(obs)
-
+    class Recorder:  # sampled episodes: evaluate() calls act(), never greedy()
         def act(self, obs, generator):
             stds.append(policy.dist_params(torch.as_tensor(obs, dtype=torch.float32)[None])[1][0])
             return policy.act(obs, generator)
