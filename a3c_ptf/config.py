@@ -117,6 +117,10 @@ class Config:
                            "towards the source's; false: the source's σ is taken as at least "
                            "π's own, so imitation moves the mean and never narrows exploration",
                            "ptf")
+    imitate_mean_only: bool = _f(False, "continuous sources: the cross-entropy moves π's mean "
+                                 "only (π's σ held fixed in it): π takes the source's actions "
+                                 "and keeps its own exploration, however wide the source's σ",
+                                 "ptf")
     termination_updates: str = _f("batch", "Eq. (5) steps: one per arriving rollout batch, or "
                                   "one per transition (Alg. 1 l. 19–20, the authors)", "ptf",
                                   choices=TERMINATION_UPDATES)

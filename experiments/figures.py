@@ -167,6 +167,16 @@ HYPOTHESES = {
     "PTF-A3C relative ξ adaptive budget clock ε budget": {
         "transfer_scale": "relative", "xi": "adaptive", "transfer_clock": "budget",
         "epsilon_clock": "budget"},
+    # Round 3: imitating a wide source (pinball-G2's median σ is 0.87 on actions in [-1, 1])
+    # pulled π's entropy to 3.0, a near-random policy that the policy gradient then had to
+    # narrow again; here L_H moves π's mean only.
+    "PTF-A3C relative λ=0.3 ξ adaptive quarter clock ε budget mean only": {
+        "transfer_scale": "relative", "imitation_coef": 0.3, "xi": "adaptive",
+        "transfer_clock": "budget", "f_decay": 0.002, "epsilon_clock": "budget",
+        "imitate_mean_only": True},
+    "PTF-A3C relative ξ adaptive quarter clock ε budget mean only": {
+        "transfer_scale": "relative", "xi": "adaptive", "transfer_clock": "budget",
+        "f_decay": 0.002, "epsilon_clock": "budget", "imitate_mean_only": True},
 }
 
 
@@ -180,9 +190,12 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
         methods["PTF-A3C G1 only"] = {**PTF_A3C, **g1}
         methods["PTF-A3C G1 only relative budget clock"] = {
             **PTF_A3C, **g1, "transfer_scale": "relative", "transfer_clock": "budget"}
+        methods["PTF-A3C G1 only relative budget clock mean only"] = {
+            **methods["PTF-A3C G1 only relative budget clock"], "imitate_mean_only": True}
         extra_panels = (("G1 alone as the only source",
                          ("A3C", "PTF-A3C", "PTF-A3C G1 only",
-                          "PTF-A3C G1 only relative budget clock")),)
+                          "PTF-A3C G1 only relative budget clock",
+                          "PTF-A3C G1 only relative budget clock mean only")),)
     return Figure(
         name=name, paper="extra", task=task,
         title=f"Hypotheses for a PTF-A3C default that transfers, {task} (exploration)",
@@ -210,6 +223,11 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
                   "PTF-A3C relative λ=0.3 ξ adaptive quarter clock ε budget",
                   "PTF-A3C relative ξ adaptive budget clock ε budget",
                   "PTF-A3C relative λ=0.1 ξ adaptive quarter clock ε budget")),
+                ("round 3: imitating the source's mean only",
+                 ("A3C", "PTF-A3C relative λ=0.3 ξ adaptive quarter clock ε budget",
+                  "PTF-A3C relative λ=0.3 ξ adaptive quarter clock ε budget mean only",
+                  "PTF-A3C relative ξ adaptive quarter clock ε budget",
+                  "PTF-A3C relative ξ adaptive quarter clock ε budget mean only")),
                 ("the authors' configuration (its own reward: compare success rates)",
                  ("A3C authors preset", "PTF-A3C authors preset"))) + extra_panels,
         budget=budget, seeds=2, optimum=GRID_OPTIMUM["W"] if task.startswith("grid") else None,

@@ -171,3 +171,14 @@ def test_without_imitating_std_the_transfer_never_narrows_pis_std():
     std.grad = None
     transfer_loss(Normal(mean, std), (src_mean, src_std), w).backward()
     assert std.grad[0, 0] > 0  # the full cross-entropy narrows σ towards the source's 0.05
+
+
+def test_mean_only_imitation_moves_pis_mean_and_leaves_its_std_alone():
+    std = torch.full((2, 1), 0.5, requires_grad=True)
+    mean = torch.tensor([[0.0], [0.0]], requires_grad=True)
+    src_mean, src_std = torch.tensor([[0.0], [0.4]]), torch.full((2, 1), 0.9)  # a wide source
+    transfer_loss(Normal(mean, std), (src_mean, src_std), torch.ones(2), mean_only=True).backward()
+    assert std.grad is None  # σ is a constant of the loss: no pull, not even a widening one
+    # d/dμ of mean_t (μ − μ_o)²/(2σ²) = (μ − μ_o)/(2σ²) per row (the mean over 2 rows): by hand.
+    assert mean.grad[0, 0] == pytest.approx(0.0)
+    assert mean.grad[1, 0] == pytest.approx((0.0 - 0.4) / (0.5 ** 2) / 2)
