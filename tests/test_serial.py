@@ -47,3 +47,15 @@ def test_serial_refuses_more_than_one_local_worker(tmp_path, capsys, flags):
     assert code == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--serial" in err[0] and "--workers 1" in err[0]
+
+
+def test_a_continuous_run_stores_pis_std_and_its_saturation(tmp_path):
+    run = tmp_path / "pinball"
+    assert launch.main(["--serial", "--task", "pinball-g", "--seed", "1", "--algo", "a3c",
+                        "--total-steps", "3000", "--logdir", str(tmp_path),
+                        "--run-name", "pinball"]) == 0
+    rows = [r for r in _rows(run) if r["action_std"]]
+    assert rows
+    for r in rows:
+        assert 0 < float(r["action_std"]) < 5
+        assert 0 <= float(r["mean_saturation"]) <= 1

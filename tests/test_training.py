@@ -1,4 +1,7 @@
 """End-to-end: short multi-process A3C runs write the tags, checkpoints, and resume from them."""
+import pytest
+import torch
+
 from a3c_ptf.checkpoint import load_checkpoint
 from a3c_ptf.config import Config
 from tests.tb import scalars
@@ -95,3 +98,15 @@ def test_policy_snapshots_are_written_every_n_steps(tmp_path):
     snaps = sorted((tmp_path / "run" / "snapshots").glob("policy_*.pt"))
     assert [p.name for p in snaps] == [f"policy_{n}.pt" for n in (1000, 2000, 3000)]
     load_source(snaps[0], make_env(config))
+
+
+def test_the_policy_report_gives_pis_std_and_the_share_of_saturated_means():
+    from torch.distributions import Categorical, Normal
+
+    from workers.policy_worker import PolicyWorker
+
+    dist = Normal(torch.tensor([[0.995, 0.2], [-0.999, 0.98]]), torch.tensor([[0.3, 0.5], [0.1, 0.7]]))
+    report = PolicyWorker.policy_report(dist)
+    assert report["action_std"] == pytest.approx(0.4)
+    assert report["mean_saturation"] == pytest.approx(0.5)  # 0.995 and −0.999 are past tanh 2.5 ≈ 0.987
+    assert PolicyWorker.policy_report(Categorical(logits=torch.zeros(2, 3))) == {}

@@ -70,7 +70,7 @@ class A3CWorker(PolicyWorker):
                                                     cfg.entropy_coef)
         loss = policy_loss + value_loss
         report = {"policy_loss": float(policy_loss.detach()), "value_loss": float(value_loss.detach()),
-                  "entropy": float(entropy)}
+                  "entropy": float(entropy), **self.policy_report(dist)}
         transfer = None
         if self.ptf:
             opt_t = torch.as_tensor(opt_np)

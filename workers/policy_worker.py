@@ -3,8 +3,11 @@ call-and-return (PTF), a step with π, the transfer term of Eq. (7), and an upda
 loss to the shared parameters (Alg. 1 l. 18–22)."""
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import torch
+from torch.distributions import Normal
 
 from a3c_ptf.a3c import clip_grad_norm
 from a3c_ptf.call_and_return import (SourceStack, active_source_params, applicability_mask,
@@ -15,6 +18,9 @@ from a3c_ptf.transfer import (apply_transfer_gradient, f_time, transfer_gradient
                               transfer_time, transfer_weight)
 from workers.common import build_models
 from workers.worker_kit import Worker, episode_message
+
+#: |μ| beyond which the tanh mean head counts as saturated (pre-activation past 2.5).
+SATURATED_MEAN = math.tanh(2.5)
 
 
 class TransferTerm:
@@ -92,6 +98,16 @@ class PolicyWorker(Worker):
         """This rollout's Eq. (7) term, at the global clock t as it stands now."""
         return TransferTerm(self.cfg, self.seams.counter, stacked, options, beta,
                             self.options.epsilon)
+
+    @staticmethod
+    def policy_report(dist) -> dict:
+        """π's σ and the share of its mean's dimensions that tanh has saturated (|μ| > tanh 2.5,
+        where tanh' < 0.03 and the policy gradient barely moves μ), for continuous actions."""
+        if not isinstance(dist, Normal):
+            return {}
+        mean = dist.loc.detach()
+        return {"action_std": float(dist.scale.detach().mean()),
+                "mean_saturation": float((mean.abs() > SATURATED_MEAN).float().mean())}
 
     def scored_actions(self, actions: torch.Tensor) -> torch.Tensor:
         """The actions log π is taken of: as sampled, or (``--log-prob-of clipped``, continuous)

@@ -118,7 +118,8 @@ class PPOWorker(PolicyWorker):
                 loss = policy_loss + v_loss
                 report = {"policy_loss": float(policy_loss.detach()),
                           "value_loss": float(v_loss.detach()), "entropy": float(entropy),
-                          "approx_kl": float(approx_kl), "clipfrac": float(clipfrac)}
+                          "approx_kl": float(approx_kl), "clipfrac": float(clipfrac),
+                          **self.policy_report(dist)}
                 if transfer is not None:
                     loss = transfer.add_to(loss, dist, self.actor_params, report, idx)
                 if not self.apply_update(loss, report, transfer):
