@@ -174,6 +174,18 @@ HYPOTHESES = {
         "transfer_scale": "relative", "imitation_coef": 0.3, "xi": "adaptive",
         "transfer_clock": "budget", "f_decay": 0.002, "epsilon_clock": "budget",
         "imitate_mean_only": True},
+    # f halving at an eighth of the budget, ε greedy by 8 % of it (on the budget clock): the
+    # imitation's early lead (G1 alone: success 0.43 over the first 50k steps against A3C's
+    # 0.13–0.24) kept short, so the policy gradient has the rest of the budget.
+    "PTF-A3C relative ξ adaptive eighth clock fast ε": {
+        "transfer_scale": "relative", "xi": "adaptive", "transfer_clock": "budget",
+        "f_decay": 0.004, "epsilon_clock": "budget", "epsilon_decay": 0.002},
+    "PTF-A3C relative ξ adaptive eighth clock fast ε mean only": {
+        "transfer_scale": "relative", "xi": "adaptive", "transfer_clock": "budget",
+        "f_decay": 0.004, "epsilon_clock": "budget", "epsilon_decay": 0.002,
+        "imitate_mean_only": True},
+    # A control: the PTF worker with f ≡ 0 (no imitation) must learn as A3C does.
+    "PTF-A3C no transfer": {"transfer_weight": "none"},
     "PTF-A3C relative ξ adaptive quarter clock ε budget mean only": {
         "transfer_scale": "relative", "xi": "adaptive", "transfer_clock": "budget",
         "f_decay": 0.002, "epsilon_clock": "budget", "imitate_mean_only": True},
@@ -192,6 +204,11 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
             **PTF_A3C, **g1, "transfer_scale": "relative", "transfer_clock": "budget"}
         methods["PTF-A3C G1 only relative budget clock mean only"] = {
             **methods["PTF-A3C G1 only relative budget clock"], "imitate_mean_only": True}
+        for clock, c in (("quarter", 0.002), ("eighth", 0.004)):
+            methods[f"PTF-A3C G1 only relative {clock} clock"] = {
+                **methods["PTF-A3C G1 only relative budget clock"], "f_decay": c}
+            methods[f"PTF-A3C G1 only relative {clock} clock mean only"] = {
+                **methods[f"PTF-A3C G1 only relative {clock} clock"], "imitate_mean_only": True}
         extra_panels = (("G1 alone as the only source",
                          ("A3C", "PTF-A3C", "PTF-A3C G1 only",
                           "PTF-A3C G1 only relative budget clock",
