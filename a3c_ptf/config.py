@@ -117,6 +117,10 @@ class Config:
                            "towards the source's; false: the source's σ is taken as at least "
                            "π's own, so imitation moves the mean and never narrows exploration",
                            "ptf")
+    source_mean_limit: float = _f(1.0, "continuous sources: the source's mean taken as at "
+                                  "most this in |·| in the cross-entropy (1: as it is); below 1 "
+                                  "imitation cannot push π's tanh mean into saturation, where "
+                                  "the policy gradient barely moves it", "ptf")
     imitate_mean_only: bool = _f(False, "continuous sources: the cross-entropy moves π's mean "
                                  "only (π's σ held fixed in it): π takes the source's actions "
                                  "and keeps its own exploration, however wide the source's σ",
@@ -240,6 +244,8 @@ class Config:
         if not 0 <= self.epsilon_end <= self.epsilon_start <= 1:
             raise ValueError("need 0 ≤ --epsilon-end ≤ --epsilon-start ≤ 1 "
                              f"(got {self.epsilon_end}, {self.epsilon_start})")
+        if not 0 < self.source_mean_limit <= 1:
+            raise ValueError(f"--source-mean-limit must lie in (0, 1] (got {self.source_mean_limit})")
         if not 0 < self.clip < 1:
             raise ValueError(f"--clip must lie in (0, 1) (got {self.clip})")
         if not 0 <= self.learner_nice <= 19:

@@ -64,7 +64,7 @@ def cross_entropy_gaussian(source_mean: Tensor, source_std: Tensor, mean: Tensor
 
 def transfer_loss(actor_dist: Distribution, source_params: tuple[Tensor, ...], weights: Tensor,
                   std_floor: float = 0.0, imitate_std: bool = True,
-                  mean_only: bool = False) -> Tensor:
+                  mean_only: bool = False, mean_limit: float = 1.0) -> Tensor:
     """mean_t weight_t · H(π_o‖π)_t with the active option's source held fixed (Alg. 1 l. 18).
 
     ``source_params`` is ``(probs,)`` or ``(mean, std)`` of the source active at each step.
@@ -72,6 +72,9 @@ def transfer_loss(actor_dist: Distribution, source_params: tuple[Tensor, ...], w
     cannot pull π's σ towards 0, where the cross-entropy's gradient grows as 1/σ².
     ``imitate_std`` False: the source's σ is taken as at least π's own (detached), so imitation
     moves π's mean and never narrows its exploration (σ only widens while the means differ).
+    ``mean_limit`` < 1: the source's mean is clamped into [−limit, limit] (sources trained with a
+    tanh mean head sit at ±0.98–1 on many states, and imitating that drives π's pre-activation
+    past 2.5, where tanh' < 0.03).
     ``mean_only``: π's σ enters as a constant, so the gradient moves π's mean alone, by
     (μ − μ_o)/σ², and a wide source cannot widen π's exploration either.
     """
@@ -84,6 +87,8 @@ def transfer_loss(actor_dist: Distribution, source_params: tuple[Tensor, ...], w
         source_std = source_std.detach().clamp_min(std_floor) if std_floor else source_std.detach()
         if not imitate_std:
             source_std = torch.maximum(source_std, actor_dist.scale.detach())
+        if mean_limit < 1.0:
+            source_mean = source_mean.clamp(-mean_limit, mean_limit)
         std = actor_dist.scale.detach() if mean_only else actor_dist.scale
         h = cross_entropy_gaussian(source_mean.detach(), source_std, actor_dist.loc, std)
     else:

@@ -184,6 +184,16 @@ HYPOTHESES = {
         "transfer_scale": "relative", "xi": "adaptive", "transfer_clock": "budget",
         "f_decay": 0.004, "epsilon_clock": "budget", "epsilon_decay": 0.002,
         "imitate_mean_only": True},
+    # The sources' tanh means sit at ±0.98–1 on many states (pinball-G1: 41 % of its first
+    # dimension past tanh 2.5); imitating them saturated π's mean (up to 60 % of the dimensions
+    # once f had decayed, A3C: 0–1 %), where the policy gradient barely moves it.
+    "PTF-A3C relative ξ adaptive eighth clock fast ε mean ≤ 0.9": {
+        "transfer_scale": "relative", "xi": "adaptive", "transfer_clock": "budget",
+        "f_decay": 0.004, "epsilon_clock": "budget", "epsilon_decay": 0.002,
+        "source_mean_limit": 0.9},
+    "PTF-A3C relative ξ adaptive quarter clock ε budget mean ≤ 0.9": {
+        "transfer_scale": "relative", "xi": "adaptive", "transfer_clock": "budget",
+        "f_decay": 0.002, "epsilon_clock": "budget", "source_mean_limit": 0.9},
     # A control: the PTF worker with f ≡ 0 (no imitation) must learn as A3C does.
     "PTF-A3C no transfer": {"transfer_weight": "none"},
     "PTF-A3C relative ξ adaptive quarter clock ε budget mean only": {
@@ -204,6 +214,9 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
             **PTF_A3C, **g1, "transfer_scale": "relative", "transfer_clock": "budget"}
         methods["PTF-A3C G1 only relative budget clock mean only"] = {
             **methods["PTF-A3C G1 only relative budget clock"], "imitate_mean_only": True}
+        methods["PTF-A3C G1 only relative eighth clock mean ≤ 0.9"] = {
+            **methods["PTF-A3C G1 only relative budget clock"], "f_decay": 0.004,
+            "source_mean_limit": 0.9}
         for clock, c in (("quarter", 0.002), ("eighth", 0.004)):
             methods[f"PTF-A3C G1 only relative {clock} clock"] = {
                 **methods["PTF-A3C G1 only relative budget clock"], "f_decay": c}

@@ -182,3 +182,12 @@ def test_mean_only_imitation_moves_pis_mean_and_leaves_its_std_alone():
     # d/dμ of mean_t (μ − μ_o)²/(2σ²) = (μ − μ_o)/(2σ²) per row (the mean over 2 rows): by hand.
     assert mean.grad[0, 0] == pytest.approx(0.0)
     assert mean.grad[1, 0] == pytest.approx((0.0 - 0.4) / (0.5 ** 2) / 2)
+
+
+def test_a_source_mean_limit_enters_the_cross_entropy_as_the_clamped_mean():
+    mean, std = torch.zeros(2, 2), torch.full((2, 2), 0.5)
+    src_mean, src_std = torch.tensor([[0.999, -0.3], [-1.0, 0.95]]), torch.full((2, 2), 0.4)
+    limited = transfer_loss(Normal(mean, std), (src_mean, src_std), torch.ones(2), mean_limit=0.9)
+    by_hand = cross_entropy_gaussian(torch.tensor([[0.9, -0.3], [-0.9, 0.9]]), src_std, mean, std)
+    assert float(limited) == pytest.approx(float(by_hand.mean()))
+    assert float(transfer_loss(Normal(mean, std), (src_mean, src_std), torch.ones(2))) > float(limited)

@@ -49,7 +49,7 @@ class TransferTerm:
         weights = self.weights if idx is None else self.weights[idx]
         source = self.source if idx is None else tuple(p[idx] for p in self.source)
         l_transfer = transfer_loss(dist, source, weights, cfg.source_std_floor, cfg.imitate_std,
-                                   cfg.imitate_mean_only)
+                                   cfg.imitate_mean_only, cfg.source_mean_limit)
         self._grads = transfer_gradients(actor_params, l_transfer, cfg.transfer_scale)
         self._weight_mean = float(weights.mean())
         report.update(transfer_loss=float(l_transfer.detach()), **self.summary)
