@@ -260,7 +260,8 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
                   "PTF-A3C relative ξ adaptive quarter clock ε budget mean only")),
                 ("the authors' configuration (its own reward: compare success rates)",
                  ("A3C authors preset", "PTF-A3C authors preset"))) + extra_panels,
-        budget=budget, seeds=2, optimum=GRID_OPTIMUM["W"] if task.startswith("grid") else None,
+        budget=budget, seeds=2, optimum=(GRID_OPTIMUM["W_prime" if "Wprime" in task else "W"]
+                                      if task.startswith("grid") else None),
         # The authors' preset trains pinball on its own reward: the success rate compares all.
         metric="success_rate" if task.startswith("pinball") else "discounted_return",
         claims=("A PTF-A3C variant ends at or above A3C (AUC and final return)",),
@@ -329,6 +330,7 @@ FIGURES: dict[str, Figure] = {f.name: f for f in [
     _hypotheses("h-pinball-gprime", "pinball-gprime", 500_000),
     _hypotheses("h-pinball-g", "pinball-g", 500_000),
     _hypotheses("h-grid-gprime", "grid-gprime", 300_000),
+    _hypotheses("h-grid-Wprime-gprime", "grid-Wprime-gprime", 300_000),
     _hypotheses("h-reacher-T", "reacher-T", 1_000_000),
 ]}
 
