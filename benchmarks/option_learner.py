@@ -1,0 +1,166 @@
+#!/usr/bin/env python3
+"""The option learner's arithmetic on one core: option-value updates/s, termination steps/s, sampling.
+
+  python benchmarks/option_learner.py [--tasks grid-gprime pinball-gprime] [--updates 20000]
+
+For each task an ``OptionLearner`` is built as a run builds it (``workers/option_learner.py``:
+the option network of the run's config, its target copy, ``OptionSteps`` with the run's Adam, the
+replay ring), with the task's observation size and one option per shipped source, and its
+replay filled with ``--fill`` random transitions. Then, one process, one torch thread:
+
+- ``value_step``: one option-value update of Alg. 2 on a minibatch of ``option_batch`` (32),
+  the minibatch drawn beforehand, so this is the arithmetic alone;
+- ``sample + value_step``: the same with its draw from the replay, as ``update_values`` makes it;
+- ``ReplayBuffer.sample``: the draw alone;
+- ``termination_step``: one Eq. (5) step on a rollout batch of ``t_max`` (32) transitions, and
+  on one transition;
+- ``update_termination (transition)``: a rollout batch's Eq. (5) steps under
+  ``--termination-updates transition``, one per transition, as the learner makes them; the
+  figure is per transition.
+
+Each line gives updates/s and µs per update, the best of ``--repeats`` timings (the least
+disturbed on a shared machine). The load average is printed before and after: compare figures
+from one sitting only.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+import gymnasium as gym  # noqa: E402
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+import torch.multiprocessing as mp  # noqa: E402
+
+from a3c_ptf.config import Config  # noqa: E402
+from a3c_ptf.networks import Actor, Critic, build_option_network  # noqa: E402
+from a3c_ptf.shared import ParameterStore, SharedAdam  # noqa: E402
+from a3c_ptf.sources import default_source_paths  # noqa: E402
+from envs.tasks import TASKS  # noqa: E402
+from workers.channels import LaneQueue  # noqa: E402
+from workers.common import RunContext, SharedCounters, make_env  # noqa: E402
+from workers.option_learner import OptionLearner  # noqa: E402
+
+
+def load() -> str:
+    return " ".join(open("/proc/loadavg").read().split()[:3])
+
+
+def learner_for(task: str, fill: int, seed: int = 0, **overrides) -> OptionLearner:
+    """An OptionLearner as ``run_option_learner`` builds it, its replay holding ``fill``
+    random transitions (the network's numbers do not change its cost)."""
+    config = Config(algo="ptf-a3c", task=task, **overrides)
+    env = make_env(config)
+    obs_dim = int(np.prod(env.observation_space.shape))
+    action_space = env.action_space
+    env.close()
+    discrete = isinstance(action_space, gym.spaces.Discrete)
+    n_options = len(default_source_paths(TASKS[task].domain))
+    spawn = mp.get_context("spawn")
+    actor, critic = Actor(obs_dim, action_space), Critic(obs_dim)
+    ctx = RunContext(config, actor, critic, SharedAdam(list(actor.parameters())),
+                     SharedCounters(spawn), metrics=LaneQueue(["MainProcess"]), stop=None,
+                     obs_dim=obs_dim, action_shape=tuple(action_space.shape), discrete=discrete,
+                     n_options=n_options,
+                     option_store=ParameterStore(build_option_network(config, obs_dim, n_options)),
+                     transitions=LaneQueue(["MainProcess"], 1 << 20))
+    learner = OptionLearner(ctx)
+    rng = np.random.default_rng(seed)
+    for _ in range(0, fill, 1000):
+        learner.buffer.add(*transitions(rng, 1000, obs_dim, action_space, n_options))
+    return learner
+
+
+def transitions(rng, n: int, obs_dim: int, action_space, n_options: int) -> tuple:
+    """``n`` random ``(s, a, r, s′, terminated, o, m)`` as a worker's message lays them out."""
+    if isinstance(action_space, gym.spaces.Discrete):
+        actions = rng.integers(0, action_space.n, n)
+    else:
+        actions = rng.uniform(-1, 1, (n, *action_space.shape)).astype(np.float32)
+    return (rng.random((n, obs_dim), dtype=np.float32), actions, rng.random(n, dtype=np.float32),
+            rng.random((n, obs_dim), dtype=np.float32),
+            (rng.random(n) < 0.01).astype(np.float32), rng.integers(0, n_options, n),
+            (rng.random((n, n_options)) < 0.7).astype(np.float32))
+
+
+def best_per_call(fn, calls: int, repeats: int) -> float:
+    """Seconds per call of ``fn()``, the best of ``repeats`` timings of ``calls`` calls."""
+    fn()  # buffers allocated, caches warm
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(calls):
+            fn()
+        best = min(best, (time.perf_counter() - t0) / calls)
+    return best
+
+
+def measure(task: str, updates: int, repeats: int, fill: int) -> list[tuple[str, float]]:
+    """(what, seconds per update) for each measured thing of ``task``."""
+    learner = learner_for(task, fill)
+    cfg, steps, buffer, rng = learner.cfg, learner.steps, learner.buffer, learner.rng
+    batch = buffer.sample(cfg.option_batch, rng)
+    xi = cfg.xi_value
+
+    def value_step(b=batch):
+        steps.value_step(b["obs"], b["rewards"], b["next_obs"], b["terminated"], b["masks"],
+                         cfg.gamma, cfg.double_max)
+
+    def sample_and_value_step():
+        value_step(buffer.sample(cfg.option_batch, rng))
+
+    rollout = buffer.sample(cfg.t_max, rng)
+    rollout["terminated"][:] = 0.0  # every transition takes its Eq. (5) step
+    options = rng.integers(0, learner.ctx.n_options, cfg.t_max)
+    per_transition = dataclasses.replace(cfg, termination_updates="transition")
+    learner_t = learner_for(task, 0)
+    learner_t.cfg = per_transition
+    out = [
+        ("value_step (batch 32)", best_per_call(value_step, updates, repeats)),
+        ("sample + value_step", best_per_call(sample_and_value_step, updates, repeats)),
+        ("ReplayBuffer.sample (32)", best_per_call(
+            lambda: buffer.sample(cfg.option_batch, rng), updates, repeats)),
+        (f"termination_step (batch {cfg.t_max})", best_per_call(
+            lambda: steps.termination_step(rollout["next_obs"], options, xi), updates, repeats)),
+        ("termination_step (1 transition)", best_per_call(
+            lambda: steps.termination_step(rollout["next_obs"][:1], options[:1], xi),
+            updates, repeats)),
+        (f"update_termination (transition), per transition", best_per_call(
+            lambda: learner_t.update_termination(rollout["next_obs"], rollout["terminated"],
+                                                 options),
+            max(1, updates // cfg.t_max), repeats) / cfg.t_max),
+    ]
+    return out
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--tasks", nargs="+", default=["grid-gprime", "pinball-gprime"],
+                   help="tasks whose observation size and shipped sources size the network")
+    p.add_argument("--updates", type=int, default=20_000,
+                   help="calls per timing (the per-transition termination: this many transitions)")
+    p.add_argument("--repeats", type=int, default=3, help="timings per thing; the best is printed")
+    p.add_argument("--fill", type=int, default=100_000,
+                   help="random transitions in the replay before the timings")
+    ns = p.parse_args()
+    torch.set_num_threads(1)  # as run_option_learner
+    print(f"load average {load()} (start); one process, torch threads 1, best of {ns.repeats}",
+          flush=True)
+    for task in ns.tasks:
+        for what, s in measure(task, ns.updates, ns.repeats, ns.fill):
+            print(f"{task:15s} {what:48s} {1 / s:>10,.0f} updates/s {s * 1e6:>8.1f} µs/update",
+                  flush=True)
+    print(f"load average {load()} (end)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
