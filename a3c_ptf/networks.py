@@ -24,8 +24,10 @@ MIN_STD = 1e-5
 
 @dataclass(frozen=True)
 class Activation:
-    """A hidden activation in every form it runs in: module, torch function, numpy, and numpy
-    derivative from (pre-activation z, activation h) for a hand-written backward."""
+    """A hidden activation in every form it runs in: module, torch function, numpy (``out=``:
+    into a buffer), and numpy derivative from (pre-activation z, activation h) for a
+    hand-written backward (relu's and relu6's as a boolean mask: a product casts it to 0 / 1,
+    and skipping the cast saves the hot loop a numpy call)."""
 
     module: type[nn.Module]
     torch: Callable[[Tensor], Tensor]
@@ -34,11 +36,12 @@ class Activation:
 
 
 ACTIVATIONS: dict[str, Activation] = {
-    "relu": Activation(nn.ReLU, torch.relu, lambda z: np.maximum(z, 0.0),
-                       lambda z, h: (z > 0.0).astype(z.dtype)),
-    "relu6": Activation(nn.ReLU6, F.relu6, lambda z: np.clip(z, 0.0, 6.0),
-                        lambda z, h: ((z > 0.0) & (z < 6.0)).astype(z.dtype)),
-    "tanh": Activation(nn.Tanh, torch.tanh, np.tanh, lambda z, h: 1.0 - h * h),
+    "relu": Activation(nn.ReLU, torch.relu, lambda z, out=None: np.maximum(z, 0.0, out=out),
+                       lambda z, h: z > 0.0),
+    "relu6": Activation(nn.ReLU6, F.relu6, lambda z, out=None: np.clip(z, 0.0, 6.0, out=out),
+                        lambda z, h: (z > 0.0) & (z < 6.0)),
+    "tanh": Activation(nn.Tanh, torch.tanh, lambda z, out=None: np.tanh(z, out=out),
+                       lambda z, h: 1.0 - h * h),
 }
 
 

@@ -22,14 +22,14 @@ import math
 import numpy as np
 import torch
 
-from a3c_ptf.networks import OptionNetwork, linears
+from a3c_ptf.networks import ACTIVATIONS, OptionNetwork, linears
 from a3c_ptf.options import XI_ADAPTIVE, XI_RELATIVE
 
 
 def option_value_upon_arrival(q_target_next: np.ndarray, beta_next: np.ndarray,
                               q_online_next: np.ndarray | None = None,
-                              double_max: bool = False) -> np.ndarray:
-    """Eq. (3): U(s′,o) = (1 − β(s′,o))·Q′(s′,o) + β(s′,o)·max_o′ Q′(s′,o′), [B, n].
+                              double_max: bool = False, out: np.ndarray | None = None) -> np.ndarray:
+    """Eq. (3): U(s′,o) = (1 − β(s′,o))·Q′(s′,o) + β(s′,o)·max_o′ Q′(s′,o′), [B, n] (into ``out``).
 
     With ``double_max`` the max term is Q′(s′, argmax_o′ Q(s′,o′)) with the online Q (the
     authors' double-DQN variant).
@@ -41,20 +41,32 @@ def option_value_upon_arrival(q_target_next: np.ndarray, beta_next: np.ndarray,
         max_term = q_target_next[np.arange(len(best)), best][:, None]
     else:
         max_term = q_target_next.max(1, keepdims=True)
-    return (1.0 - beta_next) * q_target_next + beta_next * max_term
+    # Q′ + β·(max − Q′), the same sum regrouped: three in-place calls and no temporary.
+    out = np.subtract(max_term, q_target_next, out=out)
+    out *= beta_next
+    out += q_target_next
+    return out
 
 
 def option_value_target(rewards: np.ndarray, terminated: np.ndarray, upon_arrival: np.ndarray,
-                        gamma: float) -> np.ndarray:
-    """Alg. 2 l. 5: y = r + γ(1 − terminated)·U(s′, ·), one target per option, [B, n]."""
-    return rewards[:, None] + gamma * (1.0 - terminated)[:, None] * upon_arrival
+                        gamma: float, out: np.ndarray | None = None) -> np.ndarray:
+    """Alg. 2 l. 5: y = r + γ(1 − terminated)·U(s′, ·), one target per option, [B, n] (into
+    ``out``, which may be ``upon_arrival``)."""
+    out = np.multiply(gamma * (1.0 - terminated)[:, None], upon_arrival, out=out)
+    out += rewards[:, None]
+    return out
 
 
-def option_value_loss(q: np.ndarray, y: np.ndarray, masks: np.ndarray) -> tuple[float, np.ndarray]:
-    """Alg. 2 l. 6: Σ_b Σ_o m_{b,o}(y_{b,o} − Q_{b,o})² / B, and its gradient with respect to Q."""
+def option_value_loss(q: np.ndarray, y: np.ndarray, masks: np.ndarray,
+                      out: np.ndarray | None = None) -> tuple[float, np.ndarray]:
+    """Alg. 2 l. 6: Σ_b Σ_o m_{b,o}(y_{b,o} − Q_{b,o})² / B, and its gradient with respect to Q
+    (into ``out``, which may be ``y``)."""
     batch = len(q)
     diff = q - y
-    return float((masks * diff * diff).sum() / batch), (2.0 / batch) * masks * diff
+    d_q = np.multiply(masks, diff, out=out)
+    loss = float(np.vdot(d_q, diff)) / batch
+    d_q *= 2.0 / batch
+    return loss, d_q
 
 
 def option_advantage(q_next: np.ndarray, options: np.ndarray) -> np.ndarray:
@@ -95,46 +107,152 @@ def termination_loss(beta_active: np.ndarray, weight: np.ndarray) -> tuple[float
     return loss, weight * beta_active * (1.0 - beta_active) / len(weight)
 
 
-def _flat(arrays: list[np.ndarray]) -> np.ndarray:
-    return np.concatenate([a.ravel() for a in arrays])
-
-
 class _FlatAdam:
     """torch.optim.Adam (no weight decay, no amsgrad) on one flat numpy parameter vector.
 
     The vector is split into segments, each with its own step count, as torch keeps one per
     tensor; a step updates one contiguous run of segments. One pass over the moments instead
-    of one per tensor: small arrays cost numpy a call each, whatever their size.
+    of one per tensor: small arrays cost numpy a call each, whatever their size. The two
+    moments are the two rows of one array and a step's gradient comes with a scratch row, so
+    that one call moves both moments; the bias corrections are per-element vectors, filled per
+    segment, so that the update is one pass too.
     """
 
     def __init__(self, flat: np.ndarray, segments: dict[str, tuple[int, int]], lr: float,
                  betas=(0.9, 0.999), eps=1e-8):
         self.flat, self.segments = flat, segments
         self.lr, (self.beta1, self.beta2), self.eps = lr, betas, eps
-        self.m, self.v = np.zeros_like(flat), np.zeros_like(flat)
+        self.moments = np.zeros((2, flat.size), flat.dtype)
+        self.m, self.v = self.moments
+        self._decay = np.array([[self.beta1], [self.beta2]], flat.dtype)
+        self._gain = np.array([[1.0 - self.beta1], [1.0 - self.beta2]], flat.dtype)
+        self._step_size = np.empty_like(flat)  # lr / (1 − β1ᵗ), per element
+        self._inv_root = np.empty_like(flat)  # 1 / √(1 − β2ᵗ), per element
+        self._scratch = np.empty_like(flat)
         self.t = dict.fromkeys(segments, 0)
 
-    def step(self, names: tuple[str, ...], grad: np.ndarray) -> None:
-        """Adam on the segments ``names`` (contiguous, in order) with their flat gradient."""
+    def step(self, names: tuple[str, ...], grad_pair: np.ndarray) -> None:
+        """Adam on the segments ``names`` (contiguous, in order): ``grad_pair[0]`` is their flat
+        gradient, ``grad_pair[1]`` scratch; both rows are overwritten."""
         lo, hi = self.segments[names[0]][0], self.segments[names[-1]][1]
+        grad, grad_sq = grad_pair
+        np.multiply(grad, grad, out=grad_sq)
+        grad_pair *= self._gain  # (1 − β1)·g, (1 − β2)·g²
+        moments = self.moments[:, lo:hi]
+        moments *= self._decay  # m ← β1·m + (1 − β1)·g, v ← β2·v + (1 − β2)·g² (torch's)
+        moments += grad_pair
         b1, b2 = self.beta1, self.beta2
-        m, v = self.m[lo:hi], self.v[lo:hi]
-        m += (grad - m) * (1.0 - b1)  # torch's lerp
-        v *= b2
-        v += (1.0 - b2) * grad * grad
         for name in names:
             self.t[name] += 1
             t = self.t[name]
             a, b = self.segments[name]
-            denom = np.sqrt(self.v[a:b]) / math.sqrt(1.0 - b2 ** t) + self.eps
-            self.flat[a:b] -= (self.lr / (1.0 - b1 ** t)) * self.m[a:b] / denom
+            self._step_size[a:b] = self.lr / (1.0 - b1 ** t)
+            self._inv_root[a:b] = 1.0 / math.sqrt(1.0 - b2 ** t)
+        denom = np.sqrt(self.v[lo:hi], out=self._scratch[lo:hi])
+        denom *= self._inv_root[lo:hi]  # √v / √(1 − β2ᵗ) + ε, as torch
+        denom += self.eps
+        update = np.divide(self.m[lo:hi], denom, out=denom)
+        update *= self._step_size[lo:hi]
+        self.flat[lo:hi] -= update
+
+
+class _Pass:
+    """Scratch for one forward and backward pass of an option network over ``rows`` rows."""
+
+    def __init__(self, rows: int, in_dim: int, widths: list[int], n_options: int):
+        def zeros(*shape):
+            return np.zeros(shape, np.float32)
+        self.x = zeros(rows, in_dim)
+        self.z = [zeros(rows, w) for w in widths]  # pre-activations
+        self.h = [zeros(rows, w) for w in widths]  # activations
+        self.dh = [zeros(rows, w) for w in widths]  # d loss / d h, then d loss / d z
+        self.q = zeros(rows, n_options)
+        self.beta = zeros(rows, n_options)
+        self.d_out = zeros(rows, n_options)  # d loss / d (a head's linear output)
+
+
+class _Network:
+    """An option network as numpy arrays on its torch parameters' memory (so Adam's steps and
+    ``load_state_dict`` show through), with its forward and backward into reused buffers.
+
+    torch's layout is kept: a weight is ``[out, in]``, its gradient is written in that layout
+    straight into the optimizer's flat gradient, where the parameter sits in the flat vector.
+    """
+
+    def __init__(self, net: OptionNetwork, grad_of=None):
+        def arrays(layer):
+            return layer.weight.detach().numpy(), layer.bias.detach().numpy()
+        self.layers = [arrays(m) for m in linears(net.trunk)]
+        self.heads = {"q": arrays(net.q_head), "beta": arrays(net.beta_head)}
+        self.q_tanh = net.q_tanh
+        act = ACTIVATIONS[net.activation]
+        self.act, self.derivative = act.numpy, act.derivative
+        self.in_dim = net.q_head.in_features if not self.layers else self.layers[0][0].shape[1]
+        self.widths = [w.shape[0] for w, _ in self.layers]
+        self.n_options = net.n_options
+        self.grads = grad_of  # parameter → its gradient's view (None: no backward)
+        self._passes: dict[int, _Pass] = {}
+
+    def scratch(self, rows: int) -> _Pass:
+        got = self._passes.get(rows)
+        if got is None:
+            if len(self._passes) > 64:  # rollout batches of many sizes (PPO): keep it bounded
+                self._passes.clear()
+            got = self._passes[rows] = _Pass(rows, self.in_dim, self.widths, self.n_options)
+        return got
+
+    def hidden(self, x: np.ndarray, s: _Pass, rows: slice | None = None) -> np.ndarray:
+        """The trunk on ``x`` into ``s`` (rows ``rows`` of it); returns the last hidden layer."""
+        h = x
+        for (w, b), z, out in zip(self.layers, s.z, s.h):
+            if rows is not None:
+                z, out = z[rows], out[rows]
+            np.matmul(h, w.T, out=z)
+            z += b
+            h = self.act(z, out=out)
+        return h
+
+    def head(self, name: str, h: np.ndarray, out: np.ndarray) -> np.ndarray:
+        """Q (linear, or tanh with ``q_tanh``) or β (sigmoid) on the last hidden layer ``h``."""
+        w, b = self.heads[name]
+        np.matmul(h, w.T, out=out)
+        out += b
+        if name == "beta":  # sigmoid, as networks.sigmoid: 1 / (1 + exp(−x))
+            np.negative(out, out=out)
+            np.exp(out, out=out)
+            out += 1.0
+            np.divide(1.0, out, out=out)
+        elif self.q_tanh:
+            np.tanh(out, out=out)
+        return out
+
+    def backward(self, x: np.ndarray, s: _Pass, rows: int, head: str, d_out: np.ndarray) -> None:
+        """The gradients of the trunk and ``head`` from d loss / d (``head``'s linear output) on
+        the first ``rows`` rows of the pass ``s``, into their views in the flat gradient."""
+        inputs = [x[:rows]] + [h[:rows] for h in s.h]
+        w_head, b_head = self.heads[head]
+        g_w, g_b = self.grads[head]
+        np.matmul(d_out.T, inputs[-1], out=g_w)
+        d_out.sum(0, out=g_b)
+        d = d_out
+        for i in reversed(range(len(self.layers))):
+            w_next = w_head if i == len(self.layers) - 1 else self.layers[i + 1][0]
+            dh = s.dh[i][:rows]
+            np.matmul(d, w_next, out=dh)
+            np.multiply(dh, self.derivative(s.z[i][:rows], inputs[i + 1]), out=dh)  # now dz
+            g_w, g_b = self.grads[i]
+            np.matmul(dh.T, inputs[i], out=g_w)
+            dh.sum(0, out=g_b)
+            d = dh
 
 
 class OptionSteps:
     """Algorithm 2's option-value step and Eq. (5)'s termination step on ``net`` (numpy, Adam).
 
     ``net``'s parameters are moved into one flat buffer (Q head, trunk, β head, in that order,
-    so that each step's tensors are contiguous); the module keeps working as before.
+    so that each step's tensors are contiguous); the module keeps working as before. The steps
+    reuse preallocated float32 buffers: at a 2 × 32 network numpy's cost is per call, not per
+    number, so a step is as cheap as its count of numpy calls.
     """
 
     def __init__(self, net: OptionNetwork, target: OptionNetwork, lr: float,
@@ -143,6 +261,9 @@ class OptionSteps:
                  "trunk": [p for m in linears(net.trunk) for p in (m.weight, m.bias)],
                  "beta": [net.beta_head.weight, net.beta_head.bias]}
         flat = torch.zeros(sum(p.numel() for ps in heads.values() for p in ps))
+        # Row 0: the gradient, laid out as ``flat``; row 1: Adam's scratch for g².
+        self._grad = np.zeros((2, flat.numel()), np.float32)
+        grad_views = {}
         segments, at = {}, 0
         with torch.no_grad():
             for name, params in heads.items():
@@ -151,30 +272,47 @@ class OptionSteps:
                     view = flat[at:at + p.numel()].view_as(p)
                     view.copy_(p)
                     p.data = view
+                    grad_views[p] = self._grad[0, at:at + p.numel()].reshape(p.shape)
                     at += p.numel()
                 segments[name] = (start, at)
-        self.net, self.target = net.numpy_view(), target.numpy_view()
+
+        def pair(layer):
+            return grad_views[layer.weight], grad_views[layer.bias]
+        grad_of = {"q": pair(net.q_head), "beta": pair(net.beta_head),
+                   **dict(enumerate(pair(m) for m in linears(net.trunk)))}
+        self.net, self.target = _Network(net, grad_of), _Network(target)
         self.q_tanh = net.q_tanh
+        self.segments = segments
         self.adam = _FlatAdam(flat.numpy(), segments, lr)
         # The authors' two optimizers: the trunk then has one set of moments per loss.
         self.beta_adam = _FlatAdam(flat.numpy(), segments, lr) if separate_optimizers else self.adam
+
+    def _grad_pair(self, names: tuple[str, ...]) -> np.ndarray:
+        return self._grad[:, self.segments[names[0]][0]:self.segments[names[-1]][1]]
 
     def value_step(self, obs, rewards, next_obs, terminated, masks, gamma: float,
                    double_max: bool = False) -> float:
         """One Alg. 2 step on a minibatch; returns Σ m (y − Q)² / B before the step."""
         batch = len(rewards)
-        inputs, zs, h = self.net.trace(np.concatenate([obs, next_obs]))
-        out = self.net.outputs(h)
-        q, q_next_online = out["q"][:batch], out["q"][batch:]
-        beta_next = out["beta"][batch:]
-        q_target_next = self.target(next_obs, heads=("q",))["q"]
-        u = option_value_upon_arrival(q_target_next, beta_next, q_next_online, double_max)
-        loss, d_q = option_value_loss(q, option_value_target(rewards, terminated, u, gamma), masks)
+        net = self.net
+        s = net.scratch(2 * batch)  # the online network on s and s′ at once
+        x = s.x
+        x[:batch] = obs
+        x[batch:] = next_obs
+        h = net.hidden(x, s)
+        q_both = net.head("q", h, s.q)
+        q, q_next_online = q_both[:batch], q_both[batch:]
+        beta_next = net.head("beta", h[batch:], s.beta[batch:])
+        t = self.target.scratch(batch)
+        q_target_next = self.target.head("q", self.target.hidden(x[batch:], t), t.q)
+        d_q = s.d_out[:batch]
+        u = option_value_upon_arrival(q_target_next, beta_next, q_next_online, double_max, out=d_q)
+        y = option_value_target(rewards, terminated, u, gamma, out=d_q)
+        loss, d_q = option_value_loss(q, y, masks, out=d_q)
         if self.q_tanh:  # through tanh: d/dz tanh z = 1 − tanh² z
-            d_q = d_q * (1.0 - q * q)
-        grads = self.net.backward([x[:batch] for x in inputs], [z[:batch] for z in zs],
-                                  h[:batch], "q", d_q)
-        self.adam.step(("q", "trunk"), _flat(grads[-2:] + grads[:-2]))
+            d_q *= 1.0 - q * q
+        net.backward(x, s, batch, "q", d_q)
+        self.adam.step(("q", "trunk"), self._grad_pair(("q", "trunk")))
         return loss
 
     def termination_step(self, next_obs, options, xi: float | str | None) -> float:
@@ -182,14 +320,18 @@ class OptionSteps:
 
         Returns the surrogate mean(β(s′, o)·(A(s′, o) + ξ)) before the step.
         """
-        inputs, zs, h = self.net.trace(next_obs)
-        out = self.net.outputs(h)
-        q, beta = out["q"], out["beta"]
-        rows = np.arange(len(options))
+        net = self.net
+        rows = len(options)
+        s = net.scratch(rows)
+        x = np.asarray(next_obs, dtype=np.float32)
+        h = net.hidden(x, s)
+        q, beta = net.head("q", h, s.q), net.head("beta", h, s.beta)
+        index = np.arange(rows)
         weight = option_advantage(q, options) + termination_xi(q, xi)
-        loss, d_active = termination_loss(beta[rows, options], weight)
-        d_logit = np.zeros_like(beta)
-        d_logit[rows, options] = d_active
-        grads = self.net.backward(inputs, zs, h, "beta", d_logit)
-        self.beta_adam.step(("trunk", "beta"), _flat(grads))
+        loss, d_active = termination_loss(beta[index, options], weight)
+        d_logit = s.d_out
+        d_logit.fill(0.0)
+        d_logit[index, options] = d_active
+        net.backward(x, s, rows, "beta", d_logit)
+        self.beta_adam.step(("trunk", "beta"), self._grad_pair(("trunk", "beta")))
         return loss
