@@ -18,9 +18,10 @@ replay filled with ``--fill`` random transitions. Then, one process, one torch t
   ``--termination-updates transition``, one per transition, as the learner makes them; the
   figure is per transition.
 
-Each line gives updates/s and µs per update, the best of ``--repeats`` timings (the least
-disturbed on a shared machine). The load average is printed before and after: compare figures
-from one sitting only.
+Each line gives updates/s and µs per update in this process's CPU time (what one core spends
+on them, whatever else runs on the machine), and the wall time beside it, each the best of
+``--repeats`` timings. The load average is printed before and after: compare figures from one
+sitting only.
 """
 from __future__ import annotations
 
@@ -36,7 +37,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import gymnasium as gym  # noqa: E402
 import numpy as np  # noqa: E402
-import torch  # noqa: E402
 import torch.multiprocessing as mp  # noqa: E402
 
 from a3c_ptf.config import Config  # noqa: E402
@@ -46,7 +46,7 @@ from a3c_ptf.sources import default_source_paths  # noqa: E402
 from envs.tasks import TASKS  # noqa: E402
 from workers.channels import LaneQueue  # noqa: E402
 from workers.common import RunContext, SharedCounters, make_env  # noqa: E402
-from workers.option_learner import OptionLearner  # noqa: E402
+from workers.option_learner import OptionLearner, learner_process_setup  # noqa: E402
 
 
 def load() -> str:
@@ -90,20 +90,23 @@ def transitions(rng, n: int, obs_dim: int, action_space, n_options: int) -> tupl
             (rng.random((n, n_options)) < 0.7).astype(np.float32))
 
 
-def best_per_call(fn, calls: int, repeats: int) -> float:
-    """Seconds per call of ``fn()``, the best of ``repeats`` timings of ``calls`` calls."""
+def best_per_call(fn, calls: int, repeats: int) -> tuple[float, float]:
+    """(CPU, wall) seconds per call of ``fn()``, each the best of ``repeats`` timings of
+    ``calls`` calls. CPU time is this process's own: on a shared machine it counts the cycles
+    the learner needs, whoever else runs; wall time counts the waits too."""
     fn()  # buffers allocated, caches warm
-    best = float("inf")
+    cpu = wall = float("inf")
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        c0, t0 = time.process_time(), time.perf_counter()
         for _ in range(calls):
             fn()
-        best = min(best, (time.perf_counter() - t0) / calls)
-    return best
+        cpu = min(cpu, (time.process_time() - c0) / calls)
+        wall = min(wall, (time.perf_counter() - t0) / calls)
+    return cpu, wall
 
 
-def measure(task: str, updates: int, repeats: int, fill: int) -> list[tuple[str, float]]:
-    """(what, seconds per update) for each measured thing of ``task``."""
+def measure(task: str, updates: int, repeats: int, fill: int) -> list[tuple[str, tuple]]:
+    """(what, (CPU, wall) seconds per update) for each measured thing of ``task``."""
     learner = learner_for(task, fill)
     cfg, steps, buffer, rng = learner.cfg, learner.steps, learner.buffer, learner.rng
     batch = buffer.sample(cfg.option_batch, rng)
@@ -122,22 +125,21 @@ def measure(task: str, updates: int, repeats: int, fill: int) -> list[tuple[str,
     per_transition = dataclasses.replace(cfg, termination_updates="transition")
     learner_t = learner_for(task, 0)
     learner_t.cfg = per_transition
-    out = [
-        ("value_step (batch 32)", best_per_call(value_step, updates, repeats)),
-        ("sample + value_step", best_per_call(sample_and_value_step, updates, repeats)),
-        ("ReplayBuffer.sample (32)", best_per_call(
-            lambda: buffer.sample(cfg.option_batch, rng), updates, repeats)),
-        (f"termination_step (batch {cfg.t_max})", best_per_call(
-            lambda: steps.termination_step(rollout["next_obs"], options, xi), updates, repeats)),
-        ("termination_step (1 transition)", best_per_call(
-            lambda: steps.termination_step(rollout["next_obs"][:1], options[:1], xi),
-            updates, repeats)),
-        (f"update_termination (transition), per transition", best_per_call(
-            lambda: learner_t.update_termination(rollout["next_obs"], rollout["terminated"],
-                                                 options),
-            max(1, updates // cfg.t_max), repeats) / cfg.t_max),
+    n, t = cfg.option_batch, cfg.t_max
+    things = [  # (what, the call, calls per timing, updates per call)
+        (f"value_step (batch {n})", value_step, updates, 1),
+        ("sample + value_step", sample_and_value_step, updates, 1),
+        (f"ReplayBuffer.sample ({n})", lambda: buffer.sample(n, rng), updates, 1),
+        (f"termination_step (batch {t})",
+         lambda: steps.termination_step(rollout["next_obs"], options, xi), updates, 1),
+        ("termination_step (1 transition)",
+         lambda: steps.termination_step(rollout["next_obs"][:1], options[:1], xi), updates, 1),
+        ("update_termination (transition), per transition",
+         lambda: learner_t.update_termination(rollout["next_obs"], rollout["terminated"], options),
+         max(1, updates // t), t),
     ]
-    return out
+    return [(what, tuple(x / per for x in best_per_call(fn, calls, repeats)))
+            for what, fn, calls, per in things]
 
 
 def main() -> int:
@@ -151,13 +153,14 @@ def main() -> int:
     p.add_argument("--fill", type=int, default=100_000,
                    help="random transitions in the replay before the timings")
     ns = p.parse_args()
-    torch.set_num_threads(1)  # as run_option_learner
-    print(f"load average {load()} (start); one process, torch threads 1, best of {ns.repeats}",
+    learner_process_setup()  # as run_option_learner: one torch thread, denormals flushed
+    print(f"load average {load()} (start); one process, the learner's CPU settings, "
+          f"best of {ns.repeats}",
           flush=True)
     for task in ns.tasks:
-        for what, s in measure(task, ns.updates, ns.repeats, ns.fill):
-            print(f"{task:15s} {what:48s} {1 / s:>10,.0f} updates/s {s * 1e6:>8.1f} µs/update",
-                  flush=True)
+        for what, (cpu, wall) in measure(task, ns.updates, ns.repeats, ns.fill):
+            print(f"{task:15s} {what:48s} {1 / cpu:>10,.0f} updates/s {cpu * 1e6:>8.1f} µs/update"
+                  f"   (wall {wall * 1e6:.1f} µs)", flush=True)
     print(f"load average {load()} (end)")
     return 0
 

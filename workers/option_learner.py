@@ -98,9 +98,22 @@ class ReplayBuffer:
                 ("obs", "rewards", "next_obs", "terminated", "options", "masks")}
 
 
+def learner_process_setup() -> None:
+    """The learner process's CPU settings (``benchmarks/option_learner.py`` takes them too).
+
+    Denormals are flushed to zero: Adam's first moment of a weight whose gradient stays 0 (a
+    dead ReLU unit's) decays into the denormal range and stays there (0.9 × a few ulps rounds
+    back to itself), and every numpy call over the moments then runs ~5× slower (measured:
+    69 against 13 µs an Adam step). The values flushed are below 1.2e-38, far below any
+    parameter's rounding; this process runs nothing else.
+    """
+    torch.set_num_threads(1)
+    torch.set_flush_denormal(True)
+
+
 def run_option_learner(ctx: RunContext, restart: int = 0) -> None:
     """Process entry point."""
-    torch.set_num_threads(1)
+    learner_process_setup()
     if ctx.config.learner_nice:
         os.nice(ctx.config.learner_nice)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the supervisor's to handle
