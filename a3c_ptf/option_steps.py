@@ -21,6 +21,7 @@ import math
 
 import numpy as np
 import torch
+from torch import nn
 
 from a3c_ptf.networks import ACTIVATIONS, OptionNetwork, linears
 from a3c_ptf.options import XI_ADAPTIVE, XI_RELATIVE
@@ -114,8 +115,7 @@ class _FlatAdam:
     tensor; a step updates one contiguous run of segments. One pass over the moments instead
     of one per tensor: small arrays cost numpy a call each, whatever their size. The two
     moments are the two rows of one array and a step's gradient comes with a scratch row, so
-    that one call moves both moments; the bias corrections are per-element vectors, filled per
-    segment, so that the update is one pass too.
+    that one call moves both moments.
     """
 
     def __init__(self, flat: np.ndarray, segments: dict[str, tuple[int, int]], lr: float,
@@ -126,8 +126,6 @@ class _FlatAdam:
         self.m, self.v = self.moments
         self._decay = np.array([[self.beta1], [self.beta2]], flat.dtype)
         self._gain = np.array([[1.0 - self.beta1], [1.0 - self.beta2]], flat.dtype)
-        self._step_size = np.empty_like(flat)  # lr / (1 − β1ᵗ), per element
-        self._inv_root = np.empty_like(flat)  # 1 / √(1 − β2ᵗ), per element
         self._scratch = np.empty_like(flat)
         self.t = dict.fromkeys(segments, 0)
 
@@ -141,56 +139,88 @@ class _FlatAdam:
         moments = self.moments[:, lo:hi]
         moments *= self._decay  # m ← β1·m + (1 − β1)·g, v ← β2·v + (1 − β2)·g² (torch's)
         moments += grad_pair
-        b1, b2 = self.beta1, self.beta2
+        # torch's θ −= lr/(1 − β1ᵗ) · m / (√v / √(1 − β2ᵗ) + ε), with √(1 − β2ᵗ) taken out of
+        # the denominator: θ −= lr·√(1 − β2ᵗ)/(1 − β1ᵗ) · m / (√v + ε·√(1 − β2ᵗ)), so that the
+        # per-segment numbers are scalars on runs of segments of equal step count.
+        runs = []  # (start, end, √(1 − β2ᵗ), 1 − β1ᵗ) relative to lo
         for name in names:
-            self.t[name] += 1
-            t = self.t[name]
+            t = self.t[name] = self.t[name] + 1
             a, b = self.segments[name]
-            self._step_size[a:b] = self.lr / (1.0 - b1 ** t)
-            self._inv_root[a:b] = 1.0 / math.sqrt(1.0 - b2 ** t)
+            if runs and runs[-1][4] == t:
+                runs[-1][1] = b - lo
+            else:
+                runs.append([a - lo, b - lo, math.sqrt(1.0 - self.beta2 ** t),
+                             1.0 - self.beta1 ** t, t])
         denom = np.sqrt(self.v[lo:hi], out=self._scratch[lo:hi])
-        denom *= self._inv_root[lo:hi]  # √v / √(1 − β2ᵗ) + ε, as torch
-        denom += self.eps
+        for a, b, root, _, _ in runs:
+            denom[a:b] += self.eps * root
         update = np.divide(self.m[lo:hi], denom, out=denom)
-        update *= self._step_size[lo:hi]
+        for a, b, root, correction, _ in runs:
+            update[a:b] *= self.lr * root / correction
         self.flat[lo:hi] -= update
 
 
 class _Pass:
-    """Scratch for one forward and backward pass of an option network over ``rows`` rows."""
+    """Scratch for one forward and backward pass of an option network over ``rows`` rows.
+
+    Each layer's input carries a last column of ones (the bias's row of :class:`_Network`'s
+    matrices), set here once."""
 
     def __init__(self, rows: int, in_dim: int, widths: list[int], n_options: int):
         def zeros(*shape):
             return np.zeros(shape, np.float32)
-        self.x = zeros(rows, in_dim)
+        self.x = zeros(rows, in_dim + 1)
         self.z = [zeros(rows, w) for w in widths]  # pre-activations
-        self.h = [zeros(rows, w) for w in widths]  # activations
+        self.h = [zeros(rows, w + 1) for w in widths]  # activations, and the ones
+        for a in [self.x] + self.h:
+            a[:, -1] = 1.0
         self.dh = [zeros(rows, w) for w in widths]  # d loss / d h, then d loss / d z
         self.q = zeros(rows, n_options)
         self.beta = zeros(rows, n_options)
         self.d_out = zeros(rows, n_options)  # d loss / d (a head's linear output)
 
 
-class _Network:
-    """An option network as numpy arrays on its torch parameters' memory (so Adam's steps and
-    ``load_state_dict`` show through), with its forward and backward into reused buffers.
+def _linear_blocks(layers: list[nn.Linear], flat: torch.Tensor) -> list[np.ndarray]:
+    """Move each layer's weight and bias into one block of ``flat``, ``[in + 1, out]``: Wᵀ over
+    bᵀ, so that a layer is one matmul of its input with a column of ones (no bias add) and its
+    gradient one matmul too. The parameters become views of the blocks (a weight is then a
+    transposed view; torch does not mind)."""
+    blocks, at = [], 0
+    with torch.no_grad():
+        for layer in layers:
+            n_in, n_out = layer.in_features, layer.out_features
+            block = flat[at:at + (n_in + 1) * n_out].view(n_in + 1, n_out)
+            block[:n_in].copy_(layer.weight.T)
+            block[n_in].copy_(layer.bias)
+            layer.weight.data = block[:n_in].T
+            layer.bias.data = block[n_in]
+            blocks.append(block.numpy())
+            at += block.numel()
+    return blocks
 
-    torch's layout is kept: a weight is ``[out, in]``, its gradient is written in that layout
-    straight into the optimizer's flat gradient, where the parameter sits in the flat vector.
+
+def _layers(net: OptionNetwork) -> list[nn.Linear]:
+    """The option network's linear layers in the flat vector's order: Q head, trunk, β head
+    (each step's tensors contiguous: the value step's Q head and trunk, the termination step's
+    trunk and β head)."""
+    return [net.q_head, *linears(net.trunk), net.beta_head]
+
+
+class _Network:
+    """An option network as numpy ``[in + 1, out]`` blocks on its parameters' memory (so Adam's
+    steps and ``load_state_dict`` show through), its forward and backward into reused buffers.
     """
 
-    def __init__(self, net: OptionNetwork, grad_of=None):
-        def arrays(layer):
-            return layer.weight.detach().numpy(), layer.bias.detach().numpy()
-        self.layers = [arrays(m) for m in linears(net.trunk)]
-        self.heads = {"q": arrays(net.q_head), "beta": arrays(net.beta_head)}
+    def __init__(self, net: OptionNetwork, blocks: list[np.ndarray],
+                 grads: list[np.ndarray] | None = None):
+        self.q_head, *self.layers, self.beta_head = blocks
+        self.grads = grads  # each block's gradient, same layout (None: no backward)
         self.q_tanh = net.q_tanh
         act = ACTIVATIONS[net.activation]
         self.act, self.derivative = act.numpy, act.derivative
-        self.in_dim = net.q_head.in_features if not self.layers else self.layers[0][0].shape[1]
-        self.widths = [w.shape[0] for w, _ in self.layers]
+        self.in_dim = blocks[0].shape[0] - 1 if not self.layers else self.layers[0].shape[0] - 1
+        self.widths = [w.shape[1] for w in self.layers]
         self.n_options = net.n_options
-        self.grads = grad_of  # parameter → its gradient's view (None: no backward)
         self._passes: dict[int, _Pass] = {}
 
     def scratch(self, rows: int) -> _Pass:
@@ -201,94 +231,84 @@ class _Network:
             got = self._passes[rows] = _Pass(rows, self.in_dim, self.widths, self.n_options)
         return got
 
-    def hidden(self, x: np.ndarray, s: _Pass, rows: slice | None = None) -> np.ndarray:
-        """The trunk on ``x`` into ``s`` (rows ``rows`` of it); returns the last hidden layer."""
+    def hidden(self, x: np.ndarray, s: _Pass) -> np.ndarray:
+        """The trunk on ``x`` (with its ones column) into ``s``'s first ``len(x)`` rows;
+        returns the last hidden layer with its ones column."""
+        rows = len(x)
         h = x
-        for (w, b), z, out in zip(self.layers, s.z, s.h):
-            if rows is not None:
-                z, out = z[rows], out[rows]
-            np.matmul(h, w.T, out=z)
-            z += b
-            h = self.act(z, out=out)
+        for w, z, out in zip(self.layers, s.z, s.h):
+            z, out = z[:rows], out[:rows]
+            np.matmul(h, w, out=z)
+            self.act(z, out=out[:, :-1])
+            h = out
         return h
 
-    def head(self, name: str, h: np.ndarray, out: np.ndarray) -> np.ndarray:
-        """Q (linear, or tanh with ``q_tanh``) or β (sigmoid) on the last hidden layer ``h``."""
-        w, b = self.heads[name]
-        np.matmul(h, w.T, out=out)
-        out += b
-        if name == "beta":  # sigmoid, as networks.sigmoid: 1 / (1 + exp(−x))
-            np.negative(out, out=out)
-            np.exp(out, out=out)
-            out += 1.0
-            np.divide(1.0, out, out=out)
-        elif self.q_tanh:
+    def q(self, h: np.ndarray, out: np.ndarray) -> np.ndarray:
+        """Q(s, ·) on the last hidden layer ``h`` (linear, or tanh with ``q_tanh``)."""
+        np.matmul(h, self.q_head, out=out)
+        if self.q_tanh:
             np.tanh(out, out=out)
         return out
 
-    def backward(self, x: np.ndarray, s: _Pass, rows: int, head: str, d_out: np.ndarray) -> None:
-        """The gradients of the trunk and ``head`` from d loss / d (``head``'s linear output) on
-        the first ``rows`` rows of the pass ``s``, into their views in the flat gradient."""
+    def beta(self, h: np.ndarray, out: np.ndarray) -> np.ndarray:
+        """β(s, ·) on the last hidden layer ``h``: networks.sigmoid, 1 / (1 + exp(−x)), in place."""
+        np.matmul(h, self.beta_head, out=out)
+        np.negative(out, out=out)
+        np.exp(out, out=out)
+        out += 1.0
+        return np.divide(1.0, out, out=out)
+
+    def backward(self, x: np.ndarray, s: _Pass, rows: int, head: int, d_out: np.ndarray) -> None:
+        """The gradients of the trunk and of the head ``head`` (0: Q, −1: β) from d loss / d
+        (the head's linear output) on the first ``rows`` rows of the pass ``s``, into
+        ``grads``."""
         inputs = [x[:rows]] + [h[:rows] for h in s.h]
-        w_head, b_head = self.heads[head]
-        g_w, g_b = self.grads[head]
-        np.matmul(d_out.T, inputs[-1], out=g_w)
-        d_out.sum(0, out=g_b)
+        w_next = self.q_head if head == 0 else self.beta_head
+        np.matmul(inputs[-1].T, d_out, out=self.grads[head])
         d = d_out
         for i in reversed(range(len(self.layers))):
-            w_next = w_head if i == len(self.layers) - 1 else self.layers[i + 1][0]
             dh = s.dh[i][:rows]
-            np.matmul(d, w_next, out=dh)
-            np.multiply(dh, self.derivative(s.z[i][:rows], inputs[i + 1]), out=dh)  # now dz
-            g_w, g_b = self.grads[i]
-            np.matmul(dh.T, inputs[i], out=g_w)
-            dh.sum(0, out=g_b)
-            d = dh
+            np.matmul(d, w_next[:-1].T, out=dh)
+            np.multiply(dh, self.derivative(s.z[i][:rows], inputs[i + 1][:, :-1]), out=dh)
+            np.matmul(inputs[i].T, dh, out=self.grads[1 + i])
+            d, w_next = dh, self.layers[i]
 
 
 class OptionSteps:
     """Algorithm 2's option-value step and Eq. (5)'s termination step on ``net`` (numpy, Adam).
 
     ``net``'s parameters are moved into one flat buffer (Q head, trunk, β head, in that order,
-    so that each step's tensors are contiguous); the module keeps working as before. The steps
+    so that each step's tensors are contiguous), each layer as one ``[in + 1, out]`` block;
+    ``target``'s into a buffer of its own, alike. The modules keep working as before. The steps
     reuse preallocated float32 buffers: at a 2 × 32 network numpy's cost is per call, not per
     number, so a step is as cheap as its count of numpy calls.
     """
 
     def __init__(self, net: OptionNetwork, target: OptionNetwork, lr: float,
                  separate_optimizers: bool = False):
-        heads = {"q": [net.q_head.weight, net.q_head.bias],
-                 "trunk": [p for m in linears(net.trunk) for p in (m.weight, m.bias)],
-                 "beta": [net.beta_head.weight, net.beta_head.bias]}
-        flat = torch.zeros(sum(p.numel() for ps in heads.values() for p in ps))
+        layers = _layers(net)
+        sizes = [(m.in_features + 1) * m.out_features for m in layers]
+        flat = torch.zeros(sum(sizes))
+        blocks = _linear_blocks(layers, flat)
         # Row 0: the gradient, laid out as ``flat``; row 1: Adam's scratch for g².
         self._grad = np.zeros((2, flat.numel()), np.float32)
-        grad_views = {}
-        segments, at = {}, 0
-        with torch.no_grad():
-            for name, params in heads.items():
-                start = at
-                for p in params:
-                    view = flat[at:at + p.numel()].view_as(p)
-                    view.copy_(p)
-                    p.data = view
-                    grad_views[p] = self._grad[0, at:at + p.numel()].reshape(p.shape)
-                    at += p.numel()
-                segments[name] = (start, at)
-
-        def pair(layer):
-            return grad_views[layer.weight], grad_views[layer.bias]
-        grad_of = {"q": pair(net.q_head), "beta": pair(net.beta_head),
-                   **dict(enumerate(pair(m) for m in linears(net.trunk)))}
-        self.net, self.target = _Network(net, grad_of), _Network(target)
+        grads, at = [], 0
+        for block, size in zip(blocks, sizes):
+            grads.append(self._grad[0, at:at + size].reshape(block.shape))
+            at += size
+        n_trunk = len(layers) - 2
+        ends = np.cumsum(sizes).tolist()
+        self.segments = {"q": (0, ends[0]), "trunk": (ends[0], ends[n_trunk]),
+                         "beta": (ends[n_trunk], ends[-1])}
+        self.net = _Network(net, blocks, grads)
+        self.target = _Network(target, _linear_blocks(_layers(target), torch.zeros(sum(sizes))))
         self.q_tanh = net.q_tanh
-        self.segments = segments
-        self.adam = _FlatAdam(flat.numpy(), segments, lr)
+        self.adam = _FlatAdam(flat.numpy(), self.segments, lr)
         # The authors' two optimizers: the trunk then has one set of moments per loss.
-        self.beta_adam = _FlatAdam(flat.numpy(), segments, lr) if separate_optimizers else self.adam
-
-    def _grad_pair(self, names: tuple[str, ...]) -> np.ndarray:
-        return self._grad[:, self.segments[names[0]][0]:self.segments[names[-1]][1]]
+        self.beta_adam = (_FlatAdam(flat.numpy(), self.segments, lr) if separate_optimizers
+                          else self.adam)
+        self._value_grads = self._grad[:, :self.segments["trunk"][1]]
+        self._termination_grads = self._grad[:, self.segments["trunk"][0]:]
 
     def value_step(self, obs, rewards, next_obs, terminated, masks, gamma: float,
                    double_max: bool = False) -> float:
@@ -297,22 +317,22 @@ class OptionSteps:
         net = self.net
         s = net.scratch(2 * batch)  # the online network on s and s′ at once
         x = s.x
-        x[:batch] = obs
-        x[batch:] = next_obs
+        x[:batch, :-1] = obs
+        x[batch:, :-1] = next_obs
         h = net.hidden(x, s)
-        q_both = net.head("q", h, s.q)
+        q_both = net.q(h, s.q)
         q, q_next_online = q_both[:batch], q_both[batch:]
-        beta_next = net.head("beta", h[batch:], s.beta[batch:])
+        beta_next = net.beta(h[batch:], s.beta[batch:])
         t = self.target.scratch(batch)
-        q_target_next = self.target.head("q", self.target.hidden(x[batch:], t), t.q)
+        q_target_next = self.target.q(self.target.hidden(x[batch:], t), t.q)
         d_q = s.d_out[:batch]
         u = option_value_upon_arrival(q_target_next, beta_next, q_next_online, double_max, out=d_q)
         y = option_value_target(rewards, terminated, u, gamma, out=d_q)
         loss, d_q = option_value_loss(q, y, masks, out=d_q)
         if self.q_tanh:  # through tanh: d/dz tanh z = 1 − tanh² z
             d_q *= 1.0 - q * q
-        net.backward(x, s, batch, "q", d_q)
-        self.adam.step(("q", "trunk"), self._grad_pair(("q", "trunk")))
+        net.backward(x, s, batch, 0, d_q)
+        self.adam.step(("q", "trunk"), self._value_grads)
         return loss
 
     def termination_step(self, next_obs, options, xi: float | str | None) -> float:
@@ -323,15 +343,16 @@ class OptionSteps:
         net = self.net
         rows = len(options)
         s = net.scratch(rows)
-        x = np.asarray(next_obs, dtype=np.float32)
+        x = s.x
+        x[:, :-1] = next_obs
         h = net.hidden(x, s)
-        q, beta = net.head("q", h, s.q), net.head("beta", h, s.beta)
+        q, beta = net.q(h, s.q), net.beta(h, s.beta)
         index = np.arange(rows)
         weight = option_advantage(q, options) + termination_xi(q, xi)
         loss, d_active = termination_loss(beta[index, options], weight)
         d_logit = s.d_out
         d_logit.fill(0.0)
         d_logit[index, options] = d_active
-        net.backward(x, s, rows, "beta", d_logit)
-        self.beta_adam.step(("trunk", "beta"), self._grad_pair(("trunk", "beta")))
+        net.backward(x, s, rows, -1, d_logit)
+        self.beta_adam.step(("trunk", "beta"), self._termination_grads)
         return loss
