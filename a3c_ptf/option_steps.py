@@ -160,26 +160,6 @@ class _FlatAdam:
         self.flat[lo:hi] -= update
 
 
-class _Pass:
-    """Scratch for one forward and backward pass of an option network over ``rows`` rows.
-
-    Each layer's input carries a last column of ones (the bias's row of :class:`_Network`'s
-    matrices), set here once."""
-
-    def __init__(self, rows: int, in_dim: int, widths: list[int], n_options: int):
-        def zeros(*shape):
-            return np.zeros(shape, np.float32)
-        self.x = zeros(rows, in_dim + 1)
-        self.z = [zeros(rows, w) for w in widths]  # pre-activations
-        self.h = [zeros(rows, w + 1) for w in widths]  # activations, and the ones
-        for a in [self.x] + self.h:
-            a[:, -1] = 1.0
-        self.dh = [zeros(rows, w) for w in widths]  # d loss / d h, then d loss / d z
-        self.q = zeros(rows, n_options)
-        self.beta = zeros(rows, n_options)
-        self.d_out = zeros(rows, n_options)  # d loss / d (a head's linear output)
-
-
 def _linear_blocks(layers: list[nn.Linear], flat: torch.Tensor) -> list[np.ndarray]:
     """Move each layer's weight and bias into one block of ``flat``, ``[in + 1, out]``: Wᵀ over
     bᵀ, so that a layer is one matmul of its input with a column of ones (no bias add) and its
@@ -206,9 +186,52 @@ def _layers(net: OptionNetwork) -> list[nn.Linear]:
     return [net.q_head, *linears(net.trunk), net.beta_head]
 
 
+class _Pass:
+    """One forward pass of an option network over ``rows`` rows into buffers of its own, and
+    its backward over the first rows, as lists of (array, view) made once: a step then spends
+    no time slicing.
+
+    Each layer's input carries a last column of ones (the bias's row of the ``[in + 1, out]``
+    blocks), set here once. ``x``: an input to read from instead of a buffer of its own (the
+    target network reads the online pass's s′ rows).
+    """
+
+    def __init__(self, net: "_Network", rows: int, x: np.ndarray | None = None):
+        def zeros(*shape):
+            return np.zeros(shape, np.float32)
+        if x is None:
+            x = zeros(rows, net.in_dim + 1)
+            x[:, -1] = 1.0
+        self.x, self.x_in = x, x[:, :-1]
+        self.z = [zeros(rows, w) for w in net.widths]  # pre-activations
+        self.h = [zeros(rows, w + 1) for w in net.widths]  # activations, and the ones
+        for h in self.h:
+            h[:, -1] = 1.0
+        self.layers = [(w, z, h, h[:, :-1]) for w, z, h in zip(net.layers, self.z, self.h)]
+        self.last = self.h[-1] if self.h else x
+        self.q = zeros(rows, net.n_options)
+        self.beta = zeros(rows, net.n_options)
+        self.d_out = zeros(rows, net.n_options)  # d loss / d (a head's linear output)
+        self.dh = [zeros(rows, w) for w in net.widths]  # d loss / d h, then d loss / d z
+        self.net = net
+
+    def backward_plan(self, rows: int, head: int) -> tuple:
+        """What :meth:`_Network.backward` reads, for the first ``rows`` rows and the head
+        ``head`` (0: Q, −1: β): (the head's gradient matmul, then per layer from the last)."""
+        net = self.net
+        inputs = [self.x[:rows]] + [h[:rows] for h in self.h]
+        head_w = net.q_head if head == 0 else net.beta_head
+        layers, w_next = [], head_w
+        for i in reversed(range(len(net.layers))):
+            layers.append((w_next[:-1].T, self.dh[i][:rows], self.z[i][:rows],
+                           self.h[i][:rows, :-1], inputs[i].T, net.grads[1 + i]))
+            w_next = net.layers[i]
+        return (inputs[-1].T, net.grads[head]), layers
+
+
 class _Network:
     """An option network as numpy ``[in + 1, out]`` blocks on its parameters' memory (so Adam's
-    steps and ``load_state_dict`` show through), its forward and backward into reused buffers.
+    steps and ``load_state_dict`` show through), its forward and backward into a :class:`_Pass`.
     """
 
     def __init__(self, net: OptionNetwork, blocks: list[np.ndarray],
@@ -221,25 +244,13 @@ class _Network:
         self.in_dim = blocks[0].shape[0] - 1 if not self.layers else self.layers[0].shape[0] - 1
         self.widths = [w.shape[1] for w in self.layers]
         self.n_options = net.n_options
-        self._passes: dict[int, _Pass] = {}
 
-    def scratch(self, rows: int) -> _Pass:
-        got = self._passes.get(rows)
-        if got is None:
-            if len(self._passes) > 64:  # rollout batches of many sizes (PPO): keep it bounded
-                self._passes.clear()
-            got = self._passes[rows] = _Pass(rows, self.in_dim, self.widths, self.n_options)
-        return got
-
-    def hidden(self, x: np.ndarray, s: _Pass) -> np.ndarray:
-        """The trunk on ``x`` (with its ones column) into ``s``'s first ``len(x)`` rows;
-        returns the last hidden layer with its ones column."""
-        rows = len(x)
-        h = x
-        for w, z, out in zip(self.layers, s.z, s.h):
-            z, out = z[:rows], out[:rows]
+    def hidden(self, s: _Pass) -> np.ndarray:
+        """The trunk on ``s.x``; returns the last hidden layer with its ones column."""
+        h, act = s.x, self.act
+        for w, z, out, out_act in s.layers:
             np.matmul(h, w, out=z)
-            self.act(z, out=out[:, :-1])
+            act(z, out=out_act)
             h = out
         return h
 
@@ -258,20 +269,40 @@ class _Network:
         out += 1.0
         return np.divide(1.0, out, out=out)
 
-    def backward(self, x: np.ndarray, s: _Pass, rows: int, head: int, d_out: np.ndarray) -> None:
-        """The gradients of the trunk and of the head ``head`` (0: Q, −1: β) from d loss / d
-        (the head's linear output) on the first ``rows`` rows of the pass ``s``, into
-        ``grads``."""
-        inputs = [x[:rows]] + [h[:rows] for h in s.h]
-        w_next = self.q_head if head == 0 else self.beta_head
-        np.matmul(inputs[-1].T, d_out, out=self.grads[head])
-        d = d_out
-        for i in reversed(range(len(self.layers))):
-            dh = s.dh[i][:rows]
-            np.matmul(d, w_next[:-1].T, out=dh)
-            np.multiply(dh, self.derivative(s.z[i][:rows], inputs[i + 1][:, :-1]), out=dh)
-            np.matmul(inputs[i].T, dh, out=self.grads[1 + i])
-            d, w_next = dh, self.layers[i]
+    def backward(self, plan: tuple, d_out: np.ndarray) -> None:
+        """The gradients of the trunk and of a head from d loss / d (the head's linear output),
+        along a :meth:`_Pass.backward_plan`, into ``grads``."""
+        (last_t, head_grad), layers = plan
+        np.matmul(last_t, d_out, out=head_grad)
+        d, derivative = d_out, self.derivative
+        for w_t, dh, z, h, input_t, grad in layers:
+            np.matmul(d, w_t, out=dh)
+            np.multiply(dh, derivative(z, h), out=dh)  # now d loss / d z
+            np.matmul(input_t, dh, out=grad)
+            d = dh
+
+
+class _ValuePass:
+    """A value step's buffers for one minibatch size: the online network on s and s′ at once,
+    the target network on the s′ rows, the backward over the s rows."""
+
+    def __init__(self, net: _Network, target: _Network, batch: int):
+        self.online = online = _Pass(net, 2 * batch)
+        self.obs, self.next_obs = online.x_in[:batch], online.x_in[batch:]
+        self.target = _Pass(target, batch, x=online.x[batch:])
+        self.q, self.q_next = online.q[:batch], online.q[batch:]
+        self.last_next, self.beta_next = online.last[batch:], online.beta[batch:]
+        self.d_q = online.d_out[:batch]
+        self.plan = online.backward_plan(batch, head=0)
+
+
+class _TerminationPass:
+    """A termination step's buffers for one batch size."""
+
+    def __init__(self, net: _Network, rows: int):
+        self.online = _Pass(net, rows)
+        self.index = np.arange(rows)
+        self.plan = self.online.backward_plan(rows, head=-1)
 
 
 class OptionSteps:
@@ -309,29 +340,35 @@ class OptionSteps:
                           else self.adam)
         self._value_grads = self._grad[:, :self.segments["trunk"][1]]
         self._termination_grads = self._grad[:, self.segments["trunk"][0]:]
+        self._passes: dict[tuple, _ValuePass | _TerminationPass] = {}
+
+    def _pass(self, kind, rows: int):
+        got = self._passes.get((kind, rows))
+        if got is None:
+            if len(self._passes) > 64:  # rollout batches of many sizes (PPO): keep it bounded
+                self._passes.clear()
+            got = self._passes[kind, rows] = (
+                _ValuePass(self.net, self.target, rows) if kind is _ValuePass
+                else _TerminationPass(self.net, rows))
+        return got
 
     def value_step(self, obs, rewards, next_obs, terminated, masks, gamma: float,
                    double_max: bool = False) -> float:
         """One Alg. 2 step on a minibatch; returns Σ m (y − Q)² / B before the step."""
-        batch = len(rewards)
-        net = self.net
-        s = net.scratch(2 * batch)  # the online network on s and s′ at once
-        x = s.x
-        x[:batch, :-1] = obs
-        x[batch:, :-1] = next_obs
-        h = net.hidden(x, s)
-        q_both = net.q(h, s.q)
-        q, q_next_online = q_both[:batch], q_both[batch:]
-        beta_next = net.beta(h[batch:], s.beta[batch:])
-        t = self.target.scratch(batch)
-        q_target_next = self.target.q(self.target.hidden(x[batch:], t), t.q)
-        d_q = s.d_out[:batch]
-        u = option_value_upon_arrival(q_target_next, beta_next, q_next_online, double_max, out=d_q)
+        net, target = self.net, self.target
+        v = self._pass(_ValuePass, len(rewards))
+        v.obs[...] = obs
+        v.next_obs[...] = next_obs
+        net.q(net.hidden(v.online), v.online.q)
+        beta_next = net.beta(v.last_next, v.beta_next)
+        q_target_next = target.q(target.hidden(v.target), v.target.q)
+        d_q = v.d_q
+        u = option_value_upon_arrival(q_target_next, beta_next, v.q_next, double_max, out=d_q)
         y = option_value_target(rewards, terminated, u, gamma, out=d_q)
-        loss, d_q = option_value_loss(q, y, masks, out=d_q)
+        loss, d_q = option_value_loss(v.q, y, masks, out=d_q)
         if self.q_tanh:  # through tanh: d/dz tanh z = 1 − tanh² z
-            d_q *= 1.0 - q * q
-        net.backward(x, s, batch, 0, d_q)
+            d_q *= 1.0 - v.q * v.q
+        net.backward(v.plan, d_q)
         self.adam.step(("q", "trunk"), self._value_grads)
         return loss
 
@@ -341,18 +378,16 @@ class OptionSteps:
         Returns the surrogate mean(β(s′, o)·(A(s′, o) + ξ)) before the step.
         """
         net = self.net
-        rows = len(options)
-        s = net.scratch(rows)
-        x = s.x
-        x[:, :-1] = next_obs
-        h = net.hidden(x, s)
+        t = self._pass(_TerminationPass, len(options))
+        s = t.online
+        s.x_in[...] = next_obs
+        h = net.hidden(s)
         q, beta = net.q(h, s.q), net.beta(h, s.beta)
-        index = np.arange(rows)
         weight = option_advantage(q, options) + termination_xi(q, xi)
-        loss, d_active = termination_loss(beta[index, options], weight)
+        loss, d_active = termination_loss(beta[t.index, options], weight)
         d_logit = s.d_out
         d_logit.fill(0.0)
-        d_logit[index, options] = d_active
-        net.backward(x, s, rows, -1, d_logit)
+        d_logit[t.index, options] = d_active
+        net.backward(t.plan, d_logit)
         self.beta_adam.step(("trunk", "beta"), self._termination_grads)
         return loss

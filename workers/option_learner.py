@@ -94,7 +94,8 @@ class ReplayBuffer:
 
     def sample(self, batch: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
         idx = rng.integers(0, self.size, batch)
-        return {k: getattr(self, k)[idx] for k in
+        # take, not fancy indexing: the same rows at a third of the cost for the 2-D columns
+        return {k: getattr(self, k).take(idx, 0) for k in
                 ("obs", "rewards", "next_obs", "terminated", "options", "masks")}
 
 
