@@ -101,7 +101,7 @@ class CallAndReturn:
                 self.episode_switches += new != option
                 option = new
         self.option = option
-        np.add.at(self.episode_option_steps, options, 1)
+        self.episode_option_steps += np.bincount(options, minlength=self.n)  # np.add.at: 4× dearer
         return options, beta[np.arange(steps), options]
 
     @torch.no_grad()

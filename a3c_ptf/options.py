@@ -53,24 +53,30 @@ def sole_argmax(q: np.ndarray) -> list[int]:
     return np.where(unique, greedy, -1).tolist()
 
 
+def _numpy(x) -> np.ndarray:
+    return x.numpy() if isinstance(x, Tensor) else np.asarray(x)
+
+
 def applicability_mask_discrete(source_probs: Tensor, actions: Tensor, options: Tensor) -> Tensor:
     """m_i = 1 iff i = o or argmax_a π_i(a|s) = a, [B, n] float (Alg. 2 l. 3).
 
-    Ties between a source's most probable actions go to the first one (torch.argmax).
+    Ties between a source's most probable actions go to the first one (as torch.argmax and
+    numpy's argmax both do). In numpy on the tensors' memory: a rollout's mask is a handful of
+    tiny operations, each ~5× dearer in torch.
     """
-    greedy = source_probs.argmax(dim=-1)  # [B, n]
-    mask = greedy == actions.long()[:, None]
-    mask[torch.arange(mask.shape[0]), options.long()] = True
-    return mask.float()
+    mask = _numpy(source_probs).argmax(-1) == _numpy(actions).astype(np.int64)[:, None]
+    mask[np.arange(len(mask)), _numpy(options).astype(np.int64)] = True
+    return torch.from_numpy(mask.astype(np.float32))
 
 
 def applicability_mask_continuous(
     source_mean: Tensor, source_std: Tensor, actions: Tensor, options: Tensor, k: float = 1.0
 ) -> Tensor:
     """m_i = 1 iff i = o or |a_d − μ_i,d(s)| ≤ k·σ_i,d(s) in every dimension d, [B, n] float (Alg. 2 l. 3)."""
-    inside = ((actions[:, None, :] - source_mean).abs() <= k * source_std).all(dim=-1)
-    inside[torch.arange(inside.shape[0]), options.long()] = True
-    return inside.float()
+    inside = (np.abs(_numpy(actions)[:, None, :] - _numpy(source_mean))
+              <= k * _numpy(source_std)).all(-1)
+    inside[np.arange(len(inside)), _numpy(options).astype(np.int64)] = True
+    return torch.from_numpy(inside.astype(np.float32))
 
 
 def sample_termination(beta: float, rng: np.random.Generator) -> bool:
