@@ -99,3 +99,17 @@ def test_a_value_step_leaves_the_termination_head_alone_and_vice_versa():
     steps.termination_step(b["next_obs"], np.zeros(B, np.int64), 0.001)
     assert torch.equal(net.q_head.weight, q_before)
     assert not torch.equal(net.beta_head.weight, beta_before)
+
+
+def test_the_option_learner_microbenchmark_runs_and_times_every_line():
+    """benchmarks/option_learner.py on a few calls: every measured thing gets a positive time."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parent.parent / "benchmarks" / "option_learner.py"
+    spec = importlib.util.spec_from_file_location("option_learner_bench", path)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    lines = bench.measure("pinball-gprime", updates=3, repeats=1, fill=1000)
+    assert [what for what, _ in lines][:2] == ["value_step (batch 32)", "sample + value_step"]
+    assert len(lines) == 6 and all(cpu >= 0 and wall > 0 for _, (cpu, wall) in lines)
