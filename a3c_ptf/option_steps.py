@@ -21,15 +21,16 @@ import math
 
 import numpy as np
 import torch
+from torch import nn
 
-from a3c_ptf.networks import OptionNetwork, linears
+from a3c_ptf.networks import ACTIVATIONS, OptionNetwork, linears
 from a3c_ptf.options import XI_ADAPTIVE, XI_RELATIVE
 
 
 def option_value_upon_arrival(q_target_next: np.ndarray, beta_next: np.ndarray,
                               q_online_next: np.ndarray | None = None,
-                              double_max: bool = False) -> np.ndarray:
-    """Eq. (3): U(s′,o) = (1 − β(s′,o))·Q′(s′,o) + β(s′,o)·max_o′ Q′(s′,o′), [B, n].
+                              double_max: bool = False, out: np.ndarray | None = None) -> np.ndarray:
+    """Eq. (3): U(s′,o) = (1 − β(s′,o))·Q′(s′,o) + β(s′,o)·max_o′ Q′(s′,o′), [B, n] (into ``out``).
 
     With ``double_max`` the max term is Q′(s′, argmax_o′ Q(s′,o′)) with the online Q (the
     authors' double-DQN variant).
@@ -41,20 +42,32 @@ def option_value_upon_arrival(q_target_next: np.ndarray, beta_next: np.ndarray,
         max_term = q_target_next[np.arange(len(best)), best][:, None]
     else:
         max_term = q_target_next.max(1, keepdims=True)
-    return (1.0 - beta_next) * q_target_next + beta_next * max_term
+    # Q′ + β·(max − Q′), the same sum regrouped: three in-place calls and no temporary.
+    out = np.subtract(max_term, q_target_next, out=out)
+    out *= beta_next
+    out += q_target_next
+    return out
 
 
 def option_value_target(rewards: np.ndarray, terminated: np.ndarray, upon_arrival: np.ndarray,
-                        gamma: float) -> np.ndarray:
-    """Alg. 2 l. 5: y = r + γ(1 − terminated)·U(s′, ·), one target per option, [B, n]."""
-    return rewards[:, None] + gamma * (1.0 - terminated)[:, None] * upon_arrival
+                        gamma: float, out: np.ndarray | None = None) -> np.ndarray:
+    """Alg. 2 l. 5: y = r + γ(1 − terminated)·U(s′, ·), one target per option, [B, n] (into
+    ``out``, which may be ``upon_arrival``)."""
+    out = np.multiply(gamma * (1.0 - terminated)[:, None], upon_arrival, out=out)
+    out += rewards[:, None]
+    return out
 
 
-def option_value_loss(q: np.ndarray, y: np.ndarray, masks: np.ndarray) -> tuple[float, np.ndarray]:
-    """Alg. 2 l. 6: Σ_b Σ_o m_{b,o}(y_{b,o} − Q_{b,o})² / B, and its gradient with respect to Q."""
+def option_value_loss(q: np.ndarray, y: np.ndarray, masks: np.ndarray,
+                      out: np.ndarray | None = None) -> tuple[float, np.ndarray]:
+    """Alg. 2 l. 6: Σ_b Σ_o m_{b,o}(y_{b,o} − Q_{b,o})² / B, and its gradient with respect to Q
+    (into ``out``, which may be ``y``)."""
     batch = len(q)
     diff = q - y
-    return float((masks * diff * diff).sum() / batch), (2.0 / batch) * masks * diff
+    d_q = np.multiply(masks, diff, out=out)
+    loss = float(np.vdot(d_q, diff)) / batch
+    d_q *= 2.0 / batch
+    return loss, d_q
 
 
 def option_advantage(q_next: np.ndarray, options: np.ndarray) -> np.ndarray:
@@ -95,86 +108,268 @@ def termination_loss(beta_active: np.ndarray, weight: np.ndarray) -> tuple[float
     return loss, weight * beta_active * (1.0 - beta_active) / len(weight)
 
 
-def _flat(arrays: list[np.ndarray]) -> np.ndarray:
-    return np.concatenate([a.ravel() for a in arrays])
-
-
 class _FlatAdam:
     """torch.optim.Adam (no weight decay, no amsgrad) on one flat numpy parameter vector.
 
     The vector is split into segments, each with its own step count, as torch keeps one per
     tensor; a step updates one contiguous run of segments. One pass over the moments instead
-    of one per tensor: small arrays cost numpy a call each, whatever their size.
+    of one per tensor: small arrays cost numpy a call each, whatever their size. The two
+    moments are the two rows of one array and a step's gradient comes with a scratch row, so
+    that one call moves both moments.
     """
 
     def __init__(self, flat: np.ndarray, segments: dict[str, tuple[int, int]], lr: float,
                  betas=(0.9, 0.999), eps=1e-8):
         self.flat, self.segments = flat, segments
         self.lr, (self.beta1, self.beta2), self.eps = lr, betas, eps
-        self.m, self.v = np.zeros_like(flat), np.zeros_like(flat)
+        self.moments = np.zeros((2, flat.size), flat.dtype)
+        self.m, self.v = self.moments
+        self._decay = np.array([[self.beta1], [self.beta2]], flat.dtype)
+        self._gain = np.array([[1.0 - self.beta1], [1.0 - self.beta2]], flat.dtype)
+        self._scratch = np.empty_like(flat)
         self.t = dict.fromkeys(segments, 0)
 
-    def step(self, names: tuple[str, ...], grad: np.ndarray) -> None:
-        """Adam on the segments ``names`` (contiguous, in order) with their flat gradient."""
+    def step(self, names: tuple[str, ...], grad_pair: np.ndarray) -> None:
+        """Adam on the segments ``names`` (contiguous, in order): ``grad_pair[0]`` is their flat
+        gradient, ``grad_pair[1]`` scratch; both rows are overwritten."""
         lo, hi = self.segments[names[0]][0], self.segments[names[-1]][1]
-        b1, b2 = self.beta1, self.beta2
-        m, v = self.m[lo:hi], self.v[lo:hi]
-        m += (grad - m) * (1.0 - b1)  # torch's lerp
-        v *= b2
-        v += (1.0 - b2) * grad * grad
+        grad, grad_sq = grad_pair
+        np.multiply(grad, grad, out=grad_sq)
+        grad_pair *= self._gain  # (1 − β1)·g, (1 − β2)·g²
+        moments = self.moments[:, lo:hi]
+        moments *= self._decay  # m ← β1·m + (1 − β1)·g, v ← β2·v + (1 − β2)·g² (torch's)
+        moments += grad_pair
+        # torch's θ −= lr/(1 − β1ᵗ) · m / (√v / √(1 − β2ᵗ) + ε), with √(1 − β2ᵗ) taken out of
+        # the denominator: θ −= lr·√(1 − β2ᵗ)/(1 − β1ᵗ) · m / (√v + ε·√(1 − β2ᵗ)), so that the
+        # per-segment numbers are scalars on runs of segments of equal step count.
+        runs = []  # (start, end, √(1 − β2ᵗ), 1 − β1ᵗ) relative to lo
         for name in names:
-            self.t[name] += 1
-            t = self.t[name]
+            t = self.t[name] = self.t[name] + 1
             a, b = self.segments[name]
-            denom = np.sqrt(self.v[a:b]) / math.sqrt(1.0 - b2 ** t) + self.eps
-            self.flat[a:b] -= (self.lr / (1.0 - b1 ** t)) * self.m[a:b] / denom
+            if runs and runs[-1][4] == t:
+                runs[-1][1] = b - lo
+            else:
+                runs.append([a - lo, b - lo, math.sqrt(1.0 - self.beta2 ** t),
+                             1.0 - self.beta1 ** t, t])
+        denom = np.sqrt(self.v[lo:hi], out=self._scratch[lo:hi])
+        for a, b, root, _, _ in runs:
+            denom[a:b] += self.eps * root
+        update = np.divide(self.m[lo:hi], denom, out=denom)
+        for a, b, root, correction, _ in runs:
+            update[a:b] *= self.lr * root / correction
+        self.flat[lo:hi] -= update
+
+
+def _linear_blocks(layers: list[nn.Linear], flat: torch.Tensor) -> list[np.ndarray]:
+    """Move each layer's weight and bias into one block of ``flat``, ``[in + 1, out]``: Wᵀ over
+    bᵀ, so that a layer is one matmul of its input with a column of ones (no bias add) and its
+    gradient one matmul too. The parameters become views of the blocks (a weight is then a
+    transposed view; torch does not mind)."""
+    blocks, at = [], 0
+    with torch.no_grad():
+        for layer in layers:
+            n_in, n_out = layer.in_features, layer.out_features
+            block = flat[at:at + (n_in + 1) * n_out].view(n_in + 1, n_out)
+            block[:n_in].copy_(layer.weight.T)
+            block[n_in].copy_(layer.bias)
+            layer.weight.data = block[:n_in].T
+            layer.bias.data = block[n_in]
+            blocks.append(block.numpy())
+            at += block.numel()
+    return blocks
+
+
+def _layers(net: OptionNetwork) -> list[nn.Linear]:
+    """The option network's linear layers in the flat vector's order: Q head, trunk, β head
+    (each step's tensors contiguous: the value step's Q head and trunk, the termination step's
+    trunk and β head)."""
+    return [net.q_head, *linears(net.trunk), net.beta_head]
+
+
+class _Pass:
+    """One forward pass of an option network over ``rows`` rows into buffers of its own, and
+    its backward over the first rows, as lists of (array, view) made once: a step then spends
+    no time slicing.
+
+    Each layer's input carries a last column of ones (the bias's row of the ``[in + 1, out]``
+    blocks), set here once. ``x``: an input to read from instead of a buffer of its own (the
+    target network reads the online pass's s′ rows).
+    """
+
+    def __init__(self, net: "_Network", rows: int, x: np.ndarray | None = None):
+        def zeros(*shape):
+            return np.zeros(shape, np.float32)
+        if x is None:
+            x = zeros(rows, net.in_dim + 1)
+            x[:, -1] = 1.0
+        self.x, self.x_in = x, x[:, :-1]
+        self.z = [zeros(rows, w) for w in net.widths]  # pre-activations
+        self.h = [zeros(rows, w + 1) for w in net.widths]  # activations, and the ones
+        for h in self.h:
+            h[:, -1] = 1.0
+        self.layers = [(w, z, h, h[:, :-1]) for w, z, h in zip(net.layers, self.z, self.h)]
+        self.last = self.h[-1] if self.h else x
+        self.q = zeros(rows, net.n_options)
+        self.beta = zeros(rows, net.n_options)
+        self.d_out = zeros(rows, net.n_options)  # d loss / d (a head's linear output)
+        self.dh = [zeros(rows, w) for w in net.widths]  # d loss / d h, then d loss / d z
+        self.net = net
+
+    def backward_plan(self, rows: int, head: int) -> tuple:
+        """What :meth:`_Network.backward` reads, for the first ``rows`` rows and the head
+        ``head`` (0: Q, −1: β): (the head's gradient matmul, then per layer from the last)."""
+        net = self.net
+        inputs = [self.x[:rows]] + [h[:rows] for h in self.h]
+        head_w = net.q_head if head == 0 else net.beta_head
+        layers, w_next = [], head_w
+        for i in reversed(range(len(net.layers))):
+            layers.append((w_next[:-1].T, self.dh[i][:rows], self.z[i][:rows],
+                           self.h[i][:rows, :-1], inputs[i].T, net.grads[1 + i]))
+            w_next = net.layers[i]
+        return (inputs[-1].T, net.grads[head]), layers
+
+
+class _Network:
+    """An option network as numpy ``[in + 1, out]`` blocks on its parameters' memory (so Adam's
+    steps and ``load_state_dict`` show through), its forward and backward into a :class:`_Pass`.
+    """
+
+    def __init__(self, net: OptionNetwork, blocks: list[np.ndarray],
+                 grads: list[np.ndarray] | None = None):
+        self.q_head, *self.layers, self.beta_head = blocks
+        self.grads = grads  # each block's gradient, same layout (None: no backward)
+        self.q_tanh = net.q_tanh
+        act = ACTIVATIONS[net.activation]
+        self.act, self.derivative = act.numpy, act.derivative
+        self.in_dim = blocks[0].shape[0] - 1 if not self.layers else self.layers[0].shape[0] - 1
+        self.widths = [w.shape[1] for w in self.layers]
+        self.n_options = net.n_options
+
+    def hidden(self, s: _Pass) -> np.ndarray:
+        """The trunk on ``s.x``; returns the last hidden layer with its ones column."""
+        h, act = s.x, self.act
+        for w, z, out, out_act in s.layers:
+            np.matmul(h, w, out=z)
+            act(z, out=out_act)
+            h = out
+        return h
+
+    def q(self, h: np.ndarray, out: np.ndarray) -> np.ndarray:
+        """Q(s, ·) on the last hidden layer ``h`` (linear, or tanh with ``q_tanh``)."""
+        np.matmul(h, self.q_head, out=out)
+        if self.q_tanh:
+            np.tanh(out, out=out)
+        return out
+
+    def beta(self, h: np.ndarray, out: np.ndarray) -> np.ndarray:
+        """β(s, ·) on the last hidden layer ``h``: networks.sigmoid, 1 / (1 + exp(−x)), in place."""
+        np.matmul(h, self.beta_head, out=out)
+        np.negative(out, out=out)
+        np.exp(out, out=out)
+        out += 1.0
+        return np.divide(1.0, out, out=out)
+
+    def backward(self, plan: tuple, d_out: np.ndarray) -> None:
+        """The gradients of the trunk and of a head from d loss / d (the head's linear output),
+        along a :meth:`_Pass.backward_plan`, into ``grads``."""
+        (last_t, head_grad), layers = plan
+        np.matmul(last_t, d_out, out=head_grad)
+        d, derivative = d_out, self.derivative
+        for w_t, dh, z, h, input_t, grad in layers:
+            np.matmul(d, w_t, out=dh)
+            np.multiply(dh, derivative(z, h), out=dh)  # now d loss / d z
+            np.matmul(input_t, dh, out=grad)
+            d = dh
+
+
+class _ValuePass:
+    """A value step's buffers for one minibatch size: the online network on s and s′ at once,
+    the target network on the s′ rows, the backward over the s rows."""
+
+    def __init__(self, net: _Network, target: _Network, batch: int):
+        self.online = online = _Pass(net, 2 * batch)
+        self.obs, self.next_obs = online.x_in[:batch], online.x_in[batch:]
+        self.target = _Pass(target, batch, x=online.x[batch:])
+        self.q, self.q_next = online.q[:batch], online.q[batch:]
+        self.last_next, self.beta_next = online.last[batch:], online.beta[batch:]
+        self.d_q = online.d_out[:batch]
+        self.plan = online.backward_plan(batch, head=0)
+
+
+class _TerminationPass:
+    """A termination step's buffers for one batch size."""
+
+    def __init__(self, net: _Network, rows: int):
+        self.online = _Pass(net, rows)
+        self.index = np.arange(rows)
+        self.plan = self.online.backward_plan(rows, head=-1)
 
 
 class OptionSteps:
     """Algorithm 2's option-value step and Eq. (5)'s termination step on ``net`` (numpy, Adam).
 
     ``net``'s parameters are moved into one flat buffer (Q head, trunk, β head, in that order,
-    so that each step's tensors are contiguous); the module keeps working as before.
+    so that each step's tensors are contiguous), each layer as one ``[in + 1, out]`` block;
+    ``target``'s into a buffer of its own, alike. The modules keep working as before. The steps
+    reuse preallocated float32 buffers: at a 2 × 32 network numpy's cost is per call, not per
+    number, so a step is as cheap as its count of numpy calls.
     """
 
     def __init__(self, net: OptionNetwork, target: OptionNetwork, lr: float,
                  separate_optimizers: bool = False):
-        heads = {"q": [net.q_head.weight, net.q_head.bias],
-                 "trunk": [p for m in linears(net.trunk) for p in (m.weight, m.bias)],
-                 "beta": [net.beta_head.weight, net.beta_head.bias]}
-        flat = torch.zeros(sum(p.numel() for ps in heads.values() for p in ps))
-        segments, at = {}, 0
-        with torch.no_grad():
-            for name, params in heads.items():
-                start = at
-                for p in params:
-                    view = flat[at:at + p.numel()].view_as(p)
-                    view.copy_(p)
-                    p.data = view
-                    at += p.numel()
-                segments[name] = (start, at)
-        self.net, self.target = net.numpy_view(), target.numpy_view()
+        layers = _layers(net)
+        sizes = [(m.in_features + 1) * m.out_features for m in layers]
+        flat = torch.zeros(sum(sizes))
+        blocks = _linear_blocks(layers, flat)
+        # Row 0: the gradient, laid out as ``flat``; row 1: Adam's scratch for g².
+        self._grad = np.zeros((2, flat.numel()), np.float32)
+        grads, at = [], 0
+        for block, size in zip(blocks, sizes):
+            grads.append(self._grad[0, at:at + size].reshape(block.shape))
+            at += size
+        n_trunk = len(layers) - 2
+        ends = np.cumsum(sizes).tolist()
+        self.segments = {"q": (0, ends[0]), "trunk": (ends[0], ends[n_trunk]),
+                         "beta": (ends[n_trunk], ends[-1])}
+        self.net = _Network(net, blocks, grads)
+        self.target = _Network(target, _linear_blocks(_layers(target), torch.zeros(sum(sizes))))
         self.q_tanh = net.q_tanh
-        self.adam = _FlatAdam(flat.numpy(), segments, lr)
+        self.adam = _FlatAdam(flat.numpy(), self.segments, lr)
         # The authors' two optimizers: the trunk then has one set of moments per loss.
-        self.beta_adam = _FlatAdam(flat.numpy(), segments, lr) if separate_optimizers else self.adam
+        self.beta_adam = (_FlatAdam(flat.numpy(), self.segments, lr) if separate_optimizers
+                          else self.adam)
+        self._value_grads = self._grad[:, :self.segments["trunk"][1]]
+        self._termination_grads = self._grad[:, self.segments["trunk"][0]:]
+        self._passes: dict[tuple, _ValuePass | _TerminationPass] = {}
+
+    def _pass(self, kind, rows: int):
+        got = self._passes.get((kind, rows))
+        if got is None:
+            if len(self._passes) > 64:  # rollout batches of many sizes (PPO): keep it bounded
+                self._passes.clear()
+            got = self._passes[kind, rows] = (
+                _ValuePass(self.net, self.target, rows) if kind is _ValuePass
+                else _TerminationPass(self.net, rows))
+        return got
 
     def value_step(self, obs, rewards, next_obs, terminated, masks, gamma: float,
                    double_max: bool = False) -> float:
         """One Alg. 2 step on a minibatch; returns Σ m (y − Q)² / B before the step."""
-        batch = len(rewards)
-        inputs, zs, h = self.net.trace(np.concatenate([obs, next_obs]))
-        out = self.net.outputs(h)
-        q, q_next_online = out["q"][:batch], out["q"][batch:]
-        beta_next = out["beta"][batch:]
-        q_target_next = self.target(next_obs, heads=("q",))["q"]
-        u = option_value_upon_arrival(q_target_next, beta_next, q_next_online, double_max)
-        loss, d_q = option_value_loss(q, option_value_target(rewards, terminated, u, gamma), masks)
+        net, target = self.net, self.target
+        v = self._pass(_ValuePass, len(rewards))
+        v.obs[...] = obs
+        v.next_obs[...] = next_obs
+        net.q(net.hidden(v.online), v.online.q)
+        beta_next = net.beta(v.last_next, v.beta_next)
+        q_target_next = target.q(target.hidden(v.target), v.target.q)
+        d_q = v.d_q
+        u = option_value_upon_arrival(q_target_next, beta_next, v.q_next, double_max, out=d_q)
+        y = option_value_target(rewards, terminated, u, gamma, out=d_q)
+        loss, d_q = option_value_loss(v.q, y, masks, out=d_q)
         if self.q_tanh:  # through tanh: d/dz tanh z = 1 − tanh² z
-            d_q = d_q * (1.0 - q * q)
-        grads = self.net.backward([x[:batch] for x in inputs], [z[:batch] for z in zs],
-                                  h[:batch], "q", d_q)
-        self.adam.step(("q", "trunk"), _flat(grads[-2:] + grads[:-2]))
+            d_q *= 1.0 - v.q * v.q
+        net.backward(v.plan, d_q)
+        self.adam.step(("q", "trunk"), self._value_grads)
         return loss
 
     def termination_step(self, next_obs, options, xi: float | str | None) -> float:
@@ -182,14 +377,17 @@ class OptionSteps:
 
         Returns the surrogate mean(β(s′, o)·(A(s′, o) + ξ)) before the step.
         """
-        inputs, zs, h = self.net.trace(next_obs)
-        out = self.net.outputs(h)
-        q, beta = out["q"], out["beta"]
-        rows = np.arange(len(options))
+        net = self.net
+        t = self._pass(_TerminationPass, len(options))
+        s = t.online
+        s.x_in[...] = next_obs
+        h = net.hidden(s)
+        q, beta = net.q(h, s.q), net.beta(h, s.beta)
         weight = option_advantage(q, options) + termination_xi(q, xi)
-        loss, d_active = termination_loss(beta[rows, options], weight)
-        d_logit = np.zeros_like(beta)
-        d_logit[rows, options] = d_active
-        grads = self.net.backward(inputs, zs, h, "beta", d_logit)
-        self.beta_adam.step(("trunk", "beta"), _flat(grads))
+        loss, d_active = termination_loss(beta[t.index, options], weight)
+        d_logit = s.d_out
+        d_logit.fill(0.0)
+        d_logit[t.index, options] = d_active
+        net.backward(t.plan, d_logit)
+        self.beta_adam.step(("trunk", "beta"), self._termination_grads)
         return loss

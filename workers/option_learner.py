@@ -94,13 +94,27 @@ class ReplayBuffer:
 
     def sample(self, batch: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
         idx = rng.integers(0, self.size, batch)
-        return {k: getattr(self, k)[idx] for k in
+        # take, not fancy indexing: the same rows at a third of the cost for the 2-D columns
+        return {k: getattr(self, k).take(idx, 0) for k in
                 ("obs", "rewards", "next_obs", "terminated", "options", "masks")}
+
+
+def learner_process_setup() -> None:
+    """The learner process's CPU settings (``benchmarks/option_learner.py`` takes them too).
+
+    Denormals are flushed to zero: Adam's first moment of a weight whose gradient stays 0 (a
+    dead ReLU unit's) decays into the denormal range and stays there (0.9 × a few ulps rounds
+    back to itself), and every numpy call over the moments then runs ~5× slower (measured:
+    69 against 13 µs an Adam step). The values flushed are below 1.2e-38, far below any
+    parameter's rounding; this process runs nothing else.
+    """
+    torch.set_num_threads(1)
+    torch.set_flush_denormal(True)
 
 
 def run_option_learner(ctx: RunContext, restart: int = 0) -> None:
     """Process entry point."""
-    torch.set_num_threads(1)
+    learner_process_setup()
     if ctx.config.learner_nice:
         os.nice(ctx.config.learner_nice)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the supervisor's to handle
