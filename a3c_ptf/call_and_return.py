@@ -110,6 +110,12 @@ class CallAndReturn:
         _, beta = self.net(obs)
         return beta.gather(1, options.unsqueeze(1)).squeeze(1)
 
+    @torch.no_grad()
+    def active_value(self, obs: torch.Tensor, options: torch.Tensor) -> torch.Tensor:
+        """Q(s_t, o_t) on a rollout batch, for ``--transfer-gate value``."""
+        q, _ = self.net(obs)
+        return q.gather(1, options.unsqueeze(1)).squeeze(1)
+
 
 @torch.no_grad()
 def evaluate_sources(sources, obs: torch.Tensor) -> tuple[torch.Tensor, ...]:

@@ -16,6 +16,7 @@ ALGOS = ("a3c", "ptf-a3c", "ppo", "ptf-ppo", "caps")
 TRANSFER_WEIGHTS = ("ptf", "time", "constant", "none")
 TRANSFER_CLOCKS = ("episodes", "updates", "budget")
 TRANSFER_SCALES = ("absolute", "relative")
+TRANSFER_GATES = ("none", "value")
 TERMINATION_UPDATES = ("batch", "transition")
 ACTIVATIONS = ("relu", "relu6", "tanh")
 BACKENDS = ("local", "ray")
@@ -117,6 +118,11 @@ class Config:
                            "towards the source's; false: the source's σ is taken as at least "
                            "π's own, so imitation moves the mean and never narrows exploration",
                            "ptf")
+    transfer_gate: str = _f("none", "none: Eq. (7)'s weight as it is; value: L_H only on the "
+                            "steps where the active option's value Q(s, o) exceeds π's own V(s) "
+                            "(imitate a source only where it is estimated to do better than π; "
+                            "both in the return's units, so the gate has no scale)", "ptf",
+                            choices=TRANSFER_GATES)
     source_mean_limit: float = _f(1.0, "continuous sources: the source's mean taken as at "
                                   "most this in |·| in the cross-entropy (1: as it is); below 1 "
                                   "imitation cannot push π's tanh mean into saturation, where "
@@ -261,6 +267,7 @@ class Config:
         for name, allowed in (("transfer_weight", TRANSFER_WEIGHTS),
                               ("transfer_clock", TRANSFER_CLOCKS), ("activation", ACTIVATIONS),
                               ("transfer_scale", TRANSFER_SCALES), ("preset", PRESETS),
+                              ("transfer_gate", TRANSFER_GATES),
                               ("log_prob_of", LOG_PROB_OF),
                               ("epsilon_clock", ("episodes", "budget")),
                               ("termination_updates", TERMINATION_UPDATES)):

@@ -194,6 +194,13 @@ HYPOTHESES = {
     "PTF-A3C relative ξ adaptive quarter clock ε budget mean ≤ 0.9": {
         "transfer_scale": "relative", "xi": "adaptive", "transfer_clock": "budget",
         "f_decay": 0.002, "epsilon_clock": "budget", "source_mean_limit": 0.9},
+    # Imitate a source only where its option value beats π's own value (--transfer-gate value):
+    # on pinball-g the one useful source solves g 37 % of the time, A3C reaches 70 %, and
+    # imitating it past that point kept π at the source's level (docs/TRANSFER.md, finding 13).
+    "PTF-A3C relative value gate": {"transfer_scale": "relative", "transfer_gate": "value"},
+    "PTF-A3C relative ξ adaptive budget clock value gate": {
+        "transfer_scale": "relative", "xi": "adaptive", "transfer_clock": "budget",
+        "transfer_gate": "value"},
     # A control: the PTF worker with f ≡ 0 (no imitation) must learn as A3C does.
     "PTF-A3C no transfer": {"transfer_weight": "none"},
     "PTF-A3C relative ξ adaptive quarter clock ε budget mean only": {
@@ -214,6 +221,8 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
             **PTF_A3C, **g1, "transfer_scale": "relative", "transfer_clock": "budget"}
         methods["PTF-A3C G1 only relative budget clock mean only"] = {
             **methods["PTF-A3C G1 only relative budget clock"], "imitate_mean_only": True}
+        methods["PTF-A3C G1 only relative value gate"] = {
+            **PTF_A3C, **g1, "transfer_scale": "relative", "transfer_gate": "value"}
         methods["PTF-A3C G1 only relative eighth clock mean ≤ 0.9"] = {
             **methods["PTF-A3C G1 only relative budget clock"], "f_decay": 0.004,
             "source_mean_limit": 0.9}

@@ -191,3 +191,25 @@ def test_a_source_mean_limit_enters_the_cross_entropy_as_the_clamped_mean():
     by_hand = cross_entropy_gaussian(torch.tensor([[0.9, -0.3], [-0.9, 0.9]]), src_std, mean, std)
     assert float(limited) == pytest.approx(float(by_hand.mean()))
     assert float(transfer_loss(Normal(mean, std), (src_mean, src_std), torch.ones(2))) > float(limited)
+
+
+def test_the_value_gate_keeps_the_transfer_weight_only_where_the_option_beats_v():
+    from types import SimpleNamespace
+
+    from a3c_ptf.config import Config
+    from workers.policy_worker import PolicyWorker, TransferTerm
+
+    cfg = Config(algo="ptf-a3c", task="grid-g", transfer_gate="value", transfer_weight="constant")
+    q = torch.tensor([[0.5, 0.1], [0.2, 0.9], [0.3, 0.3]])
+    options = torch.tensor([0, 0, 1])
+    worker = SimpleNamespace(cfg=cfg, seams=SimpleNamespace(counter=lambda name: 0),
+                             options=SimpleNamespace(epsilon=0.5, active_value=lambda obs, o:
+                                                     q.gather(1, o.unsqueeze(1)).squeeze(1)))
+    values = torch.tensor([0.4, 0.4, 0.4], requires_grad=True)
+    stacked = (torch.full((3, 2, 4), 0.25),)  # [T, options, actions]
+    term = PolicyWorker.transfer_term(worker, stacked, options, torch.zeros(3), None, values)
+    # Q(s, o_t) = 0.5, 0.2, 0.3 against V = 0.4: imitation on the first step only.
+    assert term.weights.tolist() == [1.0, 0.0, 0.0]
+    assert term.summary["transfer_gate_open"] == pytest.approx(1 / 3)
+    ungated = TransferTerm(cfg, lambda name: 0, stacked, options, torch.zeros(3), 0.5)
+    assert ungated.weights.tolist() == [1.0, 1.0, 1.0] and "transfer_gate_open" not in ungated.summary

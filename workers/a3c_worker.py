@@ -75,7 +75,7 @@ class A3CWorker(PolicyWorker):
         if self.ptf:
             opt_t = torch.as_tensor(opt_np)
             stacked = self.evaluate_sources(obs_t)
-            transfer = self.transfer_term(stacked, opt_t, torch.as_tensor(beta_np))
+            transfer = self.transfer_term(stacked, opt_t, torch.as_tensor(beta_np), obs_t, values)
             loss = transfer.add_to(loss, dist, self.actor_params, report)
 
         if not self.apply_update(loss, report, transfer):

@@ -28,15 +28,19 @@ class TransferTerm:
     option's source and its weight at each step, computed once, then added to each update's loss."""
 
     def __init__(self, cfg, counter, stacked, options: torch.Tensor, beta: torch.Tensor,
-                 epsilon: float):
+                 epsilon: float, gate: torch.Tensor | None = None):
         self.cfg = cfg
         t_clock = transfer_time(cfg.transfer_clock, counter, cfg.total_steps)
         self.weights = transfer_weight(beta, t_clock, cfg.transfer_weight, cfg.f_decay)
+        if gate is not None:
+            self.weights = self.weights * gate
         self.source = active_source_params(stacked, options)
         #: What the rollout's reports carry besides each update's L_H (with the ε of the
         #: policy over options, read once per rollout as f and β are).
         self.summary = {"f": float(f_time(t_clock, cfg.f_decay)), "beta": float(beta.mean()),
                         "transfer_weight": float(self.weights.mean()), "epsilon": epsilon}
+        if gate is not None:
+            self.summary["transfer_gate_open"] = float(gate.mean())
         self._grads = None
         self._weight_mean = 0.0
 
@@ -94,10 +98,15 @@ class PolicyWorker(Worker):
         next_obs, reward, terminated, truncated, info = self.env.step(env_action)
         return action, next_obs, float(reward), terminated, truncated, info
 
-    def transfer_term(self, stacked, options: torch.Tensor, beta: torch.Tensor) -> TransferTerm:
-        """This rollout's Eq. (7) term, at the global clock t as it stands now."""
+    def transfer_term(self, stacked, options: torch.Tensor, beta: torch.Tensor, obs: torch.Tensor,
+                      values: torch.Tensor) -> TransferTerm:
+        """This rollout's Eq. (7) term, at the global clock t as it stands now; ``values`` V(s_t)
+        for ``--transfer-gate value``."""
+        gate = None
+        if self.cfg.transfer_gate == "value":
+            gate = (self.options.active_value(obs, options) > values.detach()).float()
         return TransferTerm(self.cfg, self.seams.counter, stacked, options, beta,
-                            self.options.epsilon)
+                            self.options.epsilon, gate)
 
     @staticmethod
     def policy_report(dist) -> dict:
