@@ -98,8 +98,10 @@ def build_parser() -> argparse.ArgumentParser:
     common(sp)
 
     sp = sub.add_parser("scaling", help="steps/s and time to 90 %% against workers (A3C, "
-                        "PTF-A3C on grid-gprime), one run at a time")
+                        "PTF-A3C on grid-gprime or grid-g), one run at a time")
     sp.add_argument("--workers", type=_positive, nargs="+", default=[1, 2, 4, 8])
+    sp.add_argument("--task", choices=("grid-gprime", "grid-g"), default="grid-gprime",
+                    help="the grid task (default grid-gprime; grid-g goes to results/scaling-grid-g)")
     runner_flags(sp)
     return p
 
@@ -158,17 +160,17 @@ def cmd_scaling(args) -> int:
     from experiments.runner import run_figure
 
     fig = scaling.scaling_figure(args.workers, args.budget or scaling.BUDGET["grid"],
-                                 args.seeds or 1)
+                                 args.seeds or 1, args.task)
     command = "python -m experiments " + " ".join(sys.argv[1:])
     r = run_figure(fig, args.out, fig.seeds, fig.budget, None, 1, args.cores, args.log_every,
                    args.checkpoint_every, args.restart, args.dry_run, command=command)
     if not args.dry_run:
         rows = scaling.measure(fig, args.out, fig.budget)
         cores = r.record.get("cores") or args.cores
-        scaling.write_csv(rows, args.out)
+        scaling.write_csv(rows, args.out, fig.name)
         print(scaling.table(rows, cores))
         print(f"saturation: {scaling.saturation_note(rows, cores)}")
-        print(plot_scaling(rows, cores))
+        print(plot_scaling(rows, cores, task=fig.task, name=fig.name))
     return _status([r])
 
 

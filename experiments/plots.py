@@ -86,7 +86,8 @@ def plot_figure(figure: Figure, out: Path, budget: int | None = None,
     return path
 
 
-def plot_scaling(rows: list[dict], cores: int, image_dir: Path = IMAGE_DIR) -> Path:
+def plot_scaling(rows: list[dict], cores: int, image_dir: Path = IMAGE_DIR,
+                 task: str = "grid-gprime", name: str = "scaling") -> Path:
     """Env steps/s, wall time to the threshold and option updates/s against workers."""
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
     methods = sorted({r["method"] for r in rows})
@@ -112,11 +113,11 @@ def plot_scaling(rows: list[dict], cores: int, image_dir: Path = IMAGE_DIR) -> P
         if ax.get_legend_handles_labels()[0]:
             ax.legend(fontsize=8)
     axes[0].text(cores, axes[0].get_ylim()[1], f" {cores} cores", va="top", fontsize=8)
-    fig.suptitle("Scaling on grid-gprime (one run at a time)", fontsize=10)
+    fig.suptitle(f"Scaling on {task} (one run at a time)", fontsize=10)
     fig.tight_layout()
     image_dir = Path(image_dir)
     image_dir.mkdir(parents=True, exist_ok=True)
-    path = image_dir / "scaling.png"
+    path = image_dir / f"{name}.png"
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path

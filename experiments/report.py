@@ -211,33 +211,47 @@ SCALING_CLAIMS = ("Where the 2 cores saturate, and what more workers do to PTF-A
 
 def scaling_section(out: Path, doc: Path = RESULTS_MD, image_dir: Path = IMAGE_DIR,
                     verdicts: dict | None = None) -> str:
-    base = figure_dir(out, "scaling")
+    """The default task's study, then any other task's that has been run."""
+    parts = [_scaling_task_section(out, doc, image_dir, verdicts or {}, scaling.TASKS[0])]
+    for task in scaling.TASKS[1:]:
+        if figure_dir(out, scaling.figure_name(task)).is_dir():
+            parts.append(_scaling_task_section(out, doc, image_dir, None, task))
+    return "\n".join(parts)
+
+
+def _scaling_task_section(out: Path, doc: Path, image_dir: Path, verdicts: dict | None,
+                          task: str) -> str:
+    name = scaling.figure_name(task)
+    base = figure_dir(out, name)
     workers = sorted({int(p.name.rsplit("-w", 1)[1]) for p in base.glob("*-w*")
                       if p.name.rsplit("-w", 1)[1].isdigit()})
-    head = ["## Scaling (`scaling`) — env steps/s and time to 90 % against workers", "",
-            "A3C and PTF-A3C on `grid-gprime`, one run at a time. env steps/s = the slope of "
+    default = SCALING_DEFAULT + ("" if task == scaling.TASKS[0] else f" --task {task}")
+    head = [f"## Scaling (`{name}`) — env steps/s and time to 90 % against workers", "",
+            f"A3C and PTF-A3C on `{task}`, one run at a time. env steps/s = the slope of "
             "steps over wall time after the first 10 % of the steps (progress.csv); wall time "
             "to 90 % of the optimum from the run's start (includes start-up); option "
             "updates/s = the learner's `option_updates` counter / the run's wall time.",
             ""]
     if not workers:
-        return "\n".join(head + [f"Regenerate: `{SCALING_DEFAULT} && python -m experiments "
+        return "\n".join(head + [f"Regenerate: `{default} && python -m experiments "
                                   "report`", "", "_Not run yet._"]) + "\n"
-    fig = scaling.scaling_figure(workers)
+    fig = scaling.scaling_figure(workers, task=task)
     budget = effective_budget(fig, out)
-    command = sweep_command(sweeps(out, fig), budget, SCALING_DEFAULT)
+    command = sweep_command(sweeps(out, fig), budget, default)
     head.insert(-1, f"Regenerate: `{command} && python -m experiments report`")
-    fig = scaling.scaling_figure(workers, budget)
+    fig = scaling.scaling_figure(workers, budget, task=task)
     rows = scaling.measure(fig, out, budget)
     cores = max((r.get("cores", 0) for r in sweeps(out, fig)), default=0) or available_cores()
-    scaling.write_csv(rows, out)
-    image = plot_scaling(rows, cores, image_dir)
-    return "\n".join(head + [f"![scaling]({_link(image, doc)})",
-                             "", f"Budget {budget:,} env steps. {sweep_text(fig, out)}", "",
-                             scaling.table(rows, cores), "",
-                             f"Saturation: {scaling.saturation_note(rows, cores)}.", "",
-                             "Reading of the study:"]
-                     + [f"- {claim}. **Verdict:** {(verdicts or {}).get(f'scaling:{i}', PENDING)}"
+    scaling.write_csv(rows, out, name)
+    image = plot_scaling(rows, cores, image_dir, task, name)
+    body = head + [f"![{name}]({_link(image, doc)})",
+                   "", f"Budget {budget:,} env steps. {sweep_text(fig, out)}", "",
+                   scaling.table(rows, cores), "",
+                   f"Saturation: {scaling.saturation_note(rows, cores)}.", ""]
+    if verdicts is None:  # another task's study: the claims are read on the default task's
+        return "\n".join(body) + "\n"
+    return "\n".join(body + ["Reading of the study:"]
+                     + [f"- {claim}. **Verdict:** {verdicts.get(f'scaling:{i}', PENDING)}"
                         f" <!-- verdict:scaling:{i} -->" for i, claim in
                         enumerate(SCALING_CLAIMS, 1)]) + "\n"
 
@@ -283,7 +297,8 @@ def suite_section(out: Path, figures) -> str:
     lines = ["## The suite on this machine", "",
              "| figure | seeds | budget | sweeps | wall time |", "|---|---|---|---|---|"]
     total = 0.0
-    entries = [(f.name, f) for f in figures] + [("scaling", scaling.scaling_figure())]
+    entries = [(f.name, f) for f in figures] + [
+        (scaling.figure_name(t), scaling.scaling_figure(task=t)) for t in scaling.TASKS]
     for name, fig in entries:
         records = sweeps(out, fig)
         if not records:

@@ -1,6 +1,6 @@
 """Scaling study: throughput and time to the threshold against the number of workers.
 
-A3C and PTF-A3C on grid-gprime with 1, 2, 4, 8 workers, one run at a time (so runs do not
+A3C and PTF-A3C on grid-gprime (or grid-g) with 1, 2, 4, 8 workers, one run at a time (so runs do not
 compete for the cores). Measured per run: env steps/s after warm-up (progress.csv), wall seconds
 to 90 % of the optimum, and the option learner's updates/s (its ``option_updates`` counter over
 the run's wall time).
@@ -26,14 +26,25 @@ def method_name(algo: str, workers: int) -> str:
     return f"{algo} w{workers}"
 
 
+#: The grid tasks the study runs on; the first is the default (its folder is ``scaling``).
+TASKS = ("grid-gprime", "grid-g")
+
+
+def figure_name(task: str = TASKS[0]) -> str:
+    return "scaling" if task == TASKS[0] else f"scaling-{task}"
+
+
 def scaling_figure(workers=DEFAULT_WORKERS, budget: int = BUDGET["grid"],
-                   seeds: int = 1) -> Figure:
+                   seeds: int = 1, task: str = TASKS[0]) -> Figure:
     """The study as a figure: one method per (algorithm, workers)."""
+    if task not in TASKS:
+        raise ValueError(f"scaling task {task!r} is unknown; allowed: {', '.join(TASKS)}")
     methods = {method_name(a, w): {**cfg, "workers": int(w)} for a, cfg in ALGOS.items()
                for w in workers}
     panels = tuple((a, tuple(method_name(a, w) for w in workers)) for a in ALGOS)
-    return Figure(name="scaling", paper="extra", task="grid-gprime",
-                  title="A3C and PTF-A3C on g′ (W) with more workers", methods=methods,
+    target = "g′" if task == "grid-gprime" else "g"
+    return Figure(name=figure_name(task), paper="extra", task=task,
+                  title=f"A3C and PTF-A3C on {target} (W) with more workers", methods=methods,
                   panels=panels, budget=budget, seeds=seeds, optimum=GRID_OPTIMUM["W"])
 
 
@@ -106,8 +117,8 @@ def saturation_note(rows: list[dict], cores: int) -> str:
     return "; ".join(notes) or "not measured yet"
 
 
-def write_csv(rows: list[dict], out: Path) -> Path:
-    path = figure_dir(out, "scaling") / "scaling.csv"
+def write_csv(rows: list[dict], out: Path, name: str = "scaling") -> Path:
+    path = figure_dir(out, name) / "scaling.csv"
     path.parent.mkdir(parents=True, exist_ok=True)
     with open(path, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]) if rows else ["method"])

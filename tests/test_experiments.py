@@ -450,3 +450,13 @@ def test_the_hypotheses_table_gives_auc_and_final_per_seed(monkeypatch):
     assert row["success_rate"] == pytest.approx((0.5, 0.5))
     assert row["discounted_return"] == pytest.approx((2.0, 2.0))
     assert "| A3C | 1 | 0.500 | 0.500 | 2.000 | 2.000 |" in hypotheses.markdown("h-grid-gprime")
+
+
+def test_the_scaling_study_runs_on_grid_g_in_its_own_folder():
+    from experiments import scaling
+
+    fig = scaling.scaling_figure((1, 2), budget=1000, task="grid-g")
+    assert fig.name == "scaling-grid-g" and fig.task == "grid-g"
+    assert scaling.scaling_figure((1,)).name == "scaling"
+    with pytest.raises(ValueError, match="allowed: grid-gprime, grid-g"):
+        scaling.scaling_figure((1,), task="pinball-g")
