@@ -226,6 +226,10 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
         methods["PTF-A3C G1 only relative eighth clock mean ≤ 0.9"] = {
             **methods["PTF-A3C G1 only relative budget clock"], "f_decay": 0.004,
             "source_mean_limit": 0.9}
+        # Both suspects of finding 13 removed: π's σ left alone and its mean kept unsaturated.
+        methods["PTF-A3C G1 only relative eighth clock mean only ≤ 0.9"] = {
+            **methods["PTF-A3C G1 only relative eighth clock mean ≤ 0.9"],
+            "imitate_mean_only": True}
         for clock, c in (("quarter", 0.002), ("eighth", 0.004)):
             methods[f"PTF-A3C G1 only relative {clock} clock"] = {
                 **methods["PTF-A3C G1 only relative budget clock"], "f_decay": c}
