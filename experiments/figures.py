@@ -238,7 +238,13 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
         extra_panels = (("G1 alone as the only source",
                          ("A3C", "PTF-A3C", "PTF-A3C G1 only",
                           "PTF-A3C G1 only relative budget clock",
-                          "PTF-A3C G1 only relative budget clock mean only")),)
+                          "PTF-A3C G1 only relative budget clock mean only")),
+                         ("G1 alone on the eighth clock (round 3)",
+                          ("A3C", "PTF-A3C G1 only relative eighth clock",
+                           "PTF-A3C G1 only relative eighth clock mean only",
+                           "PTF-A3C G1 only relative eighth clock mean ≤ 0.9",
+                           "PTF-A3C G1 only relative eighth clock mean only ≤ 0.9",
+                           "PTF-A3C G1 only relative value gate")))
     return Figure(
         name=name, paper="extra", task=task,
         title=f"Hypotheses for a PTF-A3C default that transfers, {task} (exploration)",
@@ -271,6 +277,11 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
                   "PTF-A3C relative λ=0.3 ξ adaptive quarter clock ε budget mean only",
                   "PTF-A3C relative ξ adaptive quarter clock ε budget",
                   "PTF-A3C relative ξ adaptive quarter clock ε budget mean only")),
+                ("round 3: the eighth clock, the source's mean ≤ 0.9, the value gate",
+                 ("A3C", "PTF-A3C no transfer", "PTF-A3C relative ξ adaptive eighth clock fast ε",
+                  "PTF-A3C relative ξ adaptive eighth clock fast ε mean only",
+                  "PTF-A3C relative ξ adaptive eighth clock fast ε mean ≤ 0.9",
+                  "PTF-A3C relative value gate")),
                 ("the authors' configuration (its own reward: compare success rates)",
                  ("A3C authors preset", "PTF-A3C authors preset"))) + extra_panels,
         budget=budget, seeds=2, optimum=(GRID_OPTIMUM["W_prime" if "Wprime" in task else "W"]
