@@ -114,13 +114,15 @@ class _FlatAdam:
     The vector is split into segments, each with its own step count, as torch keeps one per
     tensor; a step updates one contiguous run of segments. One pass over the moments instead
     of one per tensor: small arrays cost numpy a call each, whatever their size. The two
-    moments are the two rows of one array and a step's gradient comes with a scratch row, so
-    that one call moves both moments.
+    moments are the two rows of one array, and so are a step's gradient and a scratch row
+    (``grads``, laid out as ``flat``), so that one call moves both moments. Every view a step
+    reads is made once per run of segments: at these sizes a slice costs as much as the
+    arithmetic on it.
     """
 
     def __init__(self, flat: np.ndarray, segments: dict[str, tuple[int, int]], lr: float,
-                 betas=(0.9, 0.999), eps=1e-8):
-        self.flat, self.segments = flat, segments
+                 grads: np.ndarray, betas=(0.9, 0.999), eps=1e-8):
+        self.flat, self.segments, self.grads = flat, segments, grads
         self.lr, (self.beta1, self.beta2), self.eps = lr, betas, eps
         self.moments = np.zeros((2, flat.size), flat.dtype)
         self.m, self.v = self.moments
@@ -128,36 +130,53 @@ class _FlatAdam:
         self._gain = np.array([[1.0 - self.beta1], [1.0 - self.beta2]], flat.dtype)
         self._scratch = np.empty_like(flat)
         self.t = dict.fromkeys(segments, 0)
+        self._plans: dict[tuple[str, ...], tuple] = {}
 
-    def step(self, names: tuple[str, ...], grad_pair: np.ndarray) -> None:
-        """Adam on the segments ``names`` (contiguous, in order): ``grad_pair[0]`` is their flat
-        gradient, ``grad_pair[1]`` scratch; both rows are overwritten."""
+    def _plan(self, names: tuple[str, ...]) -> tuple:
         lo, hi = self.segments[names[0]][0], self.segments[names[-1]][1]
+        scratch = self._scratch[lo:hi]
+        # Each segment's part of the scratch row, and of every merge of neighbours (the
+        # segments of one step count share their scalars: one call, not one per segment).
+        parts = {(i, j): scratch[self.segments[names[i]][0] - lo:self.segments[names[j]][1] - lo]
+                 for i in range(len(names)) for j in range(i, len(names))}
+        plan = (self.grads[:, lo:hi], self.moments[:, lo:hi], self.m[lo:hi], self.v[lo:hi],
+                scratch, self.flat[lo:hi], parts)
+        self._plans[names] = plan
+        return plan
+
+    def step(self, names: tuple[str, ...]) -> None:
+        """Adam on the segments ``names`` (contiguous, in order): ``grads[0]`` holds their flat
+        gradient, ``grads[1]`` is scratch; both rows are overwritten."""
+        grad_pair, moments, m, v, scratch, flat, parts = (self._plans.get(names)
+                                                          or self._plan(names))
         grad, grad_sq = grad_pair
         np.multiply(grad, grad, out=grad_sq)
         grad_pair *= self._gain  # (1 − β1)·g, (1 − β2)·g²
-        moments = self.moments[:, lo:hi]
         moments *= self._decay  # m ← β1·m + (1 − β1)·g, v ← β2·v + (1 − β2)·g² (torch's)
         moments += grad_pair
         # torch's θ −= lr/(1 − β1ᵗ) · m / (√v / √(1 − β2ᵗ) + ε), with √(1 − β2ᵗ) taken out of
         # the denominator: θ −= lr·√(1 − β2ᵗ)/(1 − β1ᵗ) · m / (√v + ε·√(1 − β2ᵗ)), so that the
         # per-segment numbers are scalars on runs of segments of equal step count.
-        runs = []  # (start, end, √(1 − β2ᵗ), 1 − β1ᵗ) relative to lo
-        for name in names:
-            t = self.t[name] = self.t[name] + 1
-            a, b = self.segments[name]
-            if runs and runs[-1][4] == t:
-                runs[-1][1] = b - lo
-            else:
-                runs.append([a - lo, b - lo, math.sqrt(1.0 - self.beta2 ** t),
-                             1.0 - self.beta1 ** t, t])
-        denom = np.sqrt(self.v[lo:hi], out=self._scratch[lo:hi])
-        for a, b, root, _, _ in runs:
-            denom[a:b] += self.eps * root
-        update = np.divide(self.m[lo:hi], denom, out=denom)
-        for a, b, root, correction, _ in runs:
-            update[a:b] *= self.lr * root / correction
-        self.flat[lo:hi] -= update
+        runs = []  # (the run's scratch, √(1 − β2ᵗ), 1 − β1ᵗ)
+        first = t_run = None
+        ts = self.t
+        for i, name in enumerate(names):
+            t = ts[name] = ts[name] + 1
+            if t != t_run:
+                if first is not None:
+                    runs.append((parts[first, i - 1], t_run))
+                first, t_run = i, t
+        runs.append((parts[first, len(names) - 1], t_run))
+        denom = np.sqrt(v, out=scratch)
+        scalars = []
+        for part, t in runs:
+            root = math.sqrt(1.0 - self.beta2 ** t)
+            part += self.eps * root
+            scalars.append((part, self.lr * root / (1.0 - self.beta1 ** t)))
+        update = np.divide(m, denom, out=denom)
+        for part, scale in scalars:
+            part *= scale
+        flat -= update
 
 
 def _linear_blocks(layers: list[nn.Linear], flat: torch.Tensor) -> list[np.ndarray]:
@@ -334,12 +353,10 @@ class OptionSteps:
         self.net = _Network(net, blocks, grads)
         self.target = _Network(target, _linear_blocks(_layers(target), torch.zeros(sum(sizes))))
         self.q_tanh = net.q_tanh
-        self.adam = _FlatAdam(flat.numpy(), self.segments, lr)
+        self.adam = _FlatAdam(flat.numpy(), self.segments, lr, self._grad)
         # The authors' two optimizers: the trunk then has one set of moments per loss.
-        self.beta_adam = (_FlatAdam(flat.numpy(), self.segments, lr) if separate_optimizers
-                          else self.adam)
-        self._value_grads = self._grad[:, :self.segments["trunk"][1]]
-        self._termination_grads = self._grad[:, self.segments["trunk"][0]:]
+        self.beta_adam = (_FlatAdam(flat.numpy(), self.segments, lr, self._grad)
+                          if separate_optimizers else self.adam)
         self._passes: dict[tuple, _ValuePass | _TerminationPass] = {}
 
     def _pass(self, kind, rows: int):
@@ -369,7 +386,7 @@ class OptionSteps:
         if self.q_tanh:  # through tanh: d/dz tanh z = 1 − tanh² z
             d_q *= 1.0 - v.q * v.q
         net.backward(v.plan, d_q)
-        self.adam.step(("q", "trunk"), self._value_grads)
+        self.adam.step(("q", "trunk"))
         return loss
 
     def termination_step(self, next_obs, options, xi: float | str | None) -> float:
@@ -389,5 +406,5 @@ class OptionSteps:
         d_logit.fill(0.0)
         d_logit[t.index, options] = d_active
         net.backward(t.plan, d_logit)
-        self.beta_adam.step(("trunk", "beta"), self._termination_grads)
+        self.beta_adam.step(("trunk", "beta"))
         return loss
