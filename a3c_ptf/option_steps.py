@@ -303,16 +303,21 @@ class _Network:
 
 class _ValuePass:
     """A value step's buffers for one minibatch size: the online network on s and s′ at once,
-    the target network on the s′ rows, the backward over the s rows."""
+    the target network on the s′ rows, the backward over the s rows; and the views that a step
+    reads, as flat tuples (a step's Python between numpy calls is a sixth of its cost)."""
 
     def __init__(self, net: _Network, target: _Network, batch: int):
         self.online = online = _Pass(net, 2 * batch)
         self.obs, self.next_obs = online.x_in[:batch], online.x_in[batch:]
-        self.target = _Pass(target, batch, x=online.x[batch:])
+        self.target = tgt = _Pass(target, batch, x=online.x[batch:])
         self.q, self.q_next = online.q[:batch], online.q[batch:]
         self.last_next, self.beta_next = online.last[batch:], online.beta[batch:]
         self.d_q = online.d_out[:batch]
         self.plan = online.backward_plan(batch, head=0)
+        # Both trunks as (input, block, pre-activation, activation) in the order they run.
+        self.trunks = tuple((h, w, z, out_act) for s in (online, tgt)
+                            for h, (w, z, _, out_act) in zip([s.x, *s.h], s.layers))
+        self.heads = ((online.last, net.q_head, online.q), (tgt.last, target.q_head, tgt.q))
 
 
 class _TerminationPass:
@@ -372,13 +377,20 @@ class OptionSteps:
     def value_step(self, obs, rewards, next_obs, terminated, masks, gamma: float,
                    double_max: bool = False) -> float:
         """One Alg. 2 step on a minibatch; returns Σ m (y − Q)² / B before the step."""
-        net, target = self.net, self.target
+        net = self.net
         v = self._pass(_ValuePass, len(rewards))
         v.obs[...] = obs
         v.next_obs[...] = next_obs
-        net.q(net.hidden(v.online), v.online.q)
+        act, matmul = net.act, np.matmul
+        for h, w, z, out_act in v.trunks:
+            matmul(h, w, out=z)
+            act(z, out=out_act)
+        for h, w, q in v.heads:
+            matmul(h, w, out=q)
+            if self.q_tanh:
+                np.tanh(q, out=q)
         beta_next = net.beta(v.last_next, v.beta_next)
-        q_target_next = target.q(target.hidden(v.target), v.target.q)
+        q_target_next = v.target.q
         d_q = v.d_q
         u = option_value_upon_arrival(q_target_next, beta_next, v.q_next, double_max, out=d_q)
         y = option_value_target(rewards, terminated, u, gamma, out=d_q)
