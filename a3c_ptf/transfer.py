@@ -17,6 +17,8 @@ _HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
 
 def f_time(t: float | np.ndarray, c: float = 0.001) -> float | np.ndarray:
     """f(t) = (1 + tanh(3 − c·t)) / 2, the slow decay of transfer (paper Table 4)."""
+    if isinstance(t, (int, float)):  # once per rollout: numpy's 0-d machinery costs ~10× math's
+        return (1.0 + math.tanh(3.0 - c * t)) / 2.0
     value = (1.0 + np.tanh(3.0 - c * np.asarray(t, dtype=np.float64))) / 2.0
     return float(value) if np.ndim(value) == 0 else value
 
@@ -38,12 +40,14 @@ def transfer_weight(beta_active: Tensor, t: float, mode: str, c: float = 0.001) 
     """Per-step weight of L_H (Eq. (7); Sec. 5.4's ablation): ptf f(t)(1−β), time f(t), constant 1, none 0.
 
     β is detached: the transfer loss trains the actor only, never the termination network.
+    ``ptf`` is computed in numpy on β's memory (a rollout's few numbers: torch's per-op cost is
+    ~10× numpy's here).
     """
     if mode not in TRANSFER_WEIGHTS:
         raise ValueError(f"transfer weight mode={mode!r} is unknown; allowed: {TRANSFER_WEIGHTS}")
     beta = beta_active.detach()
     if mode == "ptf":
-        return f_time(t, c) * (1.0 - beta)
+        return torch.from_numpy(f_time(t, c) * (1.0 - beta.numpy()))
     if mode == "time":
         return torch.full_like(beta, f_time(t, c))
     if mode == "constant":

@@ -23,6 +23,12 @@ from workers.worker_kit import Worker, episode_message
 SATURATED_MEAN = math.tanh(2.5)
 
 
+def _mean(x: torch.Tensor) -> float:
+    """A rollout statistic's mean, as a float."""
+    x = x.detach().numpy()
+    return float(x.sum(dtype=np.float64)) / x.size if x.size else float("nan")
+
+
 class TransferTerm:
     """λ·f(β_o, t)·L_H, L_H = H(π_o‖π) (Alg. 1 l. 18, Eq. (7)) over one rollout: the active
     option's source and its weight at each step, computed once, then added to each update's loss."""
@@ -36,9 +42,11 @@ class TransferTerm:
             self.weights = self.weights * gate
         self.source = active_source_params(stacked, options)
         #: What the rollout's reports carry besides each update's L_H (with the ε of the
-        #: policy over options, read once per rollout as f and β are).
-        self.summary = {"f": float(f_time(t_clock, cfg.f_decay)), "beta": float(beta.mean()),
-                        "transfer_weight": float(self.weights.mean()), "epsilon": epsilon}
+        #: policy over options, read once per rollout as f and β are); the means in numpy on
+        #: the tensors' memory, a fraction of torch's per-call cost.
+        self._weight_mean_all = _mean(self.weights)
+        self.summary = {"f": float(f_time(t_clock, cfg.f_decay)), "beta": _mean(beta),
+                        "transfer_weight": self._weight_mean_all, "epsilon": epsilon}
         if gate is not None:
             self.summary["transfer_gate_open"] = float(gate.mean())
         self._grads = None
@@ -55,7 +63,7 @@ class TransferTerm:
         l_transfer = transfer_loss(dist, source, weights, cfg.source_std_floor, cfg.imitate_std,
                                    cfg.imitate_mean_only, cfg.source_mean_limit)
         self._grads = transfer_gradients(actor_params, l_transfer, cfg.transfer_scale)
-        self._weight_mean = float(weights.mean())
+        self._weight_mean = self._weight_mean_all if idx is None else _mean(weights)
         report.update(transfer_loss=float(l_transfer.detach()), **self.summary)
         if self._grads is None:
             return loss + cfg.imitation_coef * l_transfer
