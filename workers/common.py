@@ -162,9 +162,12 @@ class SharedCounters:
     def add(self, **amounts: int) -> tuple[int, ...]:
         """Add to several counters atomically; returns the new values in NAMES order."""
         with self._array.get_lock():
+            # The raw ctypes array under the one lock: the synchronized wrapper would take the
+            # (reentrant) lock again for every read and write.
+            raw = self._array.get_obj()
             for name, amount in amounts.items():
-                self._array[self._index[name]] += amount
-            return tuple(self._array[:])
+                raw[self._index[name]] += amount
+            return tuple(raw)
 
     def get(self, name: str) -> int:
         """One counter, read without the lock (an aligned int64 read is whole); hot-path safe."""
