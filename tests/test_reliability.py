@@ -54,6 +54,27 @@ def test_lane_queue_round_trip_full_and_wrap_around():
         LaneQueue(["MainProcess"], lane_bytes=4096).put_nowait(np.zeros(1000))
 
 
+def test_a_tuple_of_arrays_crosses_a_lane_raw_and_arrives_as_it_was_put():
+    """A rollout's transitions go without pickling (workers/channels.py); every dtype, shape,
+    an empty array and a strided view come back equal, between pickled messages, across wraps."""
+    q = LaneQueue(["MainProcess"], lane_bytes=4096)
+    rng = np.random.default_rng(0)
+    for i in range(40):
+        batch = (rng.random((5, 3), dtype=np.float32), rng.integers(0, 4, 5),
+                 rng.random(5), np.arange(12, dtype=np.int32).reshape(3, 4)[:, ::2],
+                 rng.random(4) < 0.5, np.zeros((0, 3), np.float32), np.float32(i) * np.ones(()),
+                 np.arange(7, dtype=np.uint8))
+        q.put_nowait(batch)
+        q.put_nowait({"i": i})
+        q.put_nowait((np.ones(2), "not an array"))  # pickled
+        got = q.get_nowait()
+        assert type(got) is tuple and len(got) == len(batch)
+        for a, b in zip(got, batch):
+            assert a.dtype == b.dtype and a.shape == b.shape and np.array_equal(a, b)
+        assert q.get_nowait() == {"i": i}
+        assert q.get_nowait()[1] == "not an array" and q.empty()
+
+
 def test_lane_queue_only_named_processes_may_put():
     with pytest.raises(ValueError, match="has no lane"):
         LaneQueue(["worker-0"]).put_nowait(1)

@@ -12,6 +12,9 @@ So the run's channels are plain shared memory with one writer per word:
   the producer alone moves its lane's head, the single consumer alone moves the tails. A message
   becomes visible only when its head moves, after its bytes are written, so a producer killed
   mid-write leaves nothing behind, and a consumer killed mid-read leaves the message in place.
+  A tuple of plain numpy arrays (a rollout's transitions, once per rollout) is laid into the
+  lane as raw bytes behind a small header, not pickled: pickling the arrays cost the worker
+  more than the rest of the push together, and the learner as much again to unpickle.
   It has the ``put_nowait`` / ``put`` / ``get`` / ``get_nowait`` / ``qsize`` subset of
   ``multiprocessing.Queue`` that the workers and the learner use, with ``queue.Full`` /
   ``queue.Empty``.
@@ -22,6 +25,7 @@ Ordering relies on stores becoming visible in program order (x86-64's TSO), as t
 """
 from __future__ import annotations
 
+import math
 import multiprocessing
 import pickle
 import queue
@@ -37,10 +41,63 @@ HEADER = 8
 #: consumer that has not read for this long is gone or hung, and a child must not hang with it.
 PUT_WAIT_S = 10.0
 HEAD, HEAD_MSGS, TAIL, TAIL_MSGS = range(4)
+#: The first word of a raw-arrays message (a pickle's first byte is 0x80, never this one's 'N').
+RAW_MAGIC = int.from_bytes(b"NPARRAY1", "little")
+#: The dtypes a raw-arrays message carries, by their index in its header; others are pickled.
+RAW_DTYPES = tuple(np.dtype(t) for t in (np.float32, np.float64, np.int64, np.int32, np.bool_,
+                                         np.uint8))
+_RAW_CODE = {d: i for i, d in enumerate(RAW_DTYPES)}
 
 
 def _round8(n: int) -> int:
     return (n + 7) // 8 * 8
+
+
+def _raw_layout(obj) -> tuple | None:
+    """(header words, arrays, payload bytes) of a tuple of plain numpy arrays, else None.
+
+    The header: RAW_MAGIC, the count, then per array its dtype's index, ndim and shape, as
+    int64 words; each array's bytes follow, from an 8-aligned offset."""
+    if type(obj) is not tuple or not obj:
+        return None
+    words = [RAW_MAGIC, len(obj)]
+    length = 0
+    for a in obj:
+        code = _RAW_CODE.get(a.dtype) if type(a) is np.ndarray else None
+        if code is None:
+            return None
+        words += (code, a.ndim, *a.shape)
+        length += _round8(a.nbytes)
+    header = np.array(words, np.int64)
+    return header, obj, header.nbytes + length
+
+
+def _write_raw(ring: np.ndarray, at: int, header: np.ndarray, arrays: tuple) -> None:
+    ring[at:at + header.nbytes] = header.view(np.uint8)
+    at += header.nbytes
+    for a in arrays:
+        n = a.nbytes
+        np.copyto(ring[at:at + n].view(a.dtype).reshape(a.shape), a)
+        at += _round8(n)
+
+
+def _read_raw(ring: np.ndarray, words: np.ndarray, at: int) -> tuple:
+    """The arrays of a raw message at byte ``at`` of a lane, copied out of the ring."""
+    w = at // 8
+    count = int(words[w + 1])
+    w += 2
+    metas = []
+    for _ in range(count):
+        code, ndim = int(words[w]), int(words[w + 1])
+        metas.append((RAW_DTYPES[code], tuple(words[w + 2:w + 2 + ndim].tolist())))
+        w += 2 + ndim
+    at = 8 * w
+    out = []
+    for dtype, shape in metas:
+        n = dtype.itemsize * math.prod(shape)
+        out.append(ring[at:at + n].view(dtype).reshape(shape).copy())
+        at += _round8(n)
+    return tuple(out)
 
 
 class LaneQueue:
@@ -96,11 +153,16 @@ class LaneQueue:
 
     def put_nowait(self, obj) -> None:
         """Append ``obj`` to this process's lane; ``queue.Full`` if the lane has no room."""
-        payload = pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
-        need = HEADER + _round8(len(payload))
+        raw = _raw_layout(obj)
+        if raw is None:
+            payload = pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
+            length = len(payload)
+        else:
+            length = raw[2]
+        need = HEADER + _round8(length)
         size = self.lane_bytes
         if need > size:
-            raise ValueError(f"a {len(payload)}-byte message does not fit a {size}-byte lane")
+            raise ValueError(f"a {length}-byte message does not fit a {size}-byte lane")
         lane = self._lane()
         p = self._p[lane]
         head, msgs, tail, tail_msgs = int(p[HEAD]), int(p[HEAD_MSGS]), int(p[TAIL]), \
@@ -114,9 +176,12 @@ class LaneQueue:
         if skip:
             self._words[lane, offset // 8] = -1
             offset = 0
-        self._bytes[lane, offset + HEADER:offset + HEADER + len(payload)] = \
-            np.frombuffer(payload, np.uint8)
-        self._words[lane, offset // 8] = len(payload)
+        if raw is None:
+            self._bytes[lane, offset + HEADER:offset + HEADER + length] = \
+                np.frombuffer(payload, np.uint8)
+        else:
+            _write_raw(self._bytes[lane], offset + HEADER, raw[0], raw[1])
+        self._words[lane, offset // 8] = length
         p[HEAD] = head + skip + need  # the publication: only now can the consumer see it
         p[HEAD_MSGS] = msgs + 1
 
@@ -149,11 +214,15 @@ class LaneQueue:
                 if length < 0:  # the producer wrapped here
                     p[TAIL] = tail + size - offset
                     continue
-                payload = self._bytes[lane, offset + HEADER:offset + HEADER + length].tobytes()
+                start = offset + HEADER
+                if self._words[lane, start // 8] == RAW_MAGIC:
+                    obj = _read_raw(self._bytes[lane], self._words[lane], start)
+                else:
+                    obj = pickle.loads(self._bytes[lane, start:start + length].tobytes())
                 p[TAIL] = tail + HEADER + _round8(length)  # consumed only after the copy
                 p[TAIL_MSGS] = int(p[TAIL_MSGS]) + 1
                 self._next = lane + 1
-                return pickle.loads(payload)
+                return obj
         raise queue.Empty
 
     def get(self, block: bool = True, timeout: float | None = None):
