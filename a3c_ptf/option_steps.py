@@ -304,7 +304,7 @@ class _Network:
 class _ValuePass:
     """A value step's buffers for one minibatch size: the online network on s and s′ at once,
     the target network on the s′ rows, the backward over the s rows; and the views that a step
-    reads, as flat tuples (a step's Python between numpy calls is a sixth of its cost)."""
+    reads, as flat tuples (each Python lookup between numpy calls costs a step time)."""
 
     def __init__(self, net: _Network, target: _Network, batch: int):
         self.online = online = _Pass(net, 2 * batch)
