@@ -355,6 +355,7 @@ FIGURES: dict[str, Figure] = {f.name: f for f in [
     _hypotheses("h-pinball-g", "pinball-g", 500_000),
     _hypotheses("h-grid-gprime", "grid-gprime", 300_000),
     _hypotheses("h-grid-Wprime-gprime", "grid-Wprime-gprime", 300_000),
+    _hypotheses("h-grid-g", "grid-g", 300_000),
     _hypotheses("h-reacher-T", "reacher-T", 1_000_000),
 ]}
 
