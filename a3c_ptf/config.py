@@ -250,6 +250,9 @@ class Config:
         if not 0 <= self.epsilon_end <= self.epsilon_start <= 1:
             raise ValueError("need 0 ≤ --epsilon-end ≤ --epsilon-start ≤ 1 "
                              f"(got {self.epsilon_end}, {self.epsilon_start})")
+        if self.transfer_gate == "value" and self.option_q_tanh:
+            raise ValueError("--transfer-gate value compares Q(s, o) with V(s) in the return's "
+                             "units, and --option-q-tanh squashes Q into (-1, 1); use one of them")
         if not 0 < self.source_mean_limit <= 1:
             raise ValueError(f"--source-mean-limit must lie in (0, 1] (got {self.source_mean_limit})")
         if not 0 < self.clip < 1:

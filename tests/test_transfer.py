@@ -213,3 +213,10 @@ def test_the_value_gate_keeps_the_transfer_weight_only_where_the_option_beats_v(
     assert term.summary["transfer_gate_open"] == pytest.approx(1 / 3)
     ungated = TransferTerm(cfg, lambda name: 0, stacked, options, torch.zeros(3), 0.5)
     assert ungated.weights.tolist() == [1.0, 1.0, 1.0] and "transfer_gate_open" not in ungated.summary
+
+
+def test_the_value_gate_refuses_squashed_option_values():
+    from a3c_ptf.config import Config
+
+    with pytest.raises(ValueError, match="--transfer-gate value .* --option-q-tanh"):
+        Config(algo="ptf-a3c", task="grid-g", transfer_gate="value", option_q_tanh=True).validate()
