@@ -89,18 +89,22 @@ class CallAndReturn:
         """
         q, beta = self._forward(states)
         steps = len(states) - 1
-        options = np.empty(steps, np.int64)
-        epsilon, rng = self.epsilon, self.rng
+        options = [0] * steps
+        epsilon, rng, draw = self.epsilon, self.rng, self.rng.random
         greedy = sole_argmax(q)  # every row's at once; the draws stay the same, in order
+        # Python floats and lists: a numpy scalar per step costs more than the draw
+        beta_rows = beta.tolist()
+        may_end = steps if not episode_ended else steps - 1  # not at s_T if the episode ended
         option = self.option
         for t in range(steps):
             options[t] = option
             # sample_termination's draw, inline: a call per step costs more than the draw
-            if (t + 1 < steps or not episode_ended) and rng.random() < beta[t + 1, option]:
+            if t < may_end and draw() < beta_rows[t + 1][option]:
                 new = epsilon_greedy(q[t + 1], epsilon, rng, greedy[t + 1])
                 self.episode_switches += new != option
                 option = new
         self.option = option
+        options = np.array(options, np.int64)
         self.episode_option_steps += np.bincount(options, minlength=self.n)  # np.add.at: 4× dearer
         return options, beta[np.arange(steps), options]
 
@@ -171,10 +175,11 @@ def _same_shape(a, b) -> bool:
     return a.discrete == b.discrete and a.activation == b.activation and pa == pb
 
 
-def active_source_params(stacked: tuple[torch.Tensor, ...], options: torch.Tensor):
-    """The active option's source parameters at each step: ``(probs[T,A],)`` or ``(μ, σ)[T,D]``."""
-    idx = torch.arange(options.shape[0])
-    return tuple(p[idx, options] for p in stacked)
+def active_source_params(stacked: tuple[torch.Tensor, ...], options: np.ndarray) -> tuple:
+    """The active option's source parameters at each step, in numpy: ``(probs[T,A],)`` or
+    ``(μ, σ)[T,D]``."""
+    idx = np.arange(len(options))
+    return tuple(p.numpy()[idx, options] for p in stacked)
 
 
 def applicability_mask(stacked, actions: torch.Tensor, options: torch.Tensor,

@@ -80,5 +80,6 @@ def applicability_mask_continuous(
 
 
 def sample_termination(beta: float, rng: np.random.Generator) -> bool:
-    """Call-and-return: the active option ends at s′ with probability β(s′,o) (Alg. 1 l. 12)."""
-    return bool(rng.random() < beta)
+    """Call-and-return: the active option ends at s′ with probability β(s′,o) (Alg. 1 l. 12);
+    compared as Python floats, as ``CallAndReturn.play_rollout`` compares them."""
+    return rng.random() < float(beta)

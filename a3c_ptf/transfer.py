@@ -100,10 +100,59 @@ def transfer_loss(actor_dist: Distribution, source_params: tuple[Tensor, ...], w
     return (weights * h).mean()
 
 
+def _numpy(x) -> np.ndarray:
+    return x.detach().numpy() if isinstance(x, Tensor) else np.asarray(x)
+
+
+def transfer_surrogate(actor_dist: Distribution, source_params: tuple, weights, coef: float = 1.0,
+                       std_floor: float = 0.0, imitate_std: bool = True, mean_only: bool = False,
+                       mean_limit: float = 1.0) -> tuple[Tensor, float]:
+    """(s, L_H): L_H as :func:`transfer_loss` gives it, and a term s whose gradient is
+    coef · ∇L_H (Eq. (7), Alg. 1 l. 18), from L_H's gradient in closed form.
+
+    The gradient with respect to π's outputs is computed in numpy and attached as
+    s = Σ G ⊙ output: a few torch operations (and their backward) instead of the
+    cross-entropy's graph. Discrete: ∂H/∂z = π − π_o on the logits z (G's rows sum to 0, so it
+    passes the log-softmax unchanged). Gaussian, per dimension: ∂H/∂μ = (μ − μ_o)/σ² and
+    ∂H/∂σ = 1/σ − (σ_o² + (μ_o − μ)²)/σ³ (none with ``mean_only``). G = coef · weight_t / B × those.
+    ``source_params``, ``weights`` and the options: as :func:`transfer_loss` (tensors or arrays).
+    """
+    weights = _numpy(weights).astype(np.float32, copy=False)
+    k = (coef / max(len(weights), 1)) * weights[:, None]
+    if isinstance(actor_dist, Categorical):
+        (probs,) = source_params
+        probs = _numpy(probs)
+        log_pi = actor_dist.logits.detach().numpy()  # normalised: log π
+        h = -(probs * log_pi).sum(-1)
+        grad = k * (np.exp(log_pi) - probs)
+        surrogate = (actor_dist.logits * torch.from_numpy(grad)).sum()
+    elif isinstance(actor_dist, Normal):
+        source_mean, source_std = (_numpy(p) for p in source_params)
+        mu, sigma = actor_dist.loc.detach().numpy(), actor_dist.scale.detach().numpy()
+        if std_floor:
+            source_std = np.maximum(source_std, std_floor)
+        if not imitate_std:
+            source_std = np.maximum(source_std, sigma)
+        if mean_limit < 1.0:
+            source_mean = np.clip(source_mean, -mean_limit, mean_limit)
+        var = sigma * sigma
+        diff = mu - source_mean
+        spread = source_std * source_std + diff * diff
+        h = (np.log(sigma) + _HALF_LOG_2PI + spread / (2.0 * var)).sum(-1)
+        surrogate = (actor_dist.loc * torch.from_numpy(k * diff / var)).sum()
+        if not mean_only:
+            grad_sigma = k * (1.0 - spread / var) / sigma
+            surrogate = surrogate + (actor_dist.scale * torch.from_numpy(grad_sigma)).sum()
+    else:
+        raise TypeError(f"actor_dist of type {type(actor_dist).__name__} is unsupported; allowed: Categorical, Normal")
+    return surrogate, float((weights * h).sum(dtype=np.float64)) / max(len(weights), 1)
+
+
 def transfer_gradients(params: list[Tensor], l_transfer: Tensor,
                        scale: str) -> tuple[Tensor, ...] | None:
-    """∇L_H for :func:`apply_transfer_gradient` (``relative`` only; ``absolute`` adds λ·L_H to
-    the loss instead, as Alg. 1 l. 18 writes it, and gets None). ``relative`` makes λ the
+    """∇L_H for :func:`apply_transfer_gradient`, from L_H or a term with its gradient
+    (:func:`transfer_surrogate`'s); ``relative`` only (``absolute`` adds λ·L_H to the loss
+    instead, as Alg. 1 l. 18 writes it, and gets None). ``relative`` makes λ the
     share of the policy gradient that imitation takes, whatever the domain's reward scale
     (docs/TRANSFER.md). Call before the loss's backward (it keeps the graph)."""
     if scale == "absolute" or not l_transfer.requires_grad:

@@ -220,3 +220,37 @@ def test_the_value_gate_refuses_squashed_option_values():
 
     with pytest.raises(ValueError, match="--transfer-gate value .* --option-q-tanh"):
         Config(algo="ptf-a3c", task="grid-g", transfer_gate="value", option_q_tanh=True).validate()
+
+
+@pytest.mark.parametrize("case", ["categorical", "gaussian", "floor", "no std", "mean only",
+                                  "mean limit"])
+def test_the_closed_form_surrogate_has_the_cross_entropys_value_and_gradient(case):
+    # transfer_surrogate is what the workers add to the loss: its gradient must be λ·∇L_H of
+    # the autograd cross-entropy (transfer_loss) through a network, its L_H the same number.
+    from a3c_ptf.transfer import transfer_surrogate
+
+    torch.manual_seed(3)
+    discrete = case == "categorical"
+    net = torch.nn.Linear(5, 3 if discrete else 4)
+    obs, weights = torch.randn(7, 5), torch.rand(7)
+    options = {"floor": {"std_floor": 0.3}, "no std": {"imitate_std": False},
+               "mean only": {"mean_only": True}, "mean limit": {"mean_limit": 0.8}}.get(case, {})
+
+    def dist():
+        out = net(obs)
+        if discrete:
+            return Categorical(logits=out, validate_args=False)
+        return Normal(torch.tanh(out[:, :2]), torch.nn.functional.softplus(out[:, 2:]) + 1e-5,
+                      validate_args=False)
+    if discrete:
+        source = (torch.softmax(torch.randn(7, 3), -1),)
+    else:
+        source = (torch.tanh(2 * torch.randn(7, 2)), torch.rand(7, 2) * 0.6 + 0.02)
+    want = transfer_loss(dist(), source, weights, **options)
+    want_grads = torch.autograd.grad(2.5 * want, list(net.parameters()))
+    surrogate, got = transfer_surrogate(dist(), tuple(p.numpy() for p in source),
+                                        weights.numpy(), 2.5, **options)
+    got_grads = torch.autograd.grad(surrogate, list(net.parameters()))
+    assert got == pytest.approx(float(want.detach()), rel=1e-5)
+    for g, w in zip(got_grads, want_grads):
+        torch.testing.assert_close(g, w, rtol=1e-4, atol=1e-6)

@@ -47,13 +47,13 @@ class A3CWorker(PolicyWorker):
         finished = terminated or truncated
         obs_np = np.asarray(buf["obs"], dtype=np.float32)
         if self.ptf:  # the options of the rollout, played after it (they never steer π)
-            opt_np, beta_np = self.options.play_rollout(
-                np.concatenate([obs_np[:1], np.asarray(buf["next_obs"], dtype=np.float32)]),
-                finished)
+            states = np.concatenate([obs_np[:1], np.asarray(buf["next_obs"], dtype=np.float32)])
+            opt_np, beta_np = self.options.play_rollout(states, finished)
         if finished:
             self.finish_episode(info.get("is_success"))
         obs_t = torch.as_tensor(obs_np)
-        act_t = torch.as_tensor(np.asarray(buf["actions"]))
+        act_np = np.asarray(buf["actions"])
+        act_t = torch.as_tensor(act_np)
         if terminated:
             bootstrap = 0.0
         else:  # t_max reached or truncated: bootstrap from V(s_T) (truncation is not an end)
@@ -73,9 +73,8 @@ class A3CWorker(PolicyWorker):
                   "entropy": float(entropy), **self.policy_report(dist)}
         transfer = None
         if self.ptf:
-            opt_t = torch.as_tensor(opt_np)
             stacked = self.evaluate_sources(obs_t)
-            transfer = self.transfer_term(stacked, opt_t, torch.as_tensor(beta_np), obs_t, values)
+            transfer = self.transfer_term(stacked, opt_np, beta_np, obs_t, values)
             loss = transfer.add_to(loss, dist, self.actor_params, report)
 
         if not self.apply_update(loss, report, transfer):
@@ -84,7 +83,7 @@ class A3CWorker(PolicyWorker):
         if self.ptf:
             term = np.zeros(steps, np.float32)
             term[-1] = float(terminated)  # an A3C rollout ends at the latest with its episode
-            self.push_transitions(obs_t, act_t, rewards, buf["next_obs"], term, opt_t, stacked)
+            self.push_transitions(obs_np, act_np, rewards, states[1:], term, opt_np, stacked)
         self.losses.add(report)
         self.losses.send_due(seams, self.rank)
         if finished:

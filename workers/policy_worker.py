@@ -14,8 +14,8 @@ from a3c_ptf.call_and_return import (SourceStack, active_source_params, applicab
                                      build_call_and_return, transition_batch)
 from a3c_ptf.contract import Counter, Kind
 from a3c_ptf.sources import load_source
-from a3c_ptf.transfer import (apply_transfer_gradient, f_time, transfer_gradients, transfer_loss,
-                              transfer_time, transfer_weight)
+from a3c_ptf.transfer import (apply_transfer_gradient, f_time, transfer_gradients,
+                              transfer_surrogate, transfer_time, transfer_weight)
 from workers.common import build_models
 from workers.worker_kit import Worker, episode_message
 
@@ -23,32 +23,39 @@ from workers.worker_kit import Worker, episode_message
 SATURATED_MEAN = math.tanh(2.5)
 
 
-def _mean(x: torch.Tensor) -> float:
+def _numpy(x) -> np.ndarray:
+    return x.detach().numpy() if isinstance(x, torch.Tensor) else np.asarray(x)
+
+
+def _mean(x: np.ndarray) -> float:
     """A rollout statistic's mean, as a float."""
-    x = x.detach().numpy()
     return float(x.sum(dtype=np.float64)) / x.size if x.size else float("nan")
 
 
 class TransferTerm:
     """λ·f(β_o, t)·L_H, L_H = H(π_o‖π) (Alg. 1 l. 18, Eq. (7)) over one rollout: the active
-    option's source and its weight at each step, computed once, then added to each update's loss."""
+    option's source and its weight at each step, computed once, then added to each update's loss.
 
-    def __init__(self, cfg, counter, stacked, options: torch.Tensor, beta: torch.Tensor,
-                 epsilon: float, gate: torch.Tensor | None = None):
+    A rollout's few numbers live in numpy (torch's per-call cost is ~10× numpy's at this size);
+    L_H reaches the graph as :func:`transfer_surrogate`'s term with L_H's gradient.
+    """
+
+    def __init__(self, cfg, counter, stacked, options, beta, epsilon: float, gate=None):
         self.cfg = cfg
         t_clock = transfer_time(cfg.transfer_clock, counter, cfg.total_steps)
-        self.weights = transfer_weight(beta, t_clock, cfg.transfer_weight, cfg.f_decay)
+        self.weights = _numpy(transfer_weight(torch.as_tensor(beta), t_clock, cfg.transfer_weight,
+                                              cfg.f_decay))
         if gate is not None:
+            gate = _numpy(gate)
             self.weights = self.weights * gate
-        self.source = active_source_params(stacked, options)
+        self.source = active_source_params(stacked, _numpy(options))
         #: What the rollout's reports carry besides each update's L_H (with the ε of the
-        #: policy over options, read once per rollout as f and β are); the means in numpy on
-        #: the tensors' memory, a fraction of torch's per-call cost.
+        #: policy over options, read once per rollout as f and β are).
         self._weight_mean_all = _mean(self.weights)
-        self.summary = {"f": float(f_time(t_clock, cfg.f_decay)), "beta": _mean(beta),
+        self.summary = {"f": float(f_time(t_clock, cfg.f_decay)), "beta": _mean(_numpy(beta)),
                         "transfer_weight": self._weight_mean_all, "epsilon": epsilon}
         if gate is not None:
-            self.summary["transfer_gate_open"] = float(gate.mean())
+            self.summary["transfer_gate_open"] = _mean(gate)
         self._grads = None
         self._weight_mean = 0.0
 
@@ -58,15 +65,19 @@ class TransferTerm:
         ``relative`` L_H's gradient is kept for :meth:`after_backward` and ``loss`` returned as it
         is (a3c_ptf/transfer.py). Call before the loss's backward."""
         cfg = self.cfg
-        weights = self.weights if idx is None else self.weights[idx]
-        source = self.source if idx is None else tuple(p[idx] for p in self.source)
-        l_transfer = transfer_loss(dist, source, weights, cfg.source_std_floor, cfg.imitate_std,
-                                   cfg.imitate_mean_only, cfg.source_mean_limit)
-        self._grads = transfer_gradients(actor_params, l_transfer, cfg.transfer_scale)
+        weights, source = self.weights, self.source
+        if idx is not None:
+            idx = _numpy(idx)
+            weights, source = weights[idx], tuple(p[idx] for p in source)
+        absolute = cfg.transfer_scale == "absolute"
+        surrogate, l_transfer = transfer_surrogate(
+            dist, source, weights, cfg.imitation_coef if absolute else 1.0, cfg.source_std_floor,
+            cfg.imitate_std, cfg.imitate_mean_only, cfg.source_mean_limit)
+        self._grads = transfer_gradients(actor_params, surrogate, cfg.transfer_scale)
         self._weight_mean = self._weight_mean_all if idx is None else _mean(weights)
-        report.update(transfer_loss=float(l_transfer.detach()), **self.summary)
+        report.update(transfer_loss=l_transfer, **self.summary)
         if self._grads is None:
-            return loss + cfg.imitation_coef * l_transfer
+            return loss + surrogate
         return loss
 
     def after_backward(self, actor_params: list, report: dict) -> None:
@@ -106,13 +117,14 @@ class PolicyWorker(Worker):
         next_obs, reward, terminated, truncated, info = self.env.step(env_action)
         return action, next_obs, float(reward), terminated, truncated, info
 
-    def transfer_term(self, stacked, options: torch.Tensor, beta: torch.Tensor, obs: torch.Tensor,
+    def transfer_term(self, stacked, options, beta, obs: torch.Tensor,
                       values: torch.Tensor) -> TransferTerm:
-        """This rollout's Eq. (7) term, at the global clock t as it stands now; ``values`` V(s_t)
-        for ``--transfer-gate value``."""
+        """This rollout's Eq. (7) term, at the global clock t as it stands now (``options`` o_t and
+        ``beta`` β(s_t, o_t): arrays or tensors); ``values`` V(s_t) for ``--transfer-gate value``."""
         gate = None
         if self.cfg.transfer_gate == "value":
-            gate = (self.options.active_value(obs, options) > values.detach()).float()
+            gate = (self.options.active_value(obs, torch.as_tensor(options))
+                    > values.detach()).float()
         return TransferTerm(self.cfg, self.seams.counter, stacked, options, beta,
                             self.options.epsilon, gate)
 
@@ -185,7 +197,11 @@ class PolicyWorker(Worker):
     def push_transitions(self, obs, actions, rewards, next_obs, terminated, options, stacked):
         """One rollout's ``(s, a, r, s′, terminated, o, m)`` as one queue message; never blocks
         (``terminated`` per step, Alg. 1 l. 11)."""
-        executed = actions if self.discrete else actions.clamp(-1.0, 1.0)
+        if not self.discrete:
+            executed = (actions.clamp(-1.0, 1.0) if isinstance(actions, torch.Tensor)
+                        else np.clip(actions, -1.0, 1.0))
+        else:
+            executed = actions
         mask = applicability_mask(stacked, executed, options, self.cfg.mask_k)
         self.seams.push_transitions(transition_batch(obs, executed, rewards, next_obs, terminated,
                                                      options, mask))
