@@ -9,6 +9,7 @@ from __future__ import annotations
 import contextlib
 import json
 import math
+import os
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -207,6 +208,27 @@ class RunContext:
     n_options: int = 0  # PTF: one per source; Deep-CAPS: the sources plus the primitives
     option_store: Any = None  # a3c_ptf.shared.ParameterStore of the option network
     transitions: Any = None  # mp.Queue of rollout batches, workers → option learner
+    #: The supervisor's pid (0: the child's parent). A child forked by the forkserver has the
+    #: server as its parent, which outlives a killed supervisor (its children keep it alive).
+    supervisor_pid: int = 0
+
+
+def supervisor_of(ctx) -> int:
+    """The pid whose end ends a child (:func:`process_alive`): the supervisor's, else (a
+    context without one, e.g. Ray's learner actor) the parent's."""
+    return getattr(ctx, "supervisor_pid", 0) or os.getppid()
+
+
+def process_alive(pid: int) -> bool:
+    """Whether process ``pid`` exists (a child's check, each rollout, that its supervisor is
+    still there: killed with SIGKILL it tells nobody)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's: it exists
+        return True
+    return True
 
 
 def worker_seed(config: Config, rank: int, restart: int = 0) -> int:

@@ -26,7 +26,7 @@ import torch
 from a3c_ptf.contract import Counter, Kind
 from a3c_ptf.networks import build_option_network
 from a3c_ptf.option_steps import OptionSteps
-from workers.common import RunContext
+from workers.common import RunContext, process_alive, supervisor_of
 
 REPORT_EVERY = 1.0
 #: Option-value updates between two looks at the queue, so arriving batches are never left long.
@@ -163,8 +163,8 @@ class OptionLearner:
         return self.received_at_start is not None
 
     def run(self) -> None:
-        parent = os.getppid()
-        while not self.ctx.stop.is_set() and os.getppid() == parent:
+        supervisor = supervisor_of(self.ctx)
+        while not self.ctx.stop.is_set() and process_alive(supervisor):
             if not self.step():
                 time.sleep(IDLE_S)
             self.report_if_due()

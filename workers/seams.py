@@ -8,14 +8,13 @@ A multi-machine backend (e.g. Ray) provides the same methods; the algorithms do 
 """
 from __future__ import annotations
 
-import os
 import queue
 
 from torch import nn
 
 from a3c_ptf.contract import Counter, Kind
 from a3c_ptf.shared import copy_parameters_, hand_over_gradients
-from workers.common import RunContext
+from workers.common import RunContext, process_alive, supervisor_of
 
 
 class LocalSeams:
@@ -24,7 +23,7 @@ class LocalSeams:
 
     def __init__(self, ctx: RunContext):
         self.ctx = ctx
-        self._parent = os.getppid()
+        self._supervisor = supervisor_of(ctx)
         self._param_lists: dict[nn.Module, list] = {}
 
     # --- parameters -------------------------------------------------------------------
@@ -84,7 +83,7 @@ class LocalSeams:
 
     def should_stop(self) -> bool:
         """The run is over: stop was requested, the step budget is spent, or the supervisor died."""
-        return self.ctx.stop.is_set() or os.getppid() != self._parent or \
+        return self.ctx.stop.is_set() or not process_alive(self._supervisor) or \
             self.ctx.config.budget_spent(self.ctx.counters.get)
 
     def request_stop(self) -> None:

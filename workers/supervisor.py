@@ -61,6 +61,24 @@ WORKERS = {"a3c": ("workers.a3c_worker", "A3CWorker", "run_a3c_worker"),
            "caps": ("workers.caps", "CapsWorker", "run_caps")}
 
 
+def start_context():
+    """The multiprocessing context the children start in: forkserver where the OS has it, the
+    server preloaded with the children's modules, else spawn.
+
+    A spawned child imports torch on its own (~1 s of CPU); a run's children all do it at once,
+    so on a small machine they wait for each other before the first env step (a PTF-A3C run with
+    2 workers: 3 children on 2 cores). Forked from the server, a child starts with everything
+    imported. The server runs no torch op before it forks (no thread pools to inherit) and,
+    like spawn, shares the tensors through file descriptors.
+    """
+    if "forkserver" not in mp.get_all_start_methods():
+        return mp.get_context("spawn")
+    ctx = mp.get_context("forkserver")
+    ctx.set_forkserver_preload(["workers.option_learner",
+                                *sorted({module for module, _, _ in WORKERS.values()})])
+    return ctx
+
+
 def _worker_part(algo: str, part: int):
     if algo not in WORKERS:
         raise ValueError(f"unknown algorithm {algo!r}")
@@ -119,7 +137,7 @@ class Child:
 class Supervisor(RunBase):
     def __init__(self, config: Config, resume: str | None = None, quiet: bool = False):
         self.quiet = quiet
-        self.mp = mp.get_context("spawn")
+        self.mp = start_context()
         checkpoint = None
         if resume is not None:
             checkpoint, path = load_checkpoint(
@@ -147,6 +165,7 @@ class Supervisor(RunBase):
         self.ctx = RunContext(config, actor, critic, optimizer, counters,
                               metrics=LaneQueue(self.child_names() + ["MainProcess"]),
                               stop=StopFlag(), source_paths=[str(p) for p in self.source_paths],
+                              supervisor_pid=os.getpid(),
                               **space_shapes(self.observation_space, self.action_space))
         if net is not None:
             self.ctx.n_options = n_opt
@@ -208,7 +227,9 @@ class Supervisor(RunBase):
                                         args=(child.target, child.args + (child.restarts,)))
         # A terminal's Ctrl-C goes to the whole process group; the children must leave it to the
         # supervisor (which stops them in order), also while they are still importing, before
-        # their own signal(SIGINT, SIG_IGN). A blocked signal stays blocked across fork + exec.
+        # their own signal(SIGINT, SIG_IGN). A blocked signal stays blocked across fork + exec:
+        # in a spawned child, and in the forkserver (started by the first child's start, here)
+        # and so in every child forked from it.
         old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
         try:
             child.process.start()
