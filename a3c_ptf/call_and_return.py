@@ -137,8 +137,9 @@ class SourceStack:
     of different shapes (user-supplied files) fall back to :func:`evaluate_sources`.
     """
 
-    def __init__(self, sources):
+    def __init__(self, sources, std_ceiling: float = 0.0):
         self.sources = list(sources)
+        self.std_ceiling = std_ceiling  # continuous: σ taken as at most this (0: as it is)
         actors = [s.actor for s in self.sources]
         # An actor with other heads (a Stable-Baselines3 Gaussian) says so with stackable=False.
         self.stacked = (bool(actors) and all(getattr(a, "stackable", True) for a in actors)
@@ -158,7 +159,14 @@ class SourceStack:
 
     @torch.no_grad()
     def __call__(self, obs: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        """``(probs[T,n,A],)`` or ``(μ, σ)[T,n,D]``, as :func:`evaluate_sources`."""
+        """``(probs[T,n,A],)`` or ``(μ, σ)[T,n,D]``, as :func:`evaluate_sources` (σ at most
+        ``std_ceiling``)."""
+        out = self._evaluate(obs)
+        if self.std_ceiling and len(out) == 2:
+            return out[0], out[1].clamp_max(self.std_ceiling)
+        return out
+
+    def _evaluate(self, obs: torch.Tensor) -> tuple[torch.Tensor, ...]:
         if not self.stacked:
             return evaluate_sources(self.sources, obs)
         h = obs.unsqueeze(0).expand(len(self.sources), *obs.shape)

@@ -114,6 +114,11 @@ class Config:
                              choices=TRANSFER_SCALES)
     source_std_floor: float = _f(0.0, "continuous sources: σ of the source taken as at least "
                                  "this in the cross-entropy (actions lie in [-1, 1])", "ptf")
+    source_std_ceiling: float = _f(0.0, "continuous sources: σ of the source taken as at most "
+                                   "this (0: no ceiling) in the cross-entropy and in the "
+                                   "applicability mask; a source whose mean saturated can grow "
+                                   "σ without bound (its actions are clipped into [-1, 1]), and "
+                                   "would then widen π and be applicable everywhere", "ptf")
     imitate_std: bool = _f(True, "continuous sources: the cross-entropy also pulls π's σ "
                            "towards the source's; false: the source's σ is taken as at least "
                            "π's own, so imitation moves the mean and never narrows exploration",
@@ -239,7 +244,7 @@ class Config:
         for name in ("entropy_coef", "imitation_coef", "f_decay", "learning_starts",
                      "option_update_ratio", "epsilon_decay", "mask_k", "ppo_entropy_coef",
                      "policy_snapshot_every", "log_every_steps", "source_std_floor",
-                     "total_episodes"):
+                     "source_std_ceiling", "total_episodes"):
             if getattr(self, name) < 0:
                 raise ValueError(f"--{name.replace('_', '-')} must be ≥ 0 "
                                  f"(got {getattr(self, name)})")
@@ -253,6 +258,9 @@ class Config:
         if self.transfer_gate == "value" and self.option_q_tanh:
             raise ValueError("--transfer-gate value compares Q(s, o) with V(s) in the return's "
                              "units, and --option-q-tanh squashes Q into (-1, 1); use one of them")
+        if self.source_std_ceiling and self.source_std_ceiling < self.source_std_floor:
+            raise ValueError(f"--source-std-ceiling ({self.source_std_ceiling}) must be ≥ "
+                             f"--source-std-floor ({self.source_std_floor}), or 0 for none")
         if not 0 < self.source_mean_limit <= 1:
             raise ValueError(f"--source-mean-limit must lie in (0, 1] (got {self.source_mean_limit})")
         if not 0 < self.clip < 1:

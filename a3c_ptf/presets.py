@@ -18,8 +18,8 @@ from a3c_ptf.config import PRESETS, Config
 PAPER = {
     "imitation_coef": 1.0, "transfer_scale": "absolute", "transfer_weight": "ptf",
     "transfer_clock": "episodes", "f_decay": 0.001, "xi": "0.001", "double_max": False,
-    "source_std_floor": 0.0, "imitate_std": True, "imitate_mean_only": False,
-    "source_mean_limit": 1.0, "transfer_gate": "none", "termination_updates": "batch",
+    "source_std_floor": 0.0, "source_std_ceiling": 0.0, "imitate_std": True,
+    "imitate_mean_only": False, "source_mean_limit": 1.0, "transfer_gate": "none", "termination_updates": "batch",
     "learning_starts": 1000, "hidden": 64, "hidden_layers": 2, "option_hidden": 32,
     "option_layers": 2, "activation": "relu", "log_prob_of": "sampled", "reward": None,
     "option_q_tanh": False, "option_separate_adam": False,
@@ -31,7 +31,7 @@ _AUTHORS_COMMON = {
     "transfer_clock": "episodes", "f_decay": 0.0005, "xi": "adaptive", "double_max": True,
     "learning_starts": 10_000, "termination_updates": "transition", "option_hidden": 20,
     "option_layers": 1, "hidden_layers": 1, "activation": "relu6", "source_std_floor": 0.0,
-    "imitate_std": True, "imitate_mean_only": False, "source_mean_limit": 1.0,
+    "source_std_ceiling": 0.0, "imitate_std": True, "imitate_mean_only": False, "source_mean_limit": 1.0,
     "transfer_gate": "none", "option_q_tanh": True,
     "option_separate_adam": True,
 }

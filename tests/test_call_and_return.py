@@ -123,3 +123,21 @@ def test_with_the_budget_clock_epsilon_counts_steps_not_episodes():
     assert options.epsilon == pytest.approx(0.05)
     by_episodes = CallAndReturn(net, counters, schedule, np.random.default_rng(0))
     assert by_episodes.epsilon == pytest.approx(0.997)  # 3 episodes since learning started
+
+
+def test_a_std_ceiling_caps_every_continuous_sources_sigma_and_nothing_else(tmp_path):
+    # A source whose tanh mean saturated can grow σ without bound (reacher-R2: up to 13.5 on
+    # actions in [-1, 1]); with --source-std-ceiling the stack (the cross-entropy's and the
+    # applicability mask's only view of the sources) takes σ as at most the ceiling.
+    continuous = [load_source(p) for p in fake_sources(tmp_path / "c", "pinball-G1", n=3)]
+    obs = torch.randn(16, 4)
+    mean, std = SourceStack(continuous)(obs)
+    ceiling = float(std.median())
+    got_mean, got_std = SourceStack(continuous, std_ceiling=ceiling)(obs)
+    torch.testing.assert_close(got_mean, mean)
+    torch.testing.assert_close(got_std, std.clamp_max(ceiling))
+    assert (std > ceiling).any() and (got_std <= ceiling).all()
+    discrete = [load_source(p) for p in fake_sources(tmp_path / "d", "grid-G1", n=2)]
+    obs = torch.randn(4, 53)
+    torch.testing.assert_close(SourceStack(discrete, std_ceiling=0.1)(obs)[0],
+                               SourceStack(discrete)(obs)[0])  # probabilities are left alone

@@ -45,6 +45,9 @@ BAD = [
     (["--resume", "/no/such/run"], "/no/such/run: no such run folder"),
     (["--evaluate", "/no/such/policy.pt", "--task", "grid-G1"], "no such file"),
     (["--env", "grid", "--task", "pinball-g"], "belongs to --env pinball"),
+    (["--source-std-floor", "0.2", "--source-std-ceiling", "0.1"],
+     "--source-std-ceiling (0.1) must be ≥ --source-std-floor (0.2), or 0 for none"),
+    (["--source-std-ceiling", "-1"], "--source-std-ceiling must be ≥ 0"),
 ]
 
 

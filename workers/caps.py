@@ -40,7 +40,7 @@ class CapsWorker(Worker):
         super().__init__(rank, config, seams, restart)
         self.discrete = hasattr(self.env.action_space, "n")
         self.sources = [load_source(p, self.env) for p in source_paths]
-        self.evaluate_sources = SourceStack(self.sources)
+        self.evaluate_sources = SourceStack(self.sources, self.cfg.source_std_ceiling)
         self.primitives = primitive_actions(self.env.action_space)
         self.options = build_call_and_return(config, obs_dim(self.env.observation_space),
                                              len(self.sources) + len(self.primitives), seams,

@@ -103,7 +103,7 @@ class PolicyWorker(Worker):
         self.ptf = self.cfg.algo in ("ptf-a3c", "ptf-ppo")
         if self.ptf:
             self.sources = [load_source(p, self.env) for p in source_paths]
-            self.evaluate_sources = SourceStack(self.sources)
+            self.evaluate_sources = SourceStack(self.sources, self.cfg.source_std_ceiling)
             self.options = build_call_and_return(self.cfg, self.obs.shape[0], len(self.sources),
                                                  seams, self.rng)
             self.options.begin_episode(self.obs)
