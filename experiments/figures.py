@@ -201,6 +201,13 @@ HYPOTHESES = {
     "PTF-A3C relative ξ adaptive budget clock value gate": {
         "transfer_scale": "relative", "xi": "adaptive", "transfer_clock": "budget",
         "transfer_gate": "value"},
+    # Round 4, reacher with the retrained sources: reacher-R2's mean sits at ±1 with σ up to 13.5
+    # (bang-bang) and reacher-R3's σ falls to 1e-5 (docs/SOURCES.md). Imitating π's mean only
+    # keeps a wide source from widening π, and the σ floor keeps a narrow one from blowing up
+    # the cross-entropy's 1/σ² gradient.
+    "PTF-A3C relative λ=0.1 ξ adaptive budget clock mean only σ ≥ 0.1": {
+        "transfer_scale": "relative", "imitation_coef": 0.1, "xi": "adaptive",
+        "transfer_clock": "budget", "imitate_mean_only": True, "source_std_floor": 0.1},
     # A control: the PTF worker with f ≡ 0 (no imitation) must learn as A3C does.
     "PTF-A3C no transfer": {"transfer_weight": "none"},
     "PTF-A3C relative ξ adaptive quarter clock ε budget mean only": {
