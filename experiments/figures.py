@@ -212,6 +212,9 @@ HYPOTHESES = {
     # ceiling (cross-entropy and applicability mask) and the mean limit take both away, and a
     # bang-bang source is then applicable only near its ±1.
     "PTF-A3C σ ≤ 0.5": {"source_std_ceiling": 0.5},
+    "PTF-A3C relative λ=0.1 ξ adaptive budget clock σ ≤ 0.5": {
+        "transfer_scale": "relative", "imitation_coef": 0.1, "xi": "adaptive",
+        "transfer_clock": "budget", "source_std_ceiling": 0.5},
     "PTF-A3C relative λ=0.1 ξ adaptive budget clock σ ≤ 0.5 mean ≤ 0.9": {
         "transfer_scale": "relative", "imitation_coef": 0.1, "xi": "adaptive",
         "transfer_clock": "budget", "source_std_ceiling": 0.5, "source_mean_limit": 0.9},
