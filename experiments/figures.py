@@ -198,6 +198,9 @@ HYPOTHESES = {
     # on pinball-g the one useful source solves g 37 % of the time, A3C reaches 70 %, and
     # imitating it past that point kept π at the source's level (docs/TRANSFER.md, finding 13).
     "PTF-A3C relative value gate": {"transfer_scale": "relative", "transfer_gate": "value"},
+    # ... on the paper's absolute scale: g's long, strong imitation where a source is worth
+    # more than π (early on, everywhere), none where it is not (W′'s walls moved).
+    "PTF-A3C value gate": {"transfer_gate": "value"},
     "PTF-A3C relative ξ adaptive budget clock value gate": {
         "transfer_scale": "relative", "xi": "adaptive", "transfer_clock": "budget",
         "transfer_gate": "value"},
