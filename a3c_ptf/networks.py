@@ -35,11 +35,20 @@ class Activation:
     derivative: Callable[[np.ndarray, np.ndarray], np.ndarray]
 
 
+#: 0-d float32 constants for the numpy forms: a Python float in a ufunc costs ~0.2–0.5 µs a call
+#: more (its promotion) than a 0-d array, on arrays whose arithmetic takes less than that.
+ZERO, ONE, SIX = (np.full((), v, np.float32) for v in (0.0, 1.0, 6.0))
+
+
+def _relu6(z, out=None):
+    out = np.maximum(z, ZERO, out=out)
+    return np.minimum(out, SIX, out=out)  # np.clip costs more than the two
+
+
 ACTIVATIONS: dict[str, Activation] = {
-    "relu": Activation(nn.ReLU, torch.relu, lambda z, out=None: np.maximum(z, 0.0, out=out),
-                       lambda z, h: z > 0.0),
-    "relu6": Activation(nn.ReLU6, F.relu6, lambda z, out=None: np.clip(z, 0.0, 6.0, out=out),
-                        lambda z, h: (z > 0.0) & (z < 6.0)),
+    "relu": Activation(nn.ReLU, torch.relu, lambda z, out=None: np.maximum(z, ZERO, out=out),
+                       lambda z, h: z > ZERO),
+    "relu6": Activation(nn.ReLU6, F.relu6, _relu6, lambda z, h: (z > ZERO) & (z < SIX)),
     "tanh": Activation(nn.Tanh, torch.tanh, lambda z, out=None: np.tanh(z, out=out),
                        lambda z, h: 1.0 - h * h),
 }

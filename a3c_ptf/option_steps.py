@@ -23,7 +23,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from a3c_ptf.networks import ACTIVATIONS, OptionNetwork, linears
+from a3c_ptf.networks import ACTIVATIONS, ONE, OptionNetwork, linears
 from a3c_ptf.options import XI_ADAPTIVE, XI_RELATIVE
 
 
@@ -66,7 +66,7 @@ def option_value_loss(q: np.ndarray, y: np.ndarray, masks: np.ndarray,
     diff = q - y
     d_q = np.multiply(masks, diff, out=out)
     loss = float(np.vdot(d_q, diff)) / batch
-    d_q *= 2.0 / batch
+    d_q *= np.float32(2.0 / batch)
     return loss, d_q
 
 
@@ -171,8 +171,8 @@ class _FlatAdam:
         scalars = []
         for part, t in runs:
             root = math.sqrt(1.0 - self.beta2 ** t)
-            part += self.eps * root
-            scalars.append((part, self.lr * root / (1.0 - self.beta1 ** t)))
+            part += np.float32(self.eps * root)
+            scalars.append((part, np.float32(self.lr * root / (1.0 - self.beta1 ** t))))
         update = np.divide(m, denom, out=denom)
         for part, scale in scalars:
             part *= scale
@@ -285,8 +285,8 @@ class _Network:
         np.matmul(h, self.beta_head, out=out)
         np.negative(out, out=out)
         np.exp(out, out=out)
-        out += 1.0
-        return np.divide(1.0, out, out=out)
+        out += ONE  # 0-d arrays: a Python float costs the call more than its arithmetic
+        return np.divide(ONE, out, out=out)
 
     def backward(self, plan: tuple, d_out: np.ndarray) -> None:
         """The gradients of the trunk and of a head from d loss / d (the head's linear output),
