@@ -53,7 +53,9 @@ def option_value_target(rewards: np.ndarray, terminated: np.ndarray, upon_arriva
                         gamma: float, out: np.ndarray | None = None) -> np.ndarray:
     """Alg. 2 l. 5: y = r + γ(1 − terminated)·U(s′, ·), one target per option, [B, n] (into
     ``out``, which may be ``upon_arrival``)."""
-    out = np.multiply(gamma * (1.0 - terminated)[:, None], upon_arrival, out=out)
+    discount = np.subtract(ONE, terminated)  # 0-d constants, not Python floats: see ONE
+    discount *= np.float32(gamma)
+    out = np.multiply(discount[:, None], upon_arrival, out=out)
     out += rewards[:, None]
     return out
 
@@ -268,21 +270,21 @@ class _Network:
         """The trunk on ``s.x``; returns the last hidden layer with its ones column."""
         h, act = s.x, self.act
         for w, z, out, out_act in s.layers:
-            np.matmul(h, w, out=z)
+            np.dot(h, w, out=z)
             act(z, out=out_act)
             h = out
         return h
 
     def q(self, h: np.ndarray, out: np.ndarray) -> np.ndarray:
         """Q(s, ·) on the last hidden layer ``h`` (linear, or tanh with ``q_tanh``)."""
-        np.matmul(h, self.q_head, out=out)
+        np.dot(h, self.q_head, out=out)
         if self.q_tanh:
             np.tanh(out, out=out)
         return out
 
     def beta(self, h: np.ndarray, out: np.ndarray) -> np.ndarray:
         """β(s, ·) on the last hidden layer ``h``: networks.sigmoid, 1 / (1 + exp(−x)), in place."""
-        np.matmul(h, self.beta_head, out=out)
+        np.dot(h, self.beta_head, out=out)
         np.negative(out, out=out)
         np.exp(out, out=out)
         out += ONE  # 0-d arrays: a Python float costs the call more than its arithmetic
@@ -381,12 +383,12 @@ class OptionSteps:
         v = self._pass(_ValuePass, len(rewards))
         v.obs[...] = obs
         v.next_obs[...] = next_obs
-        act, matmul = net.act, np.matmul
+        act, dot = net.act, np.dot  # forward: contiguous rows (dot's call is cheaper)
         for h, w, z, out_act in v.trunks:
-            matmul(h, w, out=z)
+            dot(h, w, out=z)
             act(z, out=out_act)
         for h, w, q in v.heads:
-            matmul(h, w, out=q)
+            dot(h, w, out=q)
             if self.q_tanh:
                 np.tanh(q, out=q)
         beta_next = net.beta(v.last_next, v.beta_next)
