@@ -39,7 +39,8 @@ PHASES = {("a3c_worker.py", "rollout_and_update"), ("policy_worker.py", "step_wi
           ("policy_worker.py", "push_transitions"), ("call_and_return.py", "applicability_mask"),
           ("seams.py", "push_gradients"), ("seams.py", "pull_parameters"),
           ("seams.py", "push_transitions"), ("_tensor.py", "backward"),
-          ("policy_worker.py", "clip_gradients"), ("transfer.py", "transfer_gradients")}
+          ("policy_worker.py", "clip_gradients"), ("transfer.py", "transfer_gradients"),
+          ("transfer.py", "transfer_surrogate")}
 
 
 def profile_worker(algo: str, task: str, steps: int, seed: int = 1):
