@@ -201,6 +201,10 @@ HYPOTHESES = {
     # ... on the paper's absolute scale: g's long, strong imitation where a source is worth
     # more than π (early on, everywhere), none where it is not (W′'s walls moved).
     "PTF-A3C value gate": {"transfer_gate": "value"},
+    # Round 4 on the grid: the relative scale wins g′ (0.74× A3C's steps) and W′ but loses g
+    # (0.82× against the paper's 0.50×), where the long imitation at hundreds of times the
+    # policy gradient is what pays; here imitation may reach ten times the policy gradient.
+    "PTF-A3C relative λ=10": {"transfer_scale": "relative", "imitation_coef": 10.0},
     "PTF-A3C relative ξ adaptive budget clock value gate": {
         "transfer_scale": "relative", "xi": "adaptive", "transfer_clock": "budget",
         "transfer_gate": "value"},
