@@ -2,6 +2,7 @@
 """Where a worker's time goes: cProfile of the A3C and the PTF-A3C worker on one task.
 
   python benchmarks/worker_profile.py [--task grid-gprime] [--steps 30000] [--top 25]
+                                     [--plain] [--cache PART ...]
 
 Each algorithm's worker is built as ``--serial`` builds it (workers/serial.py: the run
 context, the worker class, its seams), and its ``rollout_and_update`` (Alg. 1: the rollout, the
@@ -11,7 +12,10 @@ outside the profile, PTF's option learner takes what was pushed (as in a run, wh
 another process), so option learning starts after ``learning_starts`` and the workers pull
 its network as they would. Printed per algorithm: env steps/s inside the profile (cProfile
 slows Python calls, so it is below a run's), then the top entries by own time, in ms per 1000
-env steps, and a few cumulative ones that group a worker's phases.
+env steps, and a few cumulative ones that group a worker's phases. ``--plain`` times the same
+rollouts without the profiler and prints PTF-A3C's steps/s as a multiple of A3C's;
+``--cache push sources options`` makes those PTF parts free (an ablation: what the worker would
+make without them).
 """
 from __future__ import annotations
 
@@ -31,6 +35,10 @@ from a3c_ptf.config import Config  # noqa: E402
 from a3c_ptf.contract import Counter  # noqa: E402
 from workers.serial import SerialRun  # noqa: E402
 
+#: Env steps before the measurement starts (the learner's ``learning_starts`` and the first
+#: updates, whose costs differ from the run's).
+WARMUP = 5_000
+
 #: Cumulative entries that show a worker's phases, as (file, function): those the profile has.
 PHASES = {("a3c_worker.py", "rollout_and_update"), ("policy_worker.py", "step_with_policy"),
           ("call_and_return.py", "play_rollout"), ("call_and_return.py", "__call__"),
@@ -43,23 +51,55 @@ PHASES = {("a3c_worker.py", "rollout_and_update"), ("policy_worker.py", "step_wi
           ("transfer.py", "transfer_surrogate")}
 
 
-def profile_worker(algo: str, task: str, steps: int, seed: int = 1):
-    """(env steps, seconds, pstats.Stats) of ``steps`` env steps of one worker."""
+#: PTF's per-rollout parts that ``--cache`` can make free: each then returns its first result
+#: (the sources, the call-and-return) or does nothing (the message to the learner).
+CACHEABLE = ("push", "sources", "options")
+
+
+def cache_parts(worker, parts) -> None:
+    """Replace PTF's ``parts`` (of :data:`CACHEABLE`) of ``worker`` by near-free stand-ins."""
+    if "push" in parts:
+        worker.push_transitions = lambda *args: None
+    if "sources" in parts:
+        evaluate, kept = worker.evaluate_sources, {}
+
+        def sources(obs):
+            if "out" not in kept:  # one evaluation on a full rollout's rows, then slices of it
+                kept["out"] = evaluate(obs.new_zeros((worker.cfg.t_max, obs.shape[1])))
+            return tuple(p[:obs.shape[0]] for p in kept["out"])
+        worker.evaluate_sources = sources
+    if "options" in parts:
+        import numpy as np
+        worker.options.play_rollout = lambda states, ended: (
+            np.zeros(len(states) - 1, np.int64), np.full(len(states) - 1, 0.1, np.float32))
+
+
+def profile_worker(algo: str, task: str, steps: int, seed: int = 1, plain: bool = False,
+                   cached=(), warmup: int = WARMUP):
+    """(env steps, seconds, pstats.Stats or None) of ``steps`` env steps of one worker, the first
+    ``warmup`` steps not counted; ``plain``: timed without the profiler."""
     with tempfile.TemporaryDirectory() as d:
         cfg = Config(algo=algo, task=task, workers=1, total_steps=10 ** 9, logdir=d,
                      run_name="profile", seed=seed, serial=True, checkpoint_every=1e9)
         run = SerialRun(cfg, quiet=True)
         run.start_children()
         worker, learner = run.worker, run.learner
-        prof = cProfile.Profile()
+        if worker.ptf:
+            cache_parts(worker, cached)
+        prof = None if plain else cProfile.Profile()
         counters = run.ctx.counters
-        spent = 0.0
-        while counters.get(Counter.ENV_STEPS) < steps:
+        spent, counted_from = 0.0, None
+        while counters.get(Counter.ENV_STEPS) < steps + warmup:
+            if counted_from is None and counters.get(Counter.ENV_STEPS) >= warmup:
+                counted_from = counters.get(Counter.ENV_STEPS)
             t0 = time.perf_counter()
-            prof.enable()
+            if prof is not None and counted_from is not None:
+                prof.enable()
             worker.rollout_and_update()
-            prof.disable()
-            spent += time.perf_counter() - t0
+            if prof is not None and counted_from is not None:
+                prof.disable()
+            if counted_from is not None:
+                spent += time.perf_counter() - t0
             if learner is not None:
                 learner.drain()  # the learner's process, not the worker's time
             while True:  # the supervisor's messages, likewise
@@ -67,7 +107,8 @@ def profile_worker(algo: str, task: str, steps: int, seed: int = 1):
                     run.ctx.metrics.get_nowait()
                 except Exception:  # noqa: BLE001  (empty)
                     break
-        return counters.get(Counter.ENV_STEPS), spent, pstats.Stats(prof)
+        n = counters.get(Counter.ENV_STEPS) - counted_from
+        return n, spent, (pstats.Stats(prof) if prof is not None else None)
 
 
 def _name(func) -> str:
@@ -75,10 +116,13 @@ def _name(func) -> str:
     return f"{Path(path).name}:{line}({name})" if line else name
 
 
-def report(algo: str, n: int, spent: float, stats: pstats.Stats, top: int) -> None:
+def report(algo: str, n: int, spent: float, stats: pstats.Stats | None, top: int) -> None:
     per_k = 1000.0 / n * 1e3  # seconds → ms per 1000 env steps
-    print(f"\n== {algo}: {n:,} env steps in {spent:.2f} s under cProfile "
+    how = "under cProfile" if stats is not None else "(no profiler)"
+    print(f"\n== {algo}: {n:,} env steps in {spent:.2f} s {how} "
           f"({n / spent:,.0f} steps/s, {spent * per_k:.1f} ms per 1000 steps)")
+    if stats is None:
+        return
     rows = sorted(stats.stats.items(), key=lambda kv: kv[1][2], reverse=True)
     print(f"{'own ms/1k':>10} {'cum ms/1k':>10} {'calls/1k':>9}  function")
     for func, (cc, nc, tt, ct, _) in rows[:top]:
@@ -96,11 +140,24 @@ def main() -> int:
     p.add_argument("--algos", nargs="+", default=["a3c", "ptf-a3c"])
     p.add_argument("--steps", type=int, default=30_000, help="env steps profiled per algorithm")
     p.add_argument("--top", type=int, default=25, help="entries by own time to print")
+    p.add_argument("--plain", action="store_true",
+                   help="time the rollouts without the profiler (its overhead is per call)")
+    p.add_argument("--cache", nargs="*", default=[], choices=CACHEABLE, metavar="PART",
+                   help=f"PTF parts made free, an ablation: any of {', '.join(CACHEABLE)}")
     ns = p.parse_args()
     print(f"load average {' '.join(open('/proc/loadavg').read().split()[:3])} (start); "
           f"{ns.task}, {ns.steps:,} env steps per worker")
+    per_step = {}
     for algo in ns.algos:
-        report(algo, *profile_worker(algo, ns.task, ns.steps), ns.top)
+        n, spent, stats = profile_worker(algo, ns.task, ns.steps, plain=ns.plain,
+                                         cached=ns.cache)
+        per_step[algo] = spent / n
+        report(algo, n, spent, stats, ns.top)
+    if "a3c" in per_step and len(per_step) > 1:
+        for algo, t in per_step.items():
+            if algo != "a3c":
+                print(f"\n{algo}: {per_step['a3c'] / t:.3f}× A3C's steps/s"
+                      + (f" (cached: {', '.join(ns.cache)})" if ns.cache else ""))
     print(f"\nload average {' '.join(open('/proc/loadavg').read().split()[:3])} (end)")
     return 0
 

@@ -66,3 +66,20 @@ def test_the_value_gate_is_stored_with_the_share_of_steps_it_opens(tmp_path):
                         "--transfer-gate", "value", "--learning-starts", "300"))
     opened = [float(r["transfer_gate_open"]) for r in rows if r["transfer_gate_open"]]
     assert opened and all(0 <= v <= 1 for v in opened)
+
+
+def test_the_worker_profile_ablation_runs_with_ptfs_parts_made_free():
+    """benchmarks/worker_profile.py --plain --cache: the PTF worker still steps and updates with
+    its message, sources and call-and-return replaced; the profiled mode still profiles."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parent.parent / "benchmarks" / "worker_profile.py"
+    spec = importlib.util.spec_from_file_location("worker_profile_bench", path)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    n, spent, stats = bench.profile_worker("ptf-a3c", "grid-gprime", 200, plain=True,
+                                           cached=bench.CACHEABLE, warmup=0)
+    assert n >= 200 and spent > 0 and stats is None
+    n, spent, stats = bench.profile_worker("ptf-a3c", "grid-gprime", 100, warmup=0)
+    assert stats is not None and n >= 100
