@@ -269,6 +269,13 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
                            "PTF-A3C G1 only relative eighth clock mean ≤ 0.9",
                            "PTF-A3C G1 only relative eighth clock mean only ≤ 0.9",
                            "PTF-A3C G1 only relative value gate")))
+    if task.startswith("reacher"):  # round 4: sources whose σ saturated or collapsed
+        extra_panels = (("round 4: mean-only imitation and the σ ceiling",
+                         ("A3C", "PTF-A3C relative λ=0.1 ξ adaptive budget clock",
+                          "PTF-A3C relative λ=0.1 ξ adaptive budget clock mean only σ ≥ 0.1",
+                          "PTF-A3C σ ≤ 0.5",
+                          "PTF-A3C relative λ=0.1 ξ adaptive budget clock σ ≤ 0.5",
+                          "PTF-A3C relative λ=0.1 ξ adaptive budget clock σ ≤ 0.5 mean ≤ 0.9")),)
     return Figure(
         name=name, paper="extra", task=task,
         title=f"Hypotheses for a PTF-A3C default that transfers, {task} (exploration)",
@@ -306,6 +313,10 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
                   "PTF-A3C relative ξ adaptive eighth clock fast ε mean only",
                   "PTF-A3C relative ξ adaptive eighth clock fast ε mean ≤ 0.9",
                   "PTF-A3C relative value gate")),
+                ("round 4: the value gate on the paper's scale, the relative scale alone and "
+                 "with λ = 10",
+                 ("A3C", "PTF-A3C", "PTF-A3C relative", "PTF-A3C value gate",
+                  "PTF-A3C relative λ=10")),
                 ("the authors' configuration (its own reward: compare success rates)",
                  ("A3C authors preset", "PTF-A3C authors preset"))) + extra_panels,
         budget=budget, seeds=2, optimum=(GRID_OPTIMUM["W_prime" if "Wprime" in task else "W"]
