@@ -205,6 +205,10 @@ HYPOTHESES = {
     # (0.82× against the paper's 0.50×), where the long imitation at hundreds of times the
     # policy gradient is what pays; here imitation may reach ten times the policy gradient.
     "PTF-A3C relative λ=10": {"transfer_scale": "relative", "imitation_coef": 10.0},
+    # On pinball the gate was open on every step (finding 27): with the paper's step cost π's
+    # V(s) is below every option value. On the authors' reward (+10 at the goal, 0 per step)
+    # V(s) starts at 0 and rises where π reaches the goal.
+    "PTF-A3C value gate sparse reward": {"transfer_gate": "value", "reward": "sparse"},
     "PTF-A3C relative ξ adaptive budget clock value gate": {
         "transfer_scale": "relative", "xi": "adaptive", "transfer_clock": "budget",
         "transfer_gate": "value"},
@@ -236,7 +240,8 @@ HYPOTHESES = {
 def _hypotheses(name: str, task: str, budget: int) -> Figure:
     methods = {"A3C": A3C, "PTF-A3C": PTF_A3C,
                **{k: {**PTF_A3C, **v} for k, v in HYPOTHESES.items()},
-               "A3C authors preset": {**A3C, "preset": "authors"}}
+               "A3C authors preset": {**A3C, "preset": "authors"},
+               "A3C sparse reward": {**A3C, "reward": "sparse"}}
     extra_panels = ()
     if task == "pinball-g":  # a diagnosis: the source g is close to, alone (no option to choose)
         g1 = {"sources": ["sources/pinball-G1.pt"]}
