@@ -53,8 +53,10 @@ def sole_argmax(q: np.ndarray) -> list[int]:
     return np.where(unique, greedy, -1).tolist()
 
 
-def _numpy(x) -> np.ndarray:
-    return x.numpy() if isinstance(x, Tensor) else np.asarray(x)
+def as_numpy(x) -> np.ndarray:
+    """A tensor's (detached) or an array-like's numpy view: the rollout's few numbers are
+    cheaper in numpy than in torch."""
+    return x.detach().numpy() if isinstance(x, Tensor) else np.asarray(x)
 
 
 def applicability_mask_discrete(source_probs: Tensor, actions: Tensor, options: Tensor) -> Tensor:
@@ -64,8 +66,8 @@ def applicability_mask_discrete(source_probs: Tensor, actions: Tensor, options: 
     numpy's argmax both do). In numpy on the tensors' memory: a rollout's mask is a handful of
     tiny operations, each ~5× dearer in torch.
     """
-    mask = _numpy(source_probs).argmax(-1) == _numpy(actions).astype(np.int64)[:, None]
-    mask[np.arange(len(mask)), _numpy(options).astype(np.int64)] = True
+    mask = as_numpy(source_probs).argmax(-1) == as_numpy(actions).astype(np.int64)[:, None]
+    mask[np.arange(len(mask)), as_numpy(options).astype(np.int64)] = True
     return torch.from_numpy(mask.astype(np.float32))
 
 
@@ -73,9 +75,9 @@ def applicability_mask_continuous(
     source_mean: Tensor, source_std: Tensor, actions: Tensor, options: Tensor, k: float = 1.0
 ) -> Tensor:
     """m_i = 1 iff i = o or |a_d − μ_i,d(s)| ≤ k·σ_i,d(s) in every dimension d, [B, n] float (Alg. 2 l. 3)."""
-    inside = (np.abs(_numpy(actions)[:, None, :] - _numpy(source_mean))
-              <= k * _numpy(source_std)).all(-1)
-    inside[np.arange(len(inside)), _numpy(options).astype(np.int64)] = True
+    inside = (np.abs(as_numpy(actions)[:, None, :] - as_numpy(source_mean))
+              <= k * as_numpy(source_std)).all(-1)
+    inside[np.arange(len(inside)), as_numpy(options).astype(np.int64)] = True
     return torch.from_numpy(inside.astype(np.float32))
 
 

@@ -9,6 +9,7 @@ from torch import Tensor
 from torch.distributions import Categorical, Distribution, Normal
 
 from a3c_ptf.contract import Counter
+from a3c_ptf.options import as_numpy
 
 TRANSFER_WEIGHTS = ("ptf", "time", "constant", "none")
 
@@ -100,10 +101,6 @@ def transfer_loss(actor_dist: Distribution, source_params: tuple[Tensor, ...], w
     return (weights * h).mean()
 
 
-def _numpy(x) -> np.ndarray:
-    return x.detach().numpy() if isinstance(x, Tensor) else np.asarray(x)
-
-
 def transfer_surrogate(actor_dist: Distribution, source_params: tuple, weights, coef: float = 1.0,
                        std_floor: float = 0.0, imitate_std: bool = True, mean_only: bool = False,
                        mean_limit: float = 1.0) -> tuple[Tensor, float]:
@@ -117,17 +114,17 @@ def transfer_surrogate(actor_dist: Distribution, source_params: tuple, weights, 
     ∂H/∂σ = 1/σ − (σ_o² + (μ_o − μ)²)/σ³ (none with ``mean_only``). G = coef · weight_t / B × those.
     ``source_params``, ``weights`` and the options: as :func:`transfer_loss` (tensors or arrays).
     """
-    weights = _numpy(weights).astype(np.float32, copy=False)
+    weights = as_numpy(weights).astype(np.float32, copy=False)
     k = (coef / max(len(weights), 1)) * weights[:, None]
     if isinstance(actor_dist, Categorical):
         (probs,) = source_params
-        probs = _numpy(probs)
+        probs = as_numpy(probs)
         log_pi = actor_dist.logits.detach().numpy()  # normalised: log π
         h = -(probs * log_pi).sum(-1)
         grad = k * (np.exp(log_pi) - probs)
         surrogate = (actor_dist.logits * torch.from_numpy(grad)).sum()
     elif isinstance(actor_dist, Normal):
-        source_mean, source_std = (_numpy(p) for p in source_params)
+        source_mean, source_std = (as_numpy(p) for p in source_params)
         mu, sigma = actor_dist.loc.detach().numpy(), actor_dist.scale.detach().numpy()
         if std_floor:
             source_std = np.maximum(source_std, std_floor)

@@ -13,6 +13,7 @@ from a3c_ptf.a3c import clip_grad_norm
 from a3c_ptf.call_and_return import (SourceStack, active_source_params, applicability_mask,
                                      build_call_and_return, transition_batch)
 from a3c_ptf.contract import Counter, Kind
+from a3c_ptf.options import as_numpy
 from a3c_ptf.sources import load_source
 from a3c_ptf.transfer import (apply_transfer_gradient, f_time, transfer_gradients,
                               transfer_surrogate, transfer_time, transfer_weight)
@@ -21,10 +22,6 @@ from workers.worker_kit import Worker, episode_message
 
 #: |μ| beyond which the tanh mean head counts as saturated (pre-activation past 2.5).
 SATURATED_MEAN = math.tanh(2.5)
-
-
-def _numpy(x) -> np.ndarray:
-    return x.detach().numpy() if isinstance(x, torch.Tensor) else np.asarray(x)
 
 
 def _mean(x: np.ndarray) -> float:
@@ -43,16 +40,16 @@ class TransferTerm:
     def __init__(self, cfg, counter, stacked, options, beta, epsilon: float, gate=None):
         self.cfg = cfg
         t_clock = transfer_time(cfg.transfer_clock, counter, cfg.total_steps)
-        self.weights = _numpy(transfer_weight(torch.as_tensor(beta), t_clock, cfg.transfer_weight,
+        self.weights = as_numpy(transfer_weight(torch.as_tensor(beta), t_clock, cfg.transfer_weight,
                                               cfg.f_decay))
         if gate is not None:
-            gate = _numpy(gate)
+            gate = as_numpy(gate)
             self.weights = self.weights * gate
-        self.source = active_source_params(stacked, _numpy(options))
+        self.source = active_source_params(stacked, as_numpy(options))
         #: What the rollout's reports carry besides each update's L_H (with the ε of the
         #: policy over options, read once per rollout as f and β are).
         self._weight_mean_all = _mean(self.weights)
-        self.summary = {"f": float(f_time(t_clock, cfg.f_decay)), "beta": _mean(_numpy(beta)),
+        self.summary = {"f": float(f_time(t_clock, cfg.f_decay)), "beta": _mean(as_numpy(beta)),
                         "transfer_weight": self._weight_mean_all, "epsilon": epsilon}
         if gate is not None:
             self.summary["transfer_gate_open"] = _mean(gate)
@@ -67,7 +64,7 @@ class TransferTerm:
         cfg = self.cfg
         weights, source = self.weights, self.source
         if idx is not None:
-            idx = _numpy(idx)
+            idx = as_numpy(idx)
             weights, source = weights[idx], tuple(p[idx] for p in source)
         absolute = cfg.transfer_scale == "absolute"
         surrogate, l_transfer = transfer_surrogate(
