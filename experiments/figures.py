@@ -274,6 +274,10 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
                            "PTF-A3C G1 only relative eighth clock mean ≤ 0.9",
                            "PTF-A3C G1 only relative eighth clock mean only ≤ 0.9",
                            "PTF-A3C G1 only relative value gate")))
+    if task.startswith("pinball"):  # round 4: the gate where V(s) starts at 0, not below
+        extra_panels += (("round 4: the value gate on the sparse reward (compare success rates)",
+                          ("A3C", "PTF-A3C value gate", "A3C sparse reward",
+                           "PTF-A3C value gate sparse reward")),)
     if task.startswith("reacher"):  # round 4: sources whose σ saturated or collapsed
         extra_panels = (("round 4: mean-only imitation and the σ ceiling",
                          ("A3C", "PTF-A3C relative λ=0.1 ξ adaptive budget clock",
