@@ -194,11 +194,7 @@ class PolicyWorker(Worker):
     def push_transitions(self, obs, actions, rewards, next_obs, terminated, options, stacked):
         """One rollout's ``(s, a, r, s′, terminated, o, m)`` as one queue message; never blocks
         (``terminated`` per step, Alg. 1 l. 11)."""
-        if not self.discrete:
-            executed = (actions.clamp(-1.0, 1.0) if isinstance(actions, torch.Tensor)
-                        else np.clip(actions, -1.0, 1.0))
-        else:
-            executed = actions
+        executed = actions if self.discrete else np.clip(as_numpy(actions), -1.0, 1.0)
         mask = applicability_mask(stacked, executed, options, self.cfg.mask_k)
         self.seams.push_transitions(transition_batch(obs, executed, rewards, next_obs, terminated,
                                                      options, mask))
