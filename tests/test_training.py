@@ -110,3 +110,40 @@ def test_the_policy_report_gives_pis_std_and_the_share_of_saturated_means():
     assert report["action_std"] == pytest.approx(0.4)
     assert report["mean_saturation"] == pytest.approx(0.5)  # 0.995 and −0.999 are past tanh 2.5 ≈ 0.987
     assert PolicyWorker.policy_report(Categorical(logits=torch.zeros(2, 3))) == {}
+
+
+def test_a_late_row_mark_does_not_write_the_row_twice(tmp_path):
+    """A worker bumps the step counter before its row mark arrives; the supervisor may write the
+    row from the counter first. The late mark must not add a second row at the same count."""
+    import queue as queue_module
+
+    from a3c_ptf.contract import Counter, Kind
+    from workers.metrics import MetricsBoard
+
+    class Counters:
+        value = 0
+
+        def get(self, name):
+            return self.value if name == Counter.ENV_STEPS else 0
+
+        def snapshot(self):
+            return {"env_steps": self.value, "episodes": 0, "batches_dropped": 0,
+                    "transitions_received": 0}
+
+    counters, q = Counters(), queue_module.Queue()
+    config = _config(tmp_path, log_every_steps=5000, log_every=1e9)
+    board = MetricsBoard(tmp_path, config, counters, [], quiet=True)
+    counters.value = 5012  # the counter has crossed 5000; the mark is still in flight
+    assert board.due()
+    board.log_if_due()
+    q.put({"kind": Kind.ROW, Counter.ENV_STEPS: 5012})
+    board.drain(q)
+    assert not board.due()
+    board.log_if_due()
+    counters.value = 10_020
+    q.put({"kind": Kind.ROW, Counter.ENV_STEPS: 10_020})
+    board.drain(q)
+    assert board.due()
+    board.log_if_due()
+    board.close()
+    assert [int(r["env_steps"]) for r in _rows(tmp_path / "progress.csv")] == [5012, 10_020]

@@ -117,7 +117,10 @@ class MetricsBoard:
                 if "success" in msg:  # plain Gymnasium envs do not say
                     self.recent_success.append(msg["success"])
             elif kind == Kind.ROW:
-                self.row_marks.append(int(msg[Counter.ENV_STEPS]))
+                # A worker adds its steps to the counter before it sends the mark, so a row may
+                # already have been written at that count: a mark at or below it is late, not due.
+                if int(msg[Counter.ENV_STEPS]) > self.last_steps:
+                    self.row_marks.append(int(msg[Counter.ENV_STEPS]))
             elif kind in (Kind.LOSSES, Kind.OPTION):
                 target = self.losses if kind == Kind.LOSSES else self.option
                 for k, v in msg.items():
