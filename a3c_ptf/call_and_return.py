@@ -148,6 +148,7 @@ class SourceStack:
             return
         first = actors[0]
         self.discrete, self.act_fn = first.discrete, ACTIVATIONS[first.activation].torch
+        self.std_max = getattr(first, "std_max", 0.0)
         heads = ("logits_head",) if first.discrete else ("mean_head", "std_head")
 
         def stack(get):
@@ -175,12 +176,13 @@ class SourceStack:
         out = [torch.baddbmm(b, h, w).transpose(0, 1) for w, b in self.heads]
         if self.discrete:
             return (torch.softmax(out[0], dim=-1),)
-        return gaussian_head(out[0], out[1])
+        return gaussian_head(out[0], out[1], self.std_max)
 
 
 def _same_shape(a, b) -> bool:
     pa, pb = [p.shape for p in a.parameters()], [p.shape for p in b.parameters()]
-    return a.discrete == b.discrete and a.activation == b.activation and pa == pb
+    return (a.discrete == b.discrete and a.activation == b.activation and pa == pb
+            and getattr(a, "std_max", 0.0) == getattr(b, "std_max", 0.0))
 
 
 def active_source_params(stacked: tuple[torch.Tensor, ...], options: np.ndarray) -> tuple:

@@ -98,6 +98,9 @@ class Config:
                           "code)", "a3c", choices=LOG_PROB_OF)
     activation: str = _f("relu", "hidden activation (the authors used relu6)", "a3c",
                          choices=ACTIVATIONS)
+    std_max: float = _f(0.0, "continuous actions: a smooth bound on π's σ, σ·M/(σ + M) "
+                        "(0: none, the paper's softplus + 1e-5); actions are clipped into "
+                        "[-1, 1], so a σ far above 1 only samples ±1", "a3c")
 
     # --- PTF (paper Sec. 4; Table 4 "PTF Hyperparameters") --------------------------------
     transfer_weight: str = _f("ptf", "ablation of Eq. (7): ptf = f(t)(1-β), time = f(t), "
@@ -244,7 +247,7 @@ class Config:
         for name in ("entropy_coef", "imitation_coef", "f_decay", "learning_starts",
                      "option_update_ratio", "epsilon_decay", "mask_k", "ppo_entropy_coef",
                      "policy_snapshot_every", "log_every_steps", "source_std_floor",
-                     "source_std_ceiling", "total_episodes"):
+                     "source_std_ceiling", "total_episodes", "std_max"):
             if getattr(self, name) < 0:
                 raise ValueError(f"--{name.replace('_', '-')} must be ≥ 0 "
                                  f"(got {getattr(self, name)})")

@@ -54,14 +54,27 @@ ACTIVATIONS: dict[str, Activation] = {
 }
 
 
-def gaussian_head(mean: Tensor, std: Tensor) -> tuple[Tensor, Tensor]:
-    """(μ, σ) from the Gaussian's two linear heads: tanh, and softplus + MIN_STD."""
-    return torch.tanh(mean), F.softplus(std) + MIN_STD
+def gaussian_head(mean: Tensor, std: Tensor, std_max: float = 0.0) -> tuple[Tensor, Tensor]:
+    """(μ, σ) from the Gaussian's two linear heads: tanh, and softplus + MIN_STD, bounded
+    smoothly by ``std_max`` when it is set (:func:`bound_std`)."""
+    sigma = F.softplus(std) + MIN_STD
+    return torch.tanh(mean), (bound_std(sigma, std_max) if std_max else sigma)
 
 
-def numpy_std(std: np.ndarray) -> np.ndarray:
+def bound_std(sigma, std_max: float):
+    """σ·M/(σ + M): σ itself while σ ≪ M, never above M (``--std-max``; tensors or arrays).
+
+    Actions are clipped into [-1, 1], so a σ far above 1 samples ±1 whatever its value: the
+    policy gradient then no longer acts on σ, and the entropy bonus alone, under Adam, grows it
+    without bound (docs/TRANSFER.md, round 5). The bound keeps σ where the gradient reaches it.
+    """
+    return sigma * std_max / (sigma + std_max)
+
+
+def numpy_std(std: np.ndarray, std_max: float = 0.0) -> np.ndarray:
     """:func:`gaussian_head`'s σ in numpy."""
-    return np.logaddexp(0.0, std) + MIN_STD  # softplus
+    sigma = np.logaddexp(0.0, std) + MIN_STD  # softplus
+    return bound_std(sigma, std_max) if std_max else sigma
 
 
 def sigmoid(x: np.ndarray) -> np.ndarray:
@@ -173,8 +186,10 @@ class Actor(nn.Module):
         action_space: gymnasium.spaces.Discrete | gymnasium.spaces.Box,
         hidden: tuple[int, ...] = (64, 64),
         activation: str = "relu",
+        std_max: float = 0.0,
     ) -> None:
         super().__init__()
+        self.std_max = float(std_max)  # the Gaussian's σ bound (0: none; gaussian_head)
         if isinstance(action_space, gymnasium.spaces.Discrete):
             self.discrete = True
             self.action_dim = int(action_space.n)
@@ -201,7 +216,7 @@ class Actor(nn.Module):
         h = self.trunk(obs)
         if self.discrete:
             return (self.logits_head(h),)
-        return gaussian_head(self.mean_head(h), self.std_head(h))
+        return gaussian_head(self.mean_head(h), self.std_head(h), self.std_max)
 
     def forward(self, obs: Tensor) -> Distribution:
         """π(·|s) for a batch [B, obs_dim]: Categorical or per-dimension Normal."""
@@ -239,7 +254,8 @@ class Actor(nn.Module):
             probs = torch.softmax(F.linear(h, self.logits_head.weight, self.logits_head.bias), dim=-1)
             return int(torch.multinomial(probs, 1, generator=generator))
         mean, std = gaussian_head(F.linear(h, self.mean_head.weight, self.mean_head.bias),
-                                  F.linear(h, self.std_head.weight, self.std_head.bias))
+                                  F.linear(h, self.std_head.weight, self.std_head.bias),
+                                  self.std_max)
         noise = torch.randn(mean.shape, generator=generator)
         return (mean + std * noise).numpy()
 
@@ -256,8 +272,10 @@ class Actor(nn.Module):
                 c = np.cumsum(np.exp(z - z.max()))
                 return int(np.searchsorted(c, rng.random() * c[-1], side="right"))
         else:
+            std_max = self.std_max
+            std = (lambda z: numpy_std(z, std_max)) if std_max else numpy_std
             f = NumpyForward(self._linears, self.activation,
-                             {"mean": (self.mean_head, np.tanh), "std": (self.std_head, numpy_std)})
+                             {"mean": (self.mean_head, np.tanh), "std": (self.std_head, std)})
 
             def sample(obs, rng):
                 out = f(obs)
@@ -328,7 +346,8 @@ def build_models(config, observation_space, action_space) -> tuple[Actor, Critic
     """The run's actor and critic (``hidden_layers`` × ``hidden``, ``activation``)."""
     hidden = (config.hidden,) * config.hidden_layers
     n = int(math.prod(observation_space.shape))
-    return (Actor(n, action_space, hidden=hidden, activation=config.activation),
+    return (Actor(n, action_space, hidden=hidden, activation=config.activation,
+                  std_max=config.std_max),
             Critic(n, hidden=hidden, activation=config.activation))
 
 

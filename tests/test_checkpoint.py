@@ -153,3 +153,18 @@ def test_nothing_in_the_code_base_loads_a_file_with_pickle():
                                           r"\bjoblib\.load|dill\.load", text):
             offenders.append(f"{f.name}: unpickles")
     assert not offenders, offenders
+
+
+def test_a_source_files_std_bound_must_be_a_number(tmp_path):
+    pinball = make_task("pinball-gprime")
+    path = tmp_path / "p.pt"
+    save_source(path, Actor(4, pinball.action_space, std_max=1.0), pinball.observation_space,
+                pinball.action_space, task="pinball-G1", hidden=64, activation="relu")
+    assert load_source(path, pinball).actor.std_max == 1.0
+    obj = torch.load(path, weights_only=True)
+    for bad in ("1", -1.0, float("nan"), True):
+        obj["architecture"]["std_max"] = bad
+        torch.save(obj, path)
+        with pytest.raises(LoadError, match="std_max") as e:
+            load_source(path, pinball)
+        assert "\n" not in str(e.value)

@@ -48,6 +48,7 @@ BAD = [
     (["--source-std-floor", "0.2", "--source-std-ceiling", "0.1"],
      "--source-std-ceiling (0.1) must be ≥ --source-std-floor (0.2), or 0 for none"),
     (["--source-std-ceiling", "-1"], "--source-std-ceiling must be ≥ 0"),
+    (["--std-max", "-1"], "--std-max must be ≥ 0"),
 ]
 
 

@@ -246,3 +246,49 @@ def test_option_numpy_forward_equals_torch_forward():
     tq, tbeta = net(torch.as_tensor(obs).unsqueeze(0))
     np.testing.assert_allclose(q, tq[0].detach().numpy(), rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(beta, tbeta[0].detach().numpy(), rtol=1e-5, atol=1e-6)
+
+
+def test_the_std_bound_is_smooth_and_holds_in_torch_numpy_and_the_source_stack(tmp_path):
+    """--std-max M: σ = s·M/(s + M) on the softplus s, the same in forward, act and the numpy
+    sampler; never above M; a source file keeps its bound and the stacked sources apply it."""
+    from a3c_ptf.call_and_return import SourceStack
+    from a3c_ptf.sources import load_source, save_source
+    from envs.tasks import make_task
+
+    torch.manual_seed(4)
+    box = Box(-1, 1, (2,), np.float32)
+    free, bounded = Actor(4, box), Actor(4, box, std_max=1.0)
+    bounded.load_state_dict(free.state_dict())
+    obs = torch.tensor([[0.3, -0.2, 0.5, 0.1], [1.0, 2.0, -1.0, 0.0]])
+    s = free(obs).stddev.detach()
+    np.testing.assert_allclose(bounded(obs).stddev.detach(), s / (s + 1.0), rtol=1e-6)
+    with torch.no_grad():
+        free.std_head.bias.fill_(500.0)
+        bounded.std_head.bias.fill_(500.0)
+    assert free(obs).stddev.min() > 400 and 0.99 < float(bounded(obs).stddev.detach().max()) <= 1.0
+    # The gradient still reaches the head where σ is at its bound (smooth, not a clamp).
+    bounded.zero_grad()
+    bounded(obs).stddev.sum().backward()
+    assert float(bounded.std_head.bias.grad.abs().min()) > 0
+    sample, rng = bounded.numpy_sampler(), np.random.default_rng(5)
+    draws = np.stack([sample(obs[0].numpy(), rng) for _ in range(20000)])
+    np.testing.assert_allclose(draws.std(0), bounded(obs[:1]).stddev[0].detach(), rtol=0.03)
+    gen = torch.Generator().manual_seed(6)
+    acts = np.stack([bounded.act(obs[0].numpy(), gen) for _ in range(5000)])
+    np.testing.assert_allclose(acts.std(0), bounded(obs[:1]).stddev[0].detach(), rtol=0.05)
+
+    env = make_task("pinball-g")
+    paths = []
+    for i in range(2):
+        torch.manual_seed(10 + i)
+        paths.append(save_source(tmp_path / f"s{i}.pt", Actor(4, env.action_space, std_max=0.5),
+                                 env.observation_space, env.action_space, task="pinball-G1",
+                                 hidden=64, activation="relu"))
+    sources = [load_source(p, env) for p in paths]
+    assert [s.actor.std_max for s in sources] == [0.5, 0.5]
+    stack = SourceStack(sources)
+    assert stack.stacked
+    _, std = stack(obs)
+    for i, src in enumerate(sources):
+        np.testing.assert_allclose(std[:, i], src.actor(obs).stddev, rtol=1e-5)
+    assert float(std.max()) < 0.5
