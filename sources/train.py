@@ -52,9 +52,16 @@ RECIPES = {
 #: 3M steps); 1e-3 does not.
 TASK_RECIPES = {"grid-G4": dict(entropy_coef=0.01, total_steps=1_500_000),
                 **{t: dict(entropy_coef=1e-3) for t in
-                   ("pinball-G2", "pinball-G3", "reacher-R1", "reacher-R2", "reacher-R3",
-                    "reacher-R4")}}
+                   ("pinball-G2", "pinball-G3", "reacher-R1", "reacher-R4")},
+                # R2 and R3 came out bang-bang with 1e-3 alone (the mean saturated at ±1, σ up
+                # to 13.5 there: its clipped action ±1 at random); π's σ is bounded by 1, the
+                # half-width of the action box, so the gradient keeps reaching it.
+                **{t: dict(entropy_coef=1e-3, std_max=1.0) for t in ("reacher-R2", "reacher-R3")}}
 EPISODES = {"pinball": 100, "reacher": 50}
+#: A Gaussian source is degenerate where its σ collapsed (the cross-entropy's gradient grows as
+#: 1/σ², and its applicability mask is almost never 1) or sits far above 1 (actions are clipped
+#: into [-1, 1], so it acts ±1 at random there): min σ below the first, median above the second.
+STD_BOUNDS = (1e-3, 1.0)
 IMPERFECT = (0.40, 0.70)
 
 
@@ -95,6 +102,11 @@ def action_std(path: Path, task_name: str, seed: int = 12345) -> dict | None:
     return {"min": float(s.min()), "median": float(s.median())}
 
 
+def degenerate(std: dict | None) -> bool:
+    """Whether a source's σ (``action_std``'s min / median; None: discrete) is outside STD_BOUNDS."""
+    return std is not None and (std["min"] < STD_BOUNDS[0] or std["median"] > STD_BOUNDS[1])
+
+
 def train_one(task_name: str, logdir: Path, seed: int, workers: int) -> dict:
     domain = get_task(task_name).domain
     recipe = {**RECIPES[domain], **TASK_RECIPES.get(task_name, {})}
@@ -121,9 +133,12 @@ def train_one(task_name: str, logdir: Path, seed: int, workers: int) -> dict:
         return rates[path]
 
     # A3C's Gaussian policies can collapse late in a run (σ → 0 at a saturated mean), so the
-    # shipped policy is the final one if it meets the bar, else the latest snapshot that does.
-    chosen = next((p for p in [run_dir / "policy.pt", *reversed(snaps)]
-                   if rate(p) >= BAR[domain]), None)
+    # shipped policy is the final one if it meets the bar and is not degenerate, else the latest
+    # snapshot that is; failing that, the latest that meets the bar, else the best.
+    candidates = [run_dir / "policy.pt", *reversed(snaps)]
+    chosen = next((p for p in candidates if rate(p) >= BAR[domain]
+                   and not degenerate(action_std(p, task_name))), None) or \
+        next((p for p in candidates if rate(p) >= BAR[domain]), None)
     if chosen is None:
         chosen = max(rates, key=rates.get)
     row["success"] = rates[chosen]

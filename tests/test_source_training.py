@@ -22,3 +22,10 @@ def test_action_std_reads_a_known_sigma_over_the_sources_own_episodes(tmp_path, 
     assert math.isclose(std["min"], 0.05 + 1e-5, rel_tol=1e-4)
     assert math.isclose(std["median"], 0.05 + 1e-5, rel_tol=1e-4)  # the lower of the middle two
     assert source_training.action_std(path, "grid-G1") is None  # discrete: no σ
+
+
+def test_a_source_whose_sigma_collapsed_or_blew_up_is_degenerate():
+    ok = {"min": 0.05, "median": 0.5}
+    assert not source_training.degenerate(ok) and not source_training.degenerate(None)
+    assert source_training.degenerate({**ok, "min": 1e-5})  # reacher-R3's
+    assert source_training.degenerate({**ok, "median": 13.5})  # reacher-R2's
