@@ -80,6 +80,17 @@ def _three_pairs(name, paper, title, task, domain, optimum=None, claims_extra=()
         notes=notes)
 
 
+#: Issue 14's preset panels on the pinball and reacher figures: A3C and PTF-A3C under the
+#: authors' configuration (``--preset authors``: their reward, λ, networks, f, ξ, per-transition
+#: terminations; docs/PRESETS.md), 3 seeds, at the figure's budget. The paper's preset is the
+#: default (``tests/test_presets.py`` holds the two equal), so its panel is the first one.
+AUTHORS_PRESET = {"A3C authors preset": {**A3C, "preset": "authors"},
+                  "PTF-A3C authors preset": {**PTF_A3C, "preset": "authors"}}
+AUTHORS_PANEL = ("the authors' preset: A3C vs PTF-A3C, 3 seeds (their own reward)",
+                 tuple(AUTHORS_PRESET))
+AUTHORS_CLAIM = "(the authors' preset) PTF-A3C ends at or above A3C run with the same preset"
+
+
 #: Pinball's paper reward is normalised by 10,000, so its policy loss is ~1e-3 while the Gaussian
 #: transfer loss is ~1: with λ = 1 the imitation swamps the return, and with 500-step episodes
 #: f(t), counted in episodes, hardly decays within the budget. Two extra variants show each
@@ -88,9 +99,11 @@ PINBALL_CLAIMS = ("(not the paper's) With the authors' λ = 0.01 PTF-A3C learns 
                   "(not the paper's) With t counted in updates PTF-A3C learns faster than A3C")
 PINBALL_EXTRAS = dict(
     extra_methods={"PTF-A3C λ=0.01": {**PTF_A3C, "imitation_coef": 0.01},
-                   "PTF-A3C t in updates": {**PTF_A3C, "transfer_clock": "updates"}},
+                   "PTF-A3C t in updates": {**PTF_A3C, "transfer_clock": "updates"},
+                   **AUTHORS_PRESET},
     extra_panels=(("A3C vs PTF-A3C with the authors' λ = 0.01, or t in updates",
-                   ("A3C", "PTF-A3C", "PTF-A3C λ=0.01", "PTF-A3C t in updates")),),
+                   ("A3C", "PTF-A3C", "PTF-A3C λ=0.01", "PTF-A3C t in updates")),
+                  AUTHORS_PANEL),
     notes="Extra panel: PTF-A3C with the authors' λ = 0.01, and with t counted in updates "
           "(the paper's λ = 1 and t in episodes elsewhere).")
 
@@ -234,6 +247,14 @@ HYPOTHESES = {
     "PTF-A3C relative ξ adaptive quarter clock ε budget mean only": {
         "transfer_scale": "relative", "xi": "adaptive", "transfer_clock": "budget",
         "f_decay": 0.002, "epsilon_clock": "budget", "imitate_mean_only": True},
+    # Round 5, reacher: once imitation has faded π's σ still grows to 300–750 with its mean
+    # saturated (finding 24). With log π of the sampled action, a sample far past ±1 is clipped
+    # to ±1 anyway, so a wider σ costs nothing where ±1 pays; log π of the clipped action (the
+    # authors' reacher and pinball code) takes that incentive away.
+    "PTF-A3C clipped log π": {"log_prob_of": "clipped"},
+    "PTF-A3C relative λ=0.1 ξ adaptive budget clock clipped log π": {
+        "transfer_scale": "relative", "imitation_coef": 0.1, "xi": "adaptive",
+        "transfer_clock": "budget", "log_prob_of": "clipped"},
 }
 
 
@@ -241,7 +262,8 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
     methods = {"A3C": A3C, "PTF-A3C": PTF_A3C,
                **{k: {**PTF_A3C, **v} for k, v in HYPOTHESES.items()},
                "A3C authors preset": {**A3C, "preset": "authors"},
-               "A3C sparse reward": {**A3C, "reward": "sparse"}}
+               "A3C sparse reward": {**A3C, "reward": "sparse"},
+               "A3C clipped log π": {**A3C, "log_prob_of": "clipped"}}
     extra_panels = ()
     if task == "pinball-g":  # a diagnosis: the source g is close to, alone (no option to choose)
         g1 = {"sources": ["sources/pinball-G1.pt"]}
@@ -359,19 +381,21 @@ FIGURES: dict[str, Figure] = {f.name: f for f in [
     _three_pairs("fig8", "Figure 8", "Average discounted return on task g, pinball",
                  "pinball-g", "pinball",
                  claims_extra=("Deep-CAPS ends above A3C and PPO (target close to a source)",
-                               *PINBALL_CLAIMS),
+                               *PINBALL_CLAIMS, AUTHORS_CLAIM),
                  **PINBALL_EXTRAS),
     _three_pairs("fig9", "Figure 9", "Average discounted return on task g′, pinball",
                  "pinball-gprime", "pinball",
                  claims_extra=("Deep-CAPS fails (target far from every source)",
-                               *PINBALL_CLAIMS),
+                               *PINBALL_CLAIMS, AUTHORS_CLAIM),
                  **PINBALL_EXTRAS),
     Figure(
         name="fig10", paper="Figure 10", task="reacher-T", title="PTF on reacher (task T)",
-        methods={"A3C": A3C, "PTF-A3C": PTF_A3C, "PPO": PPO, "PTF-PPO": PTF_PPO},
-        panels=(PAIRS_A3C, PAIRS_PPO), budget=BUDGET["reacher"], seeds=SEEDS["reacher"],
+        methods={"A3C": A3C, "PTF-A3C": PTF_A3C, "PPO": PPO, "PTF-PPO": PTF_PPO,
+                 **AUTHORS_PRESET},
+        panels=(PAIRS_A3C, PAIRS_PPO, AUTHORS_PANEL), budget=BUDGET["reacher"],
+        seeds=SEEDS["reacher"],
         claims=("PTF-A3C reaches a higher return than A3C",
-                "PTF-PPO reaches a higher return than PPO")),
+                "PTF-PPO reaches a higher return than PPO", AUTHORS_CLAIM)),
     Figure(
         name="fig11", paper="Figure 11", task="grid-g",
         title="Influence of the weighting factor f(β_o, t) (Eq. (7)) on PTF-A3C, task g, W",
