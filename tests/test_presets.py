@@ -37,6 +37,13 @@ def test_the_paper_preset_is_the_papers_text_and_default_changes_nothing():
         preset_values("nope", "grid", "a3c")
 
 
+def test_the_default_is_the_papers_preset_so_the_figures_share_its_runs():
+    """The figures' paper-preset panel is their A3C vs PTF-A3C panel (experiments/figures.py):
+    true while every field the paper's text sets has its value in the default config."""
+    default = Config()
+    assert {k: getattr(default, k) for k in PAPER} == PAPER
+
+
 def test_a_run_records_its_preset_and_stops_at_its_episode_budget(tmp_path):
     """An authors-preset grid run (1 × 100 relu6 nets, 1 × 20 option net) ends by episodes."""
     c = _config("--preset", "authors", "--task", "grid-g", "--workers", "1", "--total-episodes",
