@@ -388,6 +388,18 @@ FIGURES: dict[str, Figure] = {f.name: f for f in [
                  claims_extra=("Deep-CAPS fails (target far from every source)",
                                *PINBALL_CLAIMS, AUTHORS_CLAIM),
                  **PINBALL_EXTRAS),
+    *(Figure(
+        name=f"{fig}-long", paper="extra", task=task,
+        title=f"The long view: A3C and PTF-A3C on task {goal}, pinball, to 5M env steps",
+        methods={"A3C": A3C, "PTF-A3C": PTF_A3C}, panels=(PAIRS_A3C,), budget=5_000_000,
+        seeds=3,
+        claims=("After its imitation phase PTF-A3C reaches A3C's level within 5M env steps",),
+        notes="The authors trained pinball for 20,000 episodes (up to 10M env steps). f(t) "
+              "counts finished episodes and halves after 3,000 of them (1.5M env steps at "
+              "500-step episodes): the runs show where the curves go once it has decayed. "
+              "`python -m experiments plot "
+              f"{fig}-long --metric f` draws it.")
+      for fig, task, goal in (("fig8", "pinball-g", "g"), ("fig9", "pinball-gprime", "g′"))),
     Figure(
         name="fig10", paper="Figure 10", task="reacher-T", title="PTF on reacher (task T)",
         methods={"A3C": A3C, "PTF-A3C": PTF_A3C, "PPO": PPO, "PTF-PPO": PTF_PPO,
