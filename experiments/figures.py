@@ -255,6 +255,14 @@ HYPOTHESES = {
     "PTF-A3C relative λ=0.1 ξ adaptive budget clock clipped log π": {
         "transfer_scale": "relative", "imitation_coef": 0.1, "xi": "adaptive",
         "transfer_clock": "budget", "log_prob_of": "clipped"},
+    # ... but with the clipped action σ still grew to 240–580 (seed 1): once nearly every
+    # sample is clipped, the policy gradient no longer reaches σ and the entropy bonus, under
+    # Adam, grows it alone. A smooth bound on π's σ (--std-max 1, the half-width of the action
+    # box) keeps σ where the policy gradient still acts on it.
+    "PTF-A3C std max 1": {"std_max": 1.0},
+    "PTF-A3C relative λ=0.1 ξ adaptive budget clock std max 1": {
+        "transfer_scale": "relative", "imitation_coef": 0.1, "xi": "adaptive",
+        "transfer_clock": "budget", "std_max": 1.0},
 }
 
 
@@ -263,7 +271,8 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
                **{k: {**PTF_A3C, **v} for k, v in HYPOTHESES.items()},
                "A3C authors preset": {**A3C, "preset": "authors"},
                "A3C sparse reward": {**A3C, "reward": "sparse"},
-               "A3C clipped log π": {**A3C, "log_prob_of": "clipped"}}
+               "A3C clipped log π": {**A3C, "log_prob_of": "clipped"},
+               "A3C std max 1": {**A3C, "std_max": 1.0}}
     extra_panels = ()
     if task == "pinball-g":  # a diagnosis: the source g is close to, alone (no option to choose)
         g1 = {"sources": ["sources/pinball-G1.pt"]}
