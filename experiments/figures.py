@@ -49,6 +49,17 @@ class Figure:
     claims: tuple[str, ...] = ()  # the paper's claims this figure checks
     notes: str = ""
 
+    @property
+    def other_scale(self) -> tuple[str, ...]:
+        """The methods trained on another reward than the figure's (``reward``, or a preset
+        that sets one): their returns are in other units, so they set no threshold. A success
+        rate is comparable across rewards: then none is."""
+        if self.metric not in ("discounted_return", "episodic_return"):
+            return ()
+        return tuple(m for m, o in self.methods.items()
+                     if o.get("reward") or (o.get("preset") == "authors"
+                                            and self.domain == "pinball"))
+
     def __post_init__(self):
         for title, members in self.panels:
             missing = [m for m in members if m not in self.methods]

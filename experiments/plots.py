@@ -50,7 +50,8 @@ def plot_figure(figure: Figure, out: Path, budget: int | None = None,
                             for p in by_seed.values() for k in p})
             raise ValueError(f"no completed run of {figure.name} logged {metric!r}; its "
                              f"progress columns: {', '.join(known) or 'none (no runs yet)'}")
-        summaries, _ = summarize(curves, budget, figure.optimum)
+        summaries, _ = summarize(curves, budget, figure.optimum,
+                                 other_scale=figure.other_scale)
     colours = method_colours(figure)
     n = len(figure.panels)
     fig, axes = plt.subplots(1, n, figsize=(4.6 * n, 3.6), squeeze=False, sharey=True)

@@ -118,8 +118,8 @@ def threshold_text(figure: Figure, summaries: dict, thr: float) -> str:
         return ""
     if figure.optimum is not None:
         return f"Threshold: {pct} of the optimal return {figure.optimum} = {thr:.3f}."
-    best = max((s for s in summaries.values() if s.seeds), key=lambda s: s.final.value,
-               default=None)
+    best = max((s for m, s in summaries.items() if s.seeds and m not in figure.other_scale),
+               key=lambda s: s.final.value, default=None)
     name = next((m for m, s in summaries.items() if s is best), "?")
     return (f"Threshold: {pct} of the way from min(0, lowest initial return) to the best final "
             f"return ({name}, {best.final.value:.3f}) = {thr:.3f}." if best else "")
@@ -173,7 +173,8 @@ def figure_section(figure: Figure, out: Path, verdicts: dict, doc: Path = RESULT
     if n_runs == 0:
         body.append(f"_No completed runs at budget {budget:,} yet._")
     else:
-        summaries, thr = summarize(load_curves(figure, out, budget), budget, figure.optimum)
+        summaries, thr = summarize(load_curves(figure, out, budget), budget, figure.optimum,
+                                   other_scale=figure.other_scale)
         image = plot_figure(figure, out, budget, image_dir, summaries=summaries)
         write_summary_csv(figure, out, summaries, thr)
         seeds = sorted({s for v in done.values() for s in v})

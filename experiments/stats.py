@@ -250,11 +250,14 @@ class MethodSummary:
 
 
 def summarize(runs: dict[str, dict[int, tuple]], budget: float, optimum: float | None = None,
-              window: int = SMOOTH_WINDOW, points: int = GRID_POINTS):
+              window: int = SMOOTH_WINDOW, points: int = GRID_POINTS,
+              other_scale: tuple[str, ...] = ()):
     """Per-method summaries and the threshold used.
 
     ``runs``: method → {seed: (env steps, values)}. The threshold is 90 % of ``optimum`` if
-    given, else of the best method's mean final value (see :func:`threshold`).
+    given, else of the best method's mean final value (see :func:`threshold`); the methods in
+    ``other_scale`` (trained on another reward, so their return is in other units) set no
+    threshold.
     """
     grid = step_grid(budget, points)
     out: dict[str, MethodSummary] = {}
@@ -275,7 +278,7 @@ def summarize(runs: dict[str, dict[int, tuple]], budget: float, optimum: float |
         s.auc, s.auc_iqm = Estimate.of(aucs), Estimate.of(aucs, iqm)
         s.initial = Estimate.of([initial_value(grid, c, budget) for c in curves])
         out[method] = s
-    finite = [s for s in out.values() if math.isfinite(s.final.value)]
+    finite = [s for m, s in out.items() if math.isfinite(s.final.value) and m not in other_scale]
     if optimum is not None:
         target = optimum
     elif finite:

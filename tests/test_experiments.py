@@ -460,3 +460,20 @@ def test_the_scaling_study_runs_on_grid_g_in_its_own_folder():
     assert scaling.scaling_figure((1,)).name == "scaling"
     with pytest.raises(ValueError, match="allowed: grid-gprime, grid-g"):
         scaling.scaling_figure((1,), task="pinball-g")
+
+
+def test_a_method_on_another_reward_sets_no_threshold():
+    """fig8's authors' preset trains on +10 at the goal: its returns would set the threshold
+    out of the other methods' reach."""
+    from experiments.figures import FIGURES
+    from experiments.stats import summarize
+
+    fig8 = FIGURES["fig8"]
+    assert fig8.other_scale == ("A3C authors preset", "PTF-A3C authors preset")
+    assert FIGURES["h-pinball-g"].other_scale == ()  # success rates: comparable
+    assert FIGURES["fig10"].other_scale == ()  # the authors' reacher reward is the paper's
+    x = np.linspace(0, 1000, 11)
+    runs = {"A3C": {1: (x, x / 1000)}, "A3C authors preset": {1: (x, 10 * x / 1000)}}
+    _, thr = summarize(runs, 1000, other_scale=fig8.other_scale)
+    _, thr_all = summarize(runs, 1000)
+    assert thr < 1 < thr_all
