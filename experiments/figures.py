@@ -316,6 +316,21 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
                            "PTF-A3C G1 only relative eighth clock mean ≤ 0.9",
                            "PTF-A3C G1 only relative eighth clock mean only ≤ 0.9",
                            "PTF-A3C G1 only relative value gate")))
+    domain = task.split("-")[0]
+    if domain in ("grid", "pinball"):  # round 5: Deep-CAPS's primitives among PTF's options
+        from envs.tasks import SOURCE_TASKS
+        from sources.primitives import NAMES
+        with_primitives = {"sources": [f"sources/{t}.pt" for t in SOURCE_TASKS[domain]]
+                           + [f"sources/primitive/{domain}-{n}.pt" for n in NAMES[domain]]}
+        methods["PTF-A3C with primitives"] = {**PTF_A3C, **with_primitives}
+        methods["PTF-A3C value gate with primitives"] = {**PTF_A3C, **with_primitives,
+                                                         "transfer_gate": "value"}
+        methods["PTF-A3C relative with primitives"] = {**PTF_A3C, **with_primitives,
+                                                       "transfer_scale": "relative"}
+        extra_panels += (("round 5: the primitive policies among the options",
+                          ("A3C", "PTF-A3C", "PTF-A3C with primitives",
+                           "PTF-A3C value gate with primitives",
+                           "PTF-A3C relative with primitives")),)
     if task.startswith("pinball"):  # round 4: the gate where V(s) starts at 0, not below
         extra_panels += (("round 4: the value gate on the sparse reward (compare success rates)",
                           ("A3C", "PTF-A3C value gate", "A3C sparse reward",
