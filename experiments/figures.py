@@ -341,7 +341,11 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
                           "PTF-A3C relative λ=0.1 ξ adaptive budget clock mean only σ ≥ 0.1",
                           "PTF-A3C σ ≤ 0.5",
                           "PTF-A3C relative λ=0.1 ξ adaptive budget clock σ ≤ 0.5",
-                          "PTF-A3C relative λ=0.1 ξ adaptive budget clock σ ≤ 0.5 mean ≤ 0.9")),)
+                          "PTF-A3C relative λ=0.1 ξ adaptive budget clock σ ≤ 0.5 mean ≤ 0.9")),
+                        ("round 5: π's σ bounded (--std-max 1), log π of the clipped action",
+                         ("A3C", "A3C std max 1", "PTF-A3C clipped log π", "PTF-A3C std max 1",
+                          "PTF-A3C relative λ=0.1 ξ adaptive budget clock",
+                          "PTF-A3C relative λ=0.1 ξ adaptive budget clock std max 1")))
     return Figure(
         name=name, paper="extra", task=task,
         title=f"Hypotheses for a PTF-A3C default that transfers, {task} (exploration)",
