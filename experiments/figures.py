@@ -277,6 +277,14 @@ HYPOTHESES = {
 }
 
 
+def sources_with_primitives(domain: str) -> list[str]:
+    """The domain's shipped sources, then its primitive policies (``sources/primitives.py``)."""
+    from envs.tasks import SOURCE_TASKS
+    from sources.primitives import NAMES
+    return ([f"sources/{t}.pt" for t in SOURCE_TASKS[domain]]
+            + [f"sources/primitive/{domain}-{n}.pt" for n in NAMES[domain]])
+
+
 def _hypotheses(name: str, task: str, budget: int) -> Figure:
     methods = {"A3C": A3C, "PTF-A3C": PTF_A3C,
                **{k: {**PTF_A3C, **v} for k, v in HYPOTHESES.items()},
@@ -318,10 +326,7 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
                            "PTF-A3C G1 only relative value gate")))
     domain = task.split("-")[0]
     if domain in ("grid", "pinball"):  # round 5: Deep-CAPS's primitives among PTF's options
-        from envs.tasks import SOURCE_TASKS
-        from sources.primitives import NAMES
-        with_primitives = {"sources": [f"sources/{t}.pt" for t in SOURCE_TASKS[domain]]
-                           + [f"sources/primitive/{domain}-{n}.pt" for n in NAMES[domain]]}
+        with_primitives = {"sources": sources_with_primitives(domain)}
         methods["PTF-A3C with primitives"] = {**PTF_A3C, **with_primitives}
         methods["PTF-A3C value gate with primitives"] = {**PTF_A3C, **with_primitives,
                                                          "transfer_gate": "value"}
@@ -439,6 +444,21 @@ FIGURES: dict[str, Figure] = {f.name: f for f in [
               "`python -m experiments plot "
               f"{fig}-long --metric f` draws it.")
       for fig, task, goal in (("fig8", "pinball-g", "g"), ("fig9", "pinball-gprime", "g′"))),
+    Figure(
+        name="main-job", paper="extra", task="pinball-gprime",
+        title="The README's main job: `python launch.py --workers 2 --env pinball`, against "
+              "`--algo a3c`",
+        methods={"A3C": A3C, "PTF-A3C": PTF_A3C,
+                 "PTF-A3C relative with primitives": {
+                     **PTF_A3C, "transfer_scale": "relative",
+                     "sources": sources_with_primitives("pinball")}},
+        panels=(PAIRS_A3C, ("A3C vs the best pinball configuration (docs/TRANSFER.md, finding 33)",
+                            ("A3C", "PTF-A3C relative with primitives"))),
+        budget=2_000_000, seeds=3, workers=2, metric="success_rate",
+        claims=("Within the default budget PTF-A3C's success rate rises above A3C's",),
+        notes="The main job's settings: task pinball-gprime, 2 workers, 2M env steps (the "
+              "defaults); the success rate over the last 100 episodes is what its progress line "
+              "shows."),
     Figure(
         name="fig10", paper="Figure 10", task="reacher-T", title="PTF on reacher (task T)",
         methods={"A3C": A3C, "PTF-A3C": PTF_A3C, "PPO": PPO, "PTF-PPO": PTF_PPO,
