@@ -49,6 +49,17 @@ class Figure:
     claims: tuple[str, ...] = ()  # the paper's claims this figure checks
     notes: str = ""
 
+    @property
+    def other_scale(self) -> tuple[str, ...]:
+        """The methods trained on another reward than the figure's (``reward``, or a preset
+        that sets one): their returns are in other units, so they set no threshold. A success
+        rate is comparable across rewards: then none is."""
+        if self.metric not in ("discounted_return", "episodic_return"):
+            return ()
+        return tuple(m for m, o in self.methods.items()
+                     if o.get("reward") or (o.get("preset") == "authors"
+                                            and self.domain == "pinball"))
+
     def __post_init__(self):
         for title, members in self.panels:
             missing = [m for m in members if m not in self.methods]
@@ -80,6 +91,17 @@ def _three_pairs(name, paper, title, task, domain, optimum=None, claims_extra=()
         notes=notes)
 
 
+#: Issue 14's preset panels on the pinball and reacher figures: A3C and PTF-A3C under the
+#: authors' configuration (``--preset authors``: their reward, λ, networks, f, ξ, per-transition
+#: terminations; docs/PRESETS.md), 3 seeds, at the figure's budget. The paper's preset is the
+#: default (``tests/test_presets.py`` holds the two equal), so its panel is the first one.
+AUTHORS_PRESET = {"A3C authors preset": {**A3C, "preset": "authors"},
+                  "PTF-A3C authors preset": {**PTF_A3C, "preset": "authors"}}
+AUTHORS_PANEL = ("the authors' preset: A3C vs PTF-A3C, 3 seeds (their own reward)",
+                 tuple(AUTHORS_PRESET))
+AUTHORS_CLAIM = "(the authors' preset) PTF-A3C ends at or above A3C run with the same preset"
+
+
 #: Pinball's paper reward is normalised by 10,000, so its policy loss is ~1e-3 while the Gaussian
 #: transfer loss is ~1: with λ = 1 the imitation swamps the return, and with 500-step episodes
 #: f(t), counted in episodes, hardly decays within the budget. Two extra variants show each
@@ -88,9 +110,11 @@ PINBALL_CLAIMS = ("(not the paper's) With the authors' λ = 0.01 PTF-A3C learns 
                   "(not the paper's) With t counted in updates PTF-A3C learns faster than A3C")
 PINBALL_EXTRAS = dict(
     extra_methods={"PTF-A3C λ=0.01": {**PTF_A3C, "imitation_coef": 0.01},
-                   "PTF-A3C t in updates": {**PTF_A3C, "transfer_clock": "updates"}},
+                   "PTF-A3C t in updates": {**PTF_A3C, "transfer_clock": "updates"},
+                   **AUTHORS_PRESET},
     extra_panels=(("A3C vs PTF-A3C with the authors' λ = 0.01, or t in updates",
-                   ("A3C", "PTF-A3C", "PTF-A3C λ=0.01", "PTF-A3C t in updates")),),
+                   ("A3C", "PTF-A3C", "PTF-A3C λ=0.01", "PTF-A3C t in updates")),
+                  AUTHORS_PANEL),
     notes="Extra panel: PTF-A3C with the authors' λ = 0.01, and with t counted in updates "
           "(the paper's λ = 1 and t in episodes elsewhere).")
 
@@ -234,14 +258,40 @@ HYPOTHESES = {
     "PTF-A3C relative ξ adaptive quarter clock ε budget mean only": {
         "transfer_scale": "relative", "xi": "adaptive", "transfer_clock": "budget",
         "f_decay": 0.002, "epsilon_clock": "budget", "imitate_mean_only": True},
+    # Round 5, reacher: once imitation has faded π's σ still grows to 300–750 with its mean
+    # saturated (finding 24). With log π of the sampled action, a sample far past ±1 is clipped
+    # to ±1 anyway, so a wider σ costs nothing where ±1 pays; log π of the clipped action (the
+    # authors' reacher and pinball code) takes that incentive away.
+    "PTF-A3C clipped log π": {"log_prob_of": "clipped"},
+    "PTF-A3C relative λ=0.1 ξ adaptive budget clock clipped log π": {
+        "transfer_scale": "relative", "imitation_coef": 0.1, "xi": "adaptive",
+        "transfer_clock": "budget", "log_prob_of": "clipped"},
+    # ... but with the clipped action σ still grew to 240–580 (seed 1): once nearly every
+    # sample is clipped, the policy gradient no longer reaches σ and the entropy bonus, under
+    # Adam, grows it alone. A smooth bound on π's σ (--std-max 1, the half-width of the action
+    # box) keeps σ where the policy gradient still acts on it.
+    "PTF-A3C std max 1": {"std_max": 1.0},
+    "PTF-A3C relative λ=0.1 ξ adaptive budget clock std max 1": {
+        "transfer_scale": "relative", "imitation_coef": 0.1, "xi": "adaptive",
+        "transfer_clock": "budget", "std_max": 1.0},
 }
+
+
+def sources_with_primitives(domain: str) -> list[str]:
+    """The domain's shipped sources, then its primitive policies (``sources/primitives.py``)."""
+    from envs.tasks import SOURCE_TASKS
+    from sources.primitives import NAMES
+    return ([f"sources/{t}.pt" for t in SOURCE_TASKS[domain]]
+            + [f"sources/primitive/{domain}-{n}.pt" for n in NAMES[domain]])
 
 
 def _hypotheses(name: str, task: str, budget: int) -> Figure:
     methods = {"A3C": A3C, "PTF-A3C": PTF_A3C,
                **{k: {**PTF_A3C, **v} for k, v in HYPOTHESES.items()},
                "A3C authors preset": {**A3C, "preset": "authors"},
-               "A3C sparse reward": {**A3C, "reward": "sparse"}}
+               "A3C sparse reward": {**A3C, "reward": "sparse"},
+               "A3C clipped log π": {**A3C, "log_prob_of": "clipped"},
+               "A3C std max 1": {**A3C, "std_max": 1.0}}
     extra_panels = ()
     if task == "pinball-g":  # a diagnosis: the source g is close to, alone (no option to choose)
         g1 = {"sources": ["sources/pinball-G1.pt"]}
@@ -274,6 +324,18 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
                            "PTF-A3C G1 only relative eighth clock mean ≤ 0.9",
                            "PTF-A3C G1 only relative eighth clock mean only ≤ 0.9",
                            "PTF-A3C G1 only relative value gate")))
+    domain = task.split("-")[0]
+    if domain in ("grid", "pinball"):  # round 5: Deep-CAPS's primitives among PTF's options
+        with_primitives = {"sources": sources_with_primitives(domain)}
+        methods["PTF-A3C with primitives"] = {**PTF_A3C, **with_primitives}
+        methods["PTF-A3C value gate with primitives"] = {**PTF_A3C, **with_primitives,
+                                                         "transfer_gate": "value"}
+        methods["PTF-A3C relative with primitives"] = {**PTF_A3C, **with_primitives,
+                                                       "transfer_scale": "relative"}
+        extra_panels += (("round 5: the primitive policies among the options",
+                          ("A3C", "PTF-A3C", "PTF-A3C with primitives",
+                           "PTF-A3C value gate with primitives",
+                           "PTF-A3C relative with primitives")),)
     if task.startswith("pinball"):  # round 4: the gate where V(s) starts at 0, not below
         extra_panels += (("round 4: the value gate on the sparse reward (compare success rates)",
                           ("A3C", "PTF-A3C value gate", "A3C sparse reward",
@@ -284,7 +346,11 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
                           "PTF-A3C relative λ=0.1 ξ adaptive budget clock mean only σ ≥ 0.1",
                           "PTF-A3C σ ≤ 0.5",
                           "PTF-A3C relative λ=0.1 ξ adaptive budget clock σ ≤ 0.5",
-                          "PTF-A3C relative λ=0.1 ξ adaptive budget clock σ ≤ 0.5 mean ≤ 0.9")),)
+                          "PTF-A3C relative λ=0.1 ξ adaptive budget clock σ ≤ 0.5 mean ≤ 0.9")),
+                        ("round 5: π's σ bounded (--std-max 1), log π of the clipped action",
+                         ("A3C", "A3C std max 1", "PTF-A3C clipped log π", "PTF-A3C std max 1",
+                          "PTF-A3C relative λ=0.1 ξ adaptive budget clock",
+                          "PTF-A3C relative λ=0.1 ξ adaptive budget clock std max 1")))
     return Figure(
         name=name, paper="extra", task=task,
         title=f"Hypotheses for a PTF-A3C default that transfers, {task} (exploration)",
@@ -359,19 +425,48 @@ FIGURES: dict[str, Figure] = {f.name: f for f in [
     _three_pairs("fig8", "Figure 8", "Average discounted return on task g, pinball",
                  "pinball-g", "pinball",
                  claims_extra=("Deep-CAPS ends above A3C and PPO (target close to a source)",
-                               *PINBALL_CLAIMS),
+                               *PINBALL_CLAIMS, AUTHORS_CLAIM),
                  **PINBALL_EXTRAS),
     _three_pairs("fig9", "Figure 9", "Average discounted return on task g′, pinball",
                  "pinball-gprime", "pinball",
                  claims_extra=("Deep-CAPS fails (target far from every source)",
-                               *PINBALL_CLAIMS),
+                               *PINBALL_CLAIMS, AUTHORS_CLAIM),
                  **PINBALL_EXTRAS),
+    *(Figure(
+        name=f"{fig}-long", paper="extra", task=task,
+        title=f"The long view: A3C and PTF-A3C on task {goal}, pinball, to 5M env steps",
+        methods={"A3C": A3C, "PTF-A3C": PTF_A3C}, panels=(PAIRS_A3C,), budget=5_000_000,
+        seeds=3,
+        claims=("After its imitation phase PTF-A3C reaches A3C's level within 5M env steps",),
+        notes="The authors trained pinball for 20,000 episodes (up to 10M env steps). f(t) "
+              "counts finished episodes and halves after 3,000 of them (1.5M env steps at "
+              "500-step episodes): the runs show where the curves go once it has decayed. "
+              "`python -m experiments plot "
+              f"{fig}-long --metric f` draws it.")
+      for fig, task, goal in (("fig8", "pinball-g", "g"), ("fig9", "pinball-gprime", "g′"))),
+    Figure(
+        name="main-job", paper="extra", task="pinball-gprime",
+        title="The README's main job: `python launch.py --workers 2 --env pinball`, against "
+              "`--algo a3c`",
+        methods={"A3C": A3C, "PTF-A3C": PTF_A3C,
+                 "PTF-A3C relative with primitives": {
+                     **PTF_A3C, "transfer_scale": "relative",
+                     "sources": sources_with_primitives("pinball")}},
+        panels=(PAIRS_A3C, ("A3C vs the best pinball configuration (docs/TRANSFER.md, finding 33)",
+                            ("A3C", "PTF-A3C relative with primitives"))),
+        budget=2_000_000, seeds=3, workers=2, metric="success_rate",
+        claims=("Within the default budget PTF-A3C's success rate rises above A3C's",),
+        notes="The main job's settings: task pinball-gprime, 2 workers, 2M env steps (the "
+              "defaults); the success rate over the last 100 episodes is what its progress line "
+              "shows."),
     Figure(
         name="fig10", paper="Figure 10", task="reacher-T", title="PTF on reacher (task T)",
-        methods={"A3C": A3C, "PTF-A3C": PTF_A3C, "PPO": PPO, "PTF-PPO": PTF_PPO},
-        panels=(PAIRS_A3C, PAIRS_PPO), budget=BUDGET["reacher"], seeds=SEEDS["reacher"],
+        methods={"A3C": A3C, "PTF-A3C": PTF_A3C, "PPO": PPO, "PTF-PPO": PTF_PPO,
+                 **AUTHORS_PRESET},
+        panels=(PAIRS_A3C, PAIRS_PPO, AUTHORS_PANEL), budget=BUDGET["reacher"],
+        seeds=SEEDS["reacher"],
         claims=("PTF-A3C reaches a higher return than A3C",
-                "PTF-PPO reaches a higher return than PPO")),
+                "PTF-PPO reaches a higher return than PPO", AUTHORS_CLAIM)),
     Figure(
         name="fig11", paper="Figure 11", task="grid-g",
         title="Influence of the weighting factor f(β_o, t) (Eq. (7)) on PTF-A3C, task g, W",
