@@ -452,7 +452,7 @@ FIGURES: dict[str, Figure] = {f.name: f for f in [
                  "PTF-A3C relative with primitives": {
                      **PTF_A3C, "transfer_scale": "relative",
                      "sources": sources_with_primitives("pinball")}},
-        panels=(PAIRS_A3C, ("A3C vs the best pinball configuration (docs/TRANSFER.md, finding 33)",
+        panels=(PAIRS_A3C, ("A3C vs the relative scale with the primitives",
                             ("A3C", "PTF-A3C relative with primitives"))),
         budget=2_000_000, seeds=3, workers=2, metric="success_rate",
         claims=("Within the default budget PTF-A3C's success rate rises above A3C's",),
