@@ -15,7 +15,7 @@ the same in every state:
 
 Passed with ``--sources`` beside the shipped sources, the option learner can compose them
 (a source's route, then a push), as Deep-CAPS does when it executes them (docs/TRANSFER.md,
-round 5). Files are small and deterministic: regenerating gives the same bytes' numbers.
+round 5). Files are small and deterministic: regenerating them gives the same numbers.
 """
 from __future__ import annotations
 
@@ -45,9 +45,9 @@ NAMES = {"pinball": ("x+", "y+", "x-", "y-", "null"), "reacher": ("d1+", "d2+", 
          "grid": ("y-", "x-", "y+", "x+")}
 
 
-def primitive_actor(template, action) -> torch.nn.Module:
-    """A copy of ``template`` (an Actor) with zero weights whose heads give ``action`` always."""
-    actor = type(template)(template.obs_dim, _space(template), hidden=_hidden(template),
+def primitive_actor(template, action_space, action) -> torch.nn.Module:
+    """An actor shaped as ``template`` with zero weights whose heads give ``action`` always."""
+    actor = type(template)(template.obs_dim, action_space, hidden=_hidden(template),
                            activation=template.activation)
     with torch.no_grad():
         for p in actor.parameters():
@@ -68,22 +68,13 @@ def _hidden(actor) -> tuple[int, ...]:
     return tuple(m.out_features for m in actor._linears)
 
 
-def _space(actor):
-    import gymnasium as gym
-    import numpy as np
-    if actor.discrete:
-        return gym.spaces.Discrete(actor.action_dim)
-    return gym.spaces.Box(-1.0, 1.0, (actor.action_dim,), np.float32)
-
-
 def write_primitives(domain: str, out: Path = OUT) -> list[Path]:
     """The domain's primitives as source files in ``out``, named ``<domain>-<push>.pt``."""
     env = get_task(SOURCE_TASKS[domain][0]).make()
     template = load_source(default_source_paths(domain)[0], env).actor
-    names = NAMES[domain]
     paths = []
-    for name, action in zip(names, primitive_actions(env.action_space), strict=True):
-        actor = primitive_actor(template, action)
+    for name, action in zip(NAMES[domain], primitive_actions(env.action_space), strict=True):
+        actor = primitive_actor(template, env.action_space, action)
         paths.append(save_source(out / f"{domain}-{name}.pt", actor, env.observation_space,
                                  env.action_space, task=f"primitive {name}",
                                  hidden=_hidden(template), activation=template.activation))
