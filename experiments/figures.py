@@ -56,9 +56,10 @@ class Figure:
         rate is comparable across rewards: then none is."""
         if self.metric not in ("discounted_return", "episodic_return"):
             return ()
+        from a3c_ptf.presets import preset_values
         return tuple(m for m, o in self.methods.items()
-                     if o.get("reward") or (o.get("preset") == "authors"
-                                            and self.domain == "pinball"))
+                     if o.get("reward") or preset_values(o.get("preset", "default"),
+                                                         self.domain, o["algo"]).get("reward"))
 
     def __post_init__(self):
         for title, members in self.panels:
