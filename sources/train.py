@@ -126,25 +126,31 @@ def train_one(task_name: str, logdir: Path, seed: int, workers: int) -> dict:
     snaps = sorted((run_dir / "snapshots").glob("policy_*.pt"),
                    key=lambda p: int(p.stem.split("_")[1]))
     rates: dict[Path, float] = {}
+    stds: dict[Path, dict | None] = {}
 
     def rate(path: Path) -> float:
         if path not in rates:
             rates[path] = measure(path, task_name)
         return rates[path]
 
+    def std(path: Path) -> dict | None:
+        if path not in stds:
+            stds[path] = action_std(path, task_name)
+        return stds[path]
+
     # A3C's Gaussian policies can collapse late in a run (σ → 0 at a saturated mean), so the
     # shipped policy is the final one if it meets the bar and is not degenerate, else the latest
     # snapshot that is; failing that, the latest that meets the bar, else the best.
     candidates = [run_dir / "policy.pt", *reversed(snaps)]
     chosen = next((p for p in candidates if rate(p) >= BAR[domain]
-                   and not degenerate(action_std(p, task_name))), None) or \
+                   and not degenerate(std(p))), None) or \
         next((p for p in candidates if rate(p) >= BAR[domain]), None)
     if chosen is None:
         chosen = max(rates, key=rates.get)
     row["success"] = rates[chosen]
     row["from"] = "final policy" if chosen.name == "policy.pt" else \
         f"snapshot at {int(chosen.stem.split('_')[1]):,} steps"
-    row["std"] = action_std(chosen, task_name)
+    row["std"] = std(chosen)
     if row["success"] >= BAR[domain]:
         shutil.copy(chosen, ROOT / "sources" / f"{task_name}.pt")
         row["shipped"] = True
