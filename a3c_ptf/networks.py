@@ -64,9 +64,9 @@ def gaussian_head(mean: Tensor, std: Tensor, std_max: float = 0.0) -> tuple[Tens
 def bound_std(sigma, std_max: float):
     """σ·M/(σ + M): σ itself while σ ≪ M, never above M (``--std-max``; tensors or arrays).
 
-    Actions are clipped into [-1, 1], so a σ far above 1 samples ±1 whatever its value: the
-    policy gradient then no longer acts on σ, and the entropy bonus alone, under Adam, grows it
-    without bound (docs/TRANSFER.md, round 5). The bound keeps σ where the gradient reaches it.
+    Actions are clipped into [-1, 1], so a σ far above 1 samples ±1 whatever its value and the
+    policy gradient barely acts on it; on reacher π's σ grew into the hundreds (docs/TRANSFER.md,
+    findings 23 and 29). The bound keeps σ where the gradient reaches it.
     """
     return sigma * std_max / (sigma + std_max)
 
