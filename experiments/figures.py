@@ -268,9 +268,8 @@ HYPOTHESES = {
         "transfer_scale": "relative", "imitation_coef": 0.1, "xi": "adaptive",
         "transfer_clock": "budget", "log_prob_of": "clipped"},
     # ... but with the clipped action σ still grew to 240–580 (seed 1): once nearly every
-    # sample is clipped, the policy gradient no longer reaches σ and the entropy bonus, under
-    # Adam, grows it alone. A smooth bound on π's σ (--std-max 1, the half-width of the action
-    # box) keeps σ where the policy gradient still acts on it.
+    # sample is clipped, the policy gradient barely reaches σ. A smooth bound on π's σ
+    # (--std-max 1, the half-width of the action box) keeps σ where it still acts on it.
     "PTF-A3C std max 1": {"std_max": 1.0},
     "PTF-A3C relative λ=0.1 ξ adaptive budget clock std max 1": {
         "transfer_scale": "relative", "imitation_coef": 0.1, "xi": "adaptive",
