@@ -332,10 +332,18 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
                                                          "transfer_gate": "value"}
         methods["PTF-A3C relative with primitives"] = {**PTF_A3C, **with_primitives,
                                                        "transfer_scale": "relative"}
+        # Round 6: a stronger share (the grid's transfer needs imitation above the gradient).
+        for lam in (3.0, 10.0):
+            methods[f"PTF-A3C relative λ={lam:g} with primitives"] = {
+                **methods["PTF-A3C relative with primitives"], "imitation_coef": lam}
         extra_panels += (("round 5: the primitive policies among the options",
                           ("A3C", "PTF-A3C", "PTF-A3C with primitives",
                            "PTF-A3C value gate with primitives",
-                           "PTF-A3C relative with primitives")),)
+                           "PTF-A3C relative with primitives")),
+                         ("round 6: the relative scale's share λ, with the primitives",
+                          ("A3C", "PTF-A3C relative with primitives",
+                           "PTF-A3C relative λ=3 with primitives",
+                           "PTF-A3C relative λ=10 with primitives")))
     if task.startswith("pinball"):  # round 4: the gate where V(s) starts at 0, not below
         extra_panels += (("round 4: the value gate on the sparse reward (compare success rates)",
                           ("A3C", "PTF-A3C value gate", "A3C sparse reward",
