@@ -462,7 +462,7 @@ FIGURES: dict[str, Figure] = {f.name: f for f in [
                      "sources": sources_with_primitives("pinball")}},
         panels=(PAIRS_A3C, ("A3C vs the relative scale with the primitives",
                             ("A3C", "PTF-A3C relative with primitives"))),
-        budget=2_000_000, seeds=3, workers=2, metric="success_rate",
+        budget=2_000_000, seeds=10, workers=2, metric="success_rate",
         claims=("Within the default budget PTF-A3C's success rate rises above A3C's",),
         notes="The main job's settings: task pinball-gprime, 2 workers, 2M env steps (the "
               "defaults); the success rate over the last 100 episodes is what its progress line "
