@@ -147,3 +147,28 @@ def test_a_late_row_mark_does_not_write_the_row_twice(tmp_path):
     board.log_if_due()
     board.close()
     assert [int(r["env_steps"]) for r in _rows(tmp_path / "progress.csv")] == [5012, 10_020]
+
+
+@pytest.mark.parametrize("last_count, rows", [(10_020, [10_020]), (10_500, [10_020, 10_500])])
+def test_the_final_row_is_written_once(tmp_path, last_count, rows):
+    """The row forced at the end of a run is skipped when the last row already has its count."""
+    from a3c_ptf.contract import Counter
+    from workers.metrics import MetricsBoard
+
+    class Counters:
+        value = 10_020
+
+        def get(self, name):
+            return self.value if name == Counter.ENV_STEPS else 0
+
+        def snapshot(self):
+            return {"env_steps": self.value, "episodes": 0, "batches_dropped": 0,
+                    "transitions_received": 0}
+
+    counters = Counters()
+    board = MetricsBoard(tmp_path, _config(tmp_path, log_every_steps=5000, log_every=1e9),
+                         counters, [], quiet=True)
+    board.log_if_due()
+    counters.value = last_count
+    board.close(final=True)
+    assert [int(r["env_steps"]) for r in _rows(tmp_path / "progress.csv")] == rows

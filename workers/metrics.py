@@ -219,7 +219,8 @@ class MetricsBoard:
 
     def close(self, final: bool = False) -> None:
         if final:
-            self.log_if_due(force=True)
+            if self.counters.get(Counter.ENV_STEPS) > self.last_steps:  # else that row is written
+                self.log_if_due(force=True)
             write_hparams(self.writer, self.config, self.run_dir, self.last_steps, self.recent,
                           self.option_names)
         self.writer.flush()
