@@ -50,22 +50,24 @@ def option_value_upon_arrival(q_target_next: np.ndarray, beta_next: np.ndarray,
 
 
 def option_value_target(rewards: np.ndarray, terminated: np.ndarray, upon_arrival: np.ndarray,
-                        gamma: float, out: np.ndarray | None = None) -> np.ndarray:
+                        gamma: float, out: np.ndarray | None = None,
+                        discount: np.ndarray | None = None) -> np.ndarray:
     """Alg. 2 l. 5: y = r + γ(1 − terminated)·U(s′, ·), one target per option, [B, n] (into
-    ``out``, which may be ``upon_arrival``)."""
-    discount = np.subtract(ONE, terminated)  # 0-d constants, not Python floats: see ONE
-    discount *= np.float32(gamma)
+    ``out``, which may be ``upon_arrival``; ``discount``: a [B] scratch buffer)."""
+    discount = np.subtract(ONE, terminated, out=discount)  # 0-d constants, not Python floats
+    discount *= gamma if isinstance(gamma, np.float32) else np.float32(gamma)
     out = np.multiply(discount[:, None], upon_arrival, out=out)
     out += rewards[:, None]
     return out
 
 
 def option_value_loss(q: np.ndarray, y: np.ndarray, masks: np.ndarray,
-                      out: np.ndarray | None = None) -> tuple[float, np.ndarray]:
+                      out: np.ndarray | None = None,
+                      diff: np.ndarray | None = None) -> tuple[float, np.ndarray]:
     """Alg. 2 l. 6: Σ_b Σ_o m_{b,o}(y_{b,o} − Q_{b,o})² / B, and its gradient with respect to Q
-    (into ``out``, which may be ``y``)."""
+    (into ``out``, which may be ``y``; ``diff``: a scratch buffer shaped as ``q``)."""
     batch = len(q)
-    diff = q - y
+    diff = np.subtract(q, y, out=diff)
     d_q = np.multiply(masks, diff, out=out)
     loss = float(np.vdot(d_q, diff)) / batch
     d_q *= np.float32(2.0 / batch)
@@ -315,6 +317,10 @@ class _ValuePass:
         self.q, self.q_next = online.q[:batch], online.q[batch:]
         self.last_next, self.beta_next = online.last[batch:], online.beta[batch:]
         self.d_q = online.d_out[:batch]
+        # Scratch for the target's discount and the loss's y − Q: an allocation costs a step
+        # as much as a numpy call.
+        self.discount = np.zeros(batch, np.float32)
+        self.diff = np.zeros((batch, net.n_options), np.float32)
         self.plan = online.backward_plan(batch, head=0)
         # Both trunks as (input, block, pre-activation, activation) in the order they run.
         self.trunks = tuple((h, w, z, out_act) for s in (online, tgt)
@@ -365,6 +371,7 @@ class OptionSteps:
         self.beta_adam = (_FlatAdam(flat.numpy(), self.segments, lr, self._grad)
                           if separate_optimizers else self.adam)
         self._passes: dict[tuple, _ValuePass | _TerminationPass] = {}
+        self._gamma_cache: tuple = (None, None)
 
     def _pass(self, kind, rows: int):
         got = self._passes.get((kind, rows))
@@ -375,6 +382,12 @@ class OptionSteps:
                 _ValuePass(self.net, self.target, rows) if kind is _ValuePass
                 else _TerminationPass(self.net, rows))
         return got
+
+    def _gamma(self, gamma: float) -> np.float32:
+        """γ as a 0-d float32, made once per run (a Python float costs each call its promotion)."""
+        if self._gamma_cache[0] != gamma:
+            self._gamma_cache = (gamma, np.float32(gamma))
+        return self._gamma_cache[1]
 
     def value_step(self, obs, rewards, next_obs, terminated, masks, gamma: float,
                    double_max: bool = False) -> float:
@@ -395,8 +408,9 @@ class OptionSteps:
         q_target_next = v.target.q
         d_q = v.d_q
         u = option_value_upon_arrival(q_target_next, beta_next, v.q_next, double_max, out=d_q)
-        y = option_value_target(rewards, terminated, u, gamma, out=d_q)
-        loss, d_q = option_value_loss(v.q, y, masks, out=d_q)
+        y = option_value_target(rewards, terminated, u, self._gamma(gamma), out=d_q,
+                                discount=v.discount)
+        loss, d_q = option_value_loss(v.q, y, masks, out=d_q, diff=v.diff)
         if self.q_tanh:  # through tanh: d/dz tanh z = 1 − tanh² z
             d_q *= 1.0 - v.q * v.q
         net.backward(v.plan, d_q)
