@@ -15,7 +15,7 @@ from a3c_ptf.contract import Counter
 ALGOS = ("a3c", "ptf-a3c", "ppo", "ptf-ppo", "caps")
 TRANSFER_WEIGHTS = ("ptf", "time", "constant", "none")
 TRANSFER_CLOCKS = ("episodes", "updates", "budget")
-TRANSFER_SCALES = ("absolute", "relative")
+TRANSFER_SCALES = ("absolute", "relative", "capped")
 TRANSFER_GATES = ("none", "value")
 TERMINATION_UPDATES = ("batch", "transition")
 ACTIVATIONS = ("relu", "relu6", "tanh")
@@ -113,8 +113,11 @@ class Config:
                              "c = 0.001 f halves at half the budget)", "ptf", choices=TRANSFER_CLOCKS)
     transfer_scale: str = _f("absolute", "absolute: λ·f·∇L_H as Alg. 1 l. 18 writes it; "
                              "relative: the transfer gradient is λ·mean f(β,t) × the policy "
-                             "gradient's norm (a share independent of the reward scale)", "ptf",
-                             choices=TRANSFER_SCALES)
+                             "gradient's norm (a share independent of the reward scale); "
+                             "capped: absolute, its norm at most --transfer-cap × the policy "
+                             "gradient's", "ptf", choices=TRANSFER_SCALES)
+    transfer_cap: float = _f(4.0, "capped scale: the most the transfer gradient's norm may be, "
+                             "as a multiple of the policy gradient's", "ptf")
     source_std_floor: float = _f(0.0, "continuous sources: σ of the source taken as at least "
                                  "this in the cross-entropy (actions lie in [-1, 1])", "ptf")
     source_std_ceiling: float = _f(0.0, "continuous sources: σ of the source taken as at most "
@@ -240,7 +243,7 @@ class Config:
                 raise ValueError(f"--{name.replace('_', '-')} must be a positive integer "
                                  f"(got {getattr(self, name)})")
         for name in ("lr", "option_lr", "caps_lr", "max_grad_norm", "checkpoint_every",
-                     "log_every"):
+                     "log_every", "transfer_cap"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"--{name.replace('_', '-')} must be > 0 "
                                  f"(got {getattr(self, name)})")

@@ -152,7 +152,7 @@ def transfer_gradients(params: list[Tensor], l_transfer: Tensor,
     instead, as Alg. 1 l. 18 writes it, and gets None). ``relative`` makes λ the
     share of the policy gradient that imitation takes, whatever the domain's reward scale
     (docs/TRANSFER.md). Call before the loss's backward (it keeps the graph)."""
-    if scale == "absolute" or not l_transfer.requires_grad:
+    if scale == "absolute" or not l_transfer.requires_grad:  # capped keeps it too
         return None
     return torch.autograd.grad(l_transfer, params, retain_graph=True, allow_unused=True)
 
@@ -173,4 +173,22 @@ def apply_transfer_gradient(params: list[Tensor], grads: tuple[Tensor, ...] | No
         alpha = float(coef * weight_mean * pg_norm / tr_norm)
         for p, g in pairs:
             p.grad.add_(g, alpha=alpha)
+    return float(pg_norm)
+
+
+def apply_capped_transfer_gradient(params: list[Tensor], grads: tuple[Tensor, ...] | None,
+                                   cap: float) -> float:
+    """``capped`` scale: after the policy loss's backward, add λ·∇L_H (``grads``, λ and Eq. (7)'s
+    weights already in them) as Alg. 1 l. 18 does, shrunk where its norm exceeds ``cap`` ×
+    ‖∇L_PG‖ (imitation may lead the policy gradient, never swamp it). Returns ‖∇L_PG‖."""
+    if grads is None:
+        return 0.0
+    pairs = [(p, g) for p, g in zip(params, grads) if g is not None and p.grad is not None]
+    if not pairs:
+        return 0.0
+    pg_norm = torch.sqrt(sum(p.grad.pow(2).sum() for p, _ in pairs))
+    tr_norm = torch.sqrt(sum(g.pow(2).sum() for _, g in pairs))
+    alpha = float(torch.clamp(cap * pg_norm / tr_norm, max=1.0)) if tr_norm > 0 else 0.0
+    for p, g in pairs:
+        p.grad.add_(g, alpha=alpha)
     return float(pg_norm)

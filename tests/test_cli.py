@@ -35,6 +35,7 @@ def cli(tmp_path, monkeypatch, capsys):
 BAD = [
     (["--workers", "0"], "--workers must be at least 1"),
     (["--lr", "-1"], "--lr must be > 0"),
+    (["--transfer-cap", "0"], "--transfer-cap must be > 0"),
     (["--lr", "nan"], "--lr must be"),
     (["--total-steps", "ten"], "expected an integer"),
     (["--env", "NoSuchEnv-v0"], "neither a domain (grid, pinball, reacher) nor a Gymnasium id"),

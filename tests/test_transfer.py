@@ -145,6 +145,42 @@ def _relative_step(reward_scale: float):
     return pg, pg_norm, added, [p.grad.clone() for p in params]
 
 
+def _capped_step(reward_scale: float, cap: float):
+    """Actor grads after the policy loss (× reward_scale) and the capped transfer gradient; the
+    transfer gradient as the absolute scale would add it."""
+    from a3c_ptf.transfer import apply_capped_transfer_gradient, transfer_gradients
+
+    torch.manual_seed(0)
+    net = torch.nn.Linear(4, 3)
+    params = list(net.parameters())
+    dist = Categorical(logits=net(torch.randn(8, 4)))
+    actions = torch.tensor([0, 1, 2, 0, 1, 2, 0, 1])
+    policy_loss = -(dist.log_prob(actions) * torch.linspace(-1, 1, 8) * reward_scale).mean()
+    l_transfer = 2.0 * transfer_loss(dist, (torch.softmax(torch.randn(8, 3), -1),),
+                                     torch.full((8,), 0.5))  # λ = 2 inside, as add_to puts it
+    grads = transfer_gradients(params, l_transfer, "capped")
+    policy_loss.backward()
+    pg = [p.grad.clone() for p in params]
+    pg_norm = apply_capped_transfer_gradient(params, grads, cap)
+    return pg, pg_norm, [p.grad - g for p, g in zip(params, pg)], list(grads)
+
+
+def test_the_capped_transfer_gradient_is_absolute_until_the_cap():
+    norm = lambda gs: float(torch.sqrt(sum(g.pow(2).sum() for g in gs)))  # noqa: E731
+    pg, pg_norm, added, absolute = _capped_step(1.0, cap=1e6)  # far below the cap: as it is
+    assert pg_norm == pytest.approx(norm(pg), rel=1e-5)
+    for a, b in zip(added, absolute):
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-7)
+    # A reward 1000× smaller shrinks the policy gradient below the transfer gradient / cap:
+    # the transfer gradient is then cap × ‖∇PG‖ long, along its own direction.
+    pg, pg_norm, added, absolute = _capped_step(1e-3, cap=4.0)
+    assert norm(absolute) > 4.0 * pg_norm
+    assert norm(added) == pytest.approx(4.0 * pg_norm, rel=1e-5)
+    scale = norm(added) / norm(absolute)
+    for a, b in zip(added, absolute):
+        torch.testing.assert_close(a, scale * b, rtol=1e-5, atol=1e-9)
+
+
 def test_the_relative_transfer_gradient_is_a_share_of_the_policy_gradient():
     pg, pg_norm, added, total = _relative_step(1.0)
     norm = lambda gs: float(torch.sqrt(sum(g.pow(2).sum() for g in gs)))  # noqa: E731

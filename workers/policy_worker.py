@@ -15,8 +15,9 @@ from a3c_ptf.call_and_return import (SourceStack, active_source_params, applicab
 from a3c_ptf.contract import Counter, Kind
 from a3c_ptf.options import as_numpy
 from a3c_ptf.sources import load_source
-from a3c_ptf.transfer import (apply_transfer_gradient, f_time, transfer_gradients,
-                              transfer_surrogate, transfer_time, transfer_weight)
+from a3c_ptf.transfer import (apply_capped_transfer_gradient, apply_transfer_gradient, f_time,
+                              transfer_gradients, transfer_surrogate, transfer_time,
+                              transfer_weight)
 from workers.common import build_models
 from workers.worker_kit import Worker, episode_message
 
@@ -66,9 +67,9 @@ class TransferTerm:
         if idx is not None:
             idx = as_numpy(idx)
             weights, source = weights[idx], tuple(p[idx] for p in source)
-        absolute = cfg.transfer_scale == "absolute"
+        relative = cfg.transfer_scale == "relative"  # λ is then a share, applied afterwards
         surrogate, l_transfer = transfer_surrogate(
-            dist, source, weights, cfg.imitation_coef if absolute else 1.0, cfg.source_std_floor,
+            dist, source, weights, 1.0 if relative else cfg.imitation_coef, cfg.source_std_floor,
             cfg.imitate_std, cfg.imitate_mean_only, cfg.source_mean_limit)
         self._grads = transfer_gradients(actor_params, surrogate, cfg.transfer_scale)
         self._weight_mean = self._weight_mean_all if idx is None else _mean(weights)
@@ -78,8 +79,14 @@ class TransferTerm:
         return loss
 
     def after_backward(self, actor_params: list, report: dict) -> None:
-        """``relative`` scale: the kept gradient, rescaled to a share of the policy gradient."""
-        if self._grads is not None:
+        """``relative`` scale: the kept gradient, rescaled to a share of the policy gradient;
+        ``capped``: added as it is, shrunk to at most ``transfer_cap`` × the policy gradient."""
+        if self._grads is None:
+            return
+        if self.cfg.transfer_scale == "capped":
+            report["pg_grad_norm"] = apply_capped_transfer_gradient(
+                actor_params, self._grads, self.cfg.transfer_cap)
+        else:
             report["pg_grad_norm"] = apply_transfer_gradient(
                 actor_params, self._grads, self.cfg.imitation_coef, self._weight_mean)
 
