@@ -325,6 +325,9 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
                            "PTF-A3C G1 only relative eighth clock mean only ≤ 0.9",
                            "PTF-A3C G1 only relative value gate")))
     domain = task.split("-")[0]
+    # Round 6: Alg. 1's absolute term, never more than 4× the policy gradient (finding 37: the
+    # grid's absolute term is ~4× it early; pinball's 37× to 2,000×).
+    methods["PTF-A3C capped"] = {**PTF_A3C, "transfer_scale": "capped"}
     if domain in ("grid", "pinball"):  # round 5: Deep-CAPS's primitives among PTF's options
         with_primitives = {"sources": sources_with_primitives(domain)}
         methods["PTF-A3C with primitives"] = {**PTF_A3C, **with_primitives}
@@ -332,6 +335,8 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
                                                          "transfer_gate": "value"}
         methods["PTF-A3C relative with primitives"] = {**PTF_A3C, **with_primitives,
                                                        "transfer_scale": "relative"}
+        methods["PTF-A3C capped with primitives"] = {**PTF_A3C, **with_primitives,
+                                                     "transfer_scale": "capped"}
         # Round 6: a stronger share (the grid's transfer needs imitation above the gradient).
         for lam in (3.0, 10.0):
             methods[f"PTF-A3C relative λ={lam:g} with primitives"] = {
@@ -343,7 +348,10 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
                          ("round 6: the relative scale's share λ, with the primitives",
                           ("A3C", "PTF-A3C relative with primitives",
                            "PTF-A3C relative λ=3 with primitives",
-                           "PTF-A3C relative λ=10 with primitives")))
+                           "PTF-A3C relative λ=10 with primitives")),
+                         ("round 6: the absolute term capped at 4× the policy gradient",
+                          ("A3C", "PTF-A3C", "PTF-A3C capped", "PTF-A3C capped with primitives",
+                           "PTF-A3C relative with primitives")))
     if task.startswith("pinball"):  # round 4: the gate where V(s) starts at 0, not below
         extra_panels += (("round 4: the value gate on the sparse reward (compare success rates)",
                           ("A3C", "PTF-A3C value gate", "A3C sparse reward",
