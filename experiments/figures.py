@@ -337,6 +337,8 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
                                                        "transfer_scale": "relative"}
         methods["PTF-A3C capped with primitives"] = {**PTF_A3C, **with_primitives,
                                                      "transfer_scale": "capped"}
+        methods["PTF-A3C capped at 1 with primitives"] = {
+            **methods["PTF-A3C capped with primitives"], "transfer_cap": 1.0}
         # Round 6: a stronger share (the grid's transfer needs imitation above the gradient).
         for lam in (3.0, 10.0):
             methods[f"PTF-A3C relative λ={lam:g} with primitives"] = {
@@ -351,6 +353,7 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
                            "PTF-A3C relative λ=10 with primitives")),
                          ("round 6: the absolute term capped at 4× the policy gradient",
                           ("A3C", "PTF-A3C", "PTF-A3C capped", "PTF-A3C capped with primitives",
+                           "PTF-A3C capped at 1 with primitives",
                            "PTF-A3C relative with primitives")))
     if task.startswith("pinball"):  # round 4: the gate where V(s) starts at 0, not below
         extra_panels += (("round 4: the value gate on the sparse reward (compare success rates)",
