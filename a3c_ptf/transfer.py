@@ -147,12 +147,13 @@ def transfer_surrogate(actor_dist: Distribution, source_params: tuple, weights, 
 
 def transfer_gradients(params: list[Tensor], l_transfer: Tensor,
                        scale: str) -> tuple[Tensor, ...] | None:
-    """∇L_H for :func:`apply_transfer_gradient`, from L_H or a term with its gradient
-    (:func:`transfer_surrogate`'s); ``relative`` only (``absolute`` adds λ·L_H to the loss
-    instead, as Alg. 1 l. 18 writes it, and gets None). ``relative`` makes λ the
-    share of the policy gradient that imitation takes, whatever the domain's reward scale
-    (docs/TRANSFER.md). Call before the loss's backward (it keeps the graph)."""
-    if scale == "absolute" or not l_transfer.requires_grad:  # capped keeps it too
+    """∇L_H for :func:`apply_transfer_gradient` or :func:`apply_capped_transfer_gradient`, from
+    L_H or a term with its gradient (:func:`transfer_surrogate`'s); ``relative`` and ``capped``
+    only (``absolute`` adds λ·L_H to the loss instead, as Alg. 1 l. 18 writes it, and gets
+    None). ``relative`` makes λ the share of the policy gradient that imitation takes, whatever
+    the domain's reward scale (docs/TRANSFER.md). Call before the loss's backward (it keeps the
+    graph)."""
+    if scale == "absolute" or not l_transfer.requires_grad:
         return None
     return torch.autograd.grad(l_transfer, params, retain_graph=True, allow_unused=True)
 

@@ -60,8 +60,8 @@ class TransferTerm:
     def add_to(self, loss: torch.Tensor, dist, actor_params: list, report: dict,
                idx: torch.Tensor | None = None) -> torch.Tensor:
         """``loss`` + λ·L_H on the steps ``idx`` (all: None) under the ``absolute`` scale; under
-        ``relative`` L_H's gradient is kept for :meth:`after_backward` and ``loss`` returned as it
-        is (a3c_ptf/transfer.py). Call before the loss's backward."""
+        ``relative`` and ``capped`` L_H's gradient is kept for :meth:`after_backward` and
+        ``loss`` returned as it is (a3c_ptf/transfer.py). Call before the loss's backward."""
         cfg = self.cfg
         weights, source = self.weights, self.source
         if idx is not None:
