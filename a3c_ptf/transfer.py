@@ -158,11 +158,10 @@ def transfer_gradients(params: list[Tensor], l_transfer: Tensor,
     return torch.autograd.grad(l_transfer, params, retain_graph=True, allow_unused=True)
 
 
-def apply_transfer_gradient(params: list[Tensor], grads: tuple[Tensor, ...] | None, coef: float,
-                            weight_mean: float) -> float:
-    """``relative`` scale: after the policy loss's backward, add the transfer gradient rescaled to
-    ``coef × weight_mean × ‖∇L_PG‖`` (the mean f(β_o, t) keeps Eq. (7)'s schedule; the norm makes
-    λ a share of the policy gradient, not a number in the reward's units). Returns ‖∇L_PG‖."""
+def _add_scaled_transfer(params: list[Tensor], grads: tuple[Tensor, ...] | None,
+                         scale_of) -> float:
+    """Add ``scale_of(‖∇L_PG‖, ‖∇L_H‖)`` × the kept transfer gradient to the policy loss's
+    gradients already in ``params``; returns ‖∇L_PG‖ (0 if there is nothing to add)."""
     if grads is None:
         return 0.0
     pairs = [(p, g) for p, g in zip(params, grads) if g is not None and p.grad is not None]
@@ -171,10 +170,19 @@ def apply_transfer_gradient(params: list[Tensor], grads: tuple[Tensor, ...] | No
     pg_norm = torch.sqrt(sum(p.grad.pow(2).sum() for p, _ in pairs))
     tr_norm = torch.sqrt(sum(g.pow(2).sum() for _, g in pairs))
     if tr_norm > 0:
-        alpha = float(coef * weight_mean * pg_norm / tr_norm)
+        alpha = float(scale_of(pg_norm, tr_norm))
         for p, g in pairs:
             p.grad.add_(g, alpha=alpha)
     return float(pg_norm)
+
+
+def apply_transfer_gradient(params: list[Tensor], grads: tuple[Tensor, ...] | None, coef: float,
+                            weight_mean: float) -> float:
+    """``relative`` scale: after the policy loss's backward, add the transfer gradient rescaled to
+    ``coef × weight_mean × ‖∇L_PG‖`` (the mean f(β_o, t) keeps Eq. (7)'s schedule; the norm makes
+    λ a share of the policy gradient, not a number in the reward's units). Returns ‖∇L_PG‖."""
+    return _add_scaled_transfer(params, grads,
+                                lambda pg_norm, tr_norm: coef * weight_mean * pg_norm / tr_norm)
 
 
 def apply_capped_transfer_gradient(params: list[Tensor], grads: tuple[Tensor, ...] | None,
@@ -182,14 +190,6 @@ def apply_capped_transfer_gradient(params: list[Tensor], grads: tuple[Tensor, ..
     """``capped`` scale: after the policy loss's backward, add λ·∇L_H (``grads``, λ and Eq. (7)'s
     weights already in them) as Alg. 1 l. 18 does, shrunk where its norm exceeds ``cap`` ×
     ‖∇L_PG‖ (imitation may lead the policy gradient, never swamp it). Returns ‖∇L_PG‖."""
-    if grads is None:
-        return 0.0
-    pairs = [(p, g) for p, g in zip(params, grads) if g is not None and p.grad is not None]
-    if not pairs:
-        return 0.0
-    pg_norm = torch.sqrt(sum(p.grad.pow(2).sum() for p, _ in pairs))
-    tr_norm = torch.sqrt(sum(g.pow(2).sum() for _, g in pairs))
-    alpha = float(torch.clamp(cap * pg_norm / tr_norm, max=1.0)) if tr_norm > 0 else 0.0
-    for p, g in pairs:
-        p.grad.add_(g, alpha=alpha)
-    return float(pg_norm)
+    return _add_scaled_transfer(params, grads,
+                                lambda pg_norm, tr_norm: torch.clamp(cap * pg_norm / tr_norm,
+                                                                     max=1.0))
