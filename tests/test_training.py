@@ -112,6 +112,21 @@ def test_the_policy_report_gives_pis_std_and_the_share_of_saturated_means():
     assert PolicyWorker.policy_report(Categorical(logits=torch.zeros(2, 3))) == {}
 
 
+class _StepCounters:
+    """The supervisor's counters as a MetricsBoard reads them: env steps only, set by hand."""
+
+    def __init__(self, value: int):
+        self.value = value
+
+    def get(self, name):
+        from a3c_ptf.contract import Counter
+        return self.value if name == Counter.ENV_STEPS else 0
+
+    def snapshot(self):
+        return {"env_steps": self.value, "episodes": 0, "batches_dropped": 0,
+                "transitions_received": 0}
+
+
 def test_a_late_row_mark_does_not_write_the_row_twice(tmp_path):
     """A worker bumps the step counter before its row mark arrives; the supervisor may write the
     row from the counter first. The late mark must not add a second row at the same count."""
@@ -120,17 +135,7 @@ def test_a_late_row_mark_does_not_write_the_row_twice(tmp_path):
     from a3c_ptf.contract import Counter, Kind
     from workers.metrics import MetricsBoard
 
-    class Counters:
-        value = 0
-
-        def get(self, name):
-            return self.value if name == Counter.ENV_STEPS else 0
-
-        def snapshot(self):
-            return {"env_steps": self.value, "episodes": 0, "batches_dropped": 0,
-                    "transitions_received": 0}
-
-    counters, q = Counters(), queue_module.Queue()
+    counters, q = _StepCounters(0), queue_module.Queue()
     config = _config(tmp_path, log_every_steps=5000, log_every=1e9)
     board = MetricsBoard(tmp_path, config, counters, [], quiet=True)
     counters.value = 5012  # the counter has crossed 5000; the mark is still in flight
@@ -152,20 +157,9 @@ def test_a_late_row_mark_does_not_write_the_row_twice(tmp_path):
 @pytest.mark.parametrize("last_count, rows", [(10_020, [10_020]), (10_500, [10_020, 10_500])])
 def test_the_final_row_is_written_once(tmp_path, last_count, rows):
     """The row forced at the end of a run is skipped when the last row already has its count."""
-    from a3c_ptf.contract import Counter
     from workers.metrics import MetricsBoard
 
-    class Counters:
-        value = 10_020
-
-        def get(self, name):
-            return self.value if name == Counter.ENV_STEPS else 0
-
-        def snapshot(self):
-            return {"env_steps": self.value, "episodes": 0, "batches_dropped": 0,
-                    "transitions_received": 0}
-
-    counters = Counters()
+    counters = _StepCounters(10_020)
     board = MetricsBoard(tmp_path, _config(tmp_path, log_every_steps=5000, log_every=1e9),
                          counters, [], quiet=True)
     board.log_if_due()
