@@ -55,7 +55,7 @@ def option_value_target(rewards: np.ndarray, terminated: np.ndarray, upon_arriva
     """Alg. 2 l. 5: y = r + γ(1 − terminated)·U(s′, ·), one target per option, [B, n] (into
     ``out``, which may be ``upon_arrival``; ``discount``: a [B] scratch buffer)."""
     discount = np.subtract(ONE, terminated, out=discount)  # 0-d constants, not Python floats
-    discount *= gamma if isinstance(gamma, np.float32) else np.float32(gamma)
+    discount *= np.float32(gamma)
     out = np.multiply(discount[:, None], upon_arrival, out=out)
     out += rewards[:, None]
     return out
@@ -371,7 +371,6 @@ class OptionSteps:
         self.beta_adam = (_FlatAdam(flat.numpy(), self.segments, lr, self._grad)
                           if separate_optimizers else self.adam)
         self._passes: dict[tuple, _ValuePass | _TerminationPass] = {}
-        self._gamma_cache: tuple = (None, None)
 
     def _pass(self, kind, rows: int):
         got = self._passes.get((kind, rows))
@@ -382,12 +381,6 @@ class OptionSteps:
                 _ValuePass(self.net, self.target, rows) if kind is _ValuePass
                 else _TerminationPass(self.net, rows))
         return got
-
-    def _gamma(self, gamma: float) -> np.float32:
-        """γ as a 0-d float32, made once per run (a Python float costs each call its promotion)."""
-        if self._gamma_cache[0] != gamma:
-            self._gamma_cache = (gamma, np.float32(gamma))
-        return self._gamma_cache[1]
 
     def value_step(self, obs, rewards, next_obs, terminated, masks, gamma: float,
                    double_max: bool = False) -> float:
@@ -408,8 +401,7 @@ class OptionSteps:
         q_target_next = v.target.q
         d_q = v.d_q
         u = option_value_upon_arrival(q_target_next, beta_next, v.q_next, double_max, out=d_q)
-        y = option_value_target(rewards, terminated, u, self._gamma(gamma), out=d_q,
-                                discount=v.discount)
+        y = option_value_target(rewards, terminated, u, gamma, out=d_q, discount=v.discount)
         loss, d_q = option_value_loss(v.q, y, masks, out=d_q, diff=v.diff)
         if self.q_tanh:  # through tanh: d/dz tanh z = 1 − tanh² z
             d_q *= 1.0 - v.q * v.q
