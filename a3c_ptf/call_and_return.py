@@ -193,11 +193,12 @@ def active_source_params(stacked: tuple[torch.Tensor, ...], options: np.ndarray)
 
 
 def applicability_mask(stacked, actions: torch.Tensor, options: torch.Tensor,
-                       k: float) -> torch.Tensor:
-    """The applicability mask m (Alg. 2 l. 3) for discrete or continuous sources."""
+                       k: float, active: bool = True) -> torch.Tensor:
+    """The applicability mask m (Alg. 2 l. 3) for discrete or continuous sources; ``active``
+    False leaves the active option out unless its source selects a (``--mask-active selected``)."""
     if len(stacked) == 1:
-        return applicability_mask_discrete(stacked[0], actions, options)
-    return applicability_mask_continuous(stacked[0], stacked[1], actions, options, k)
+        return applicability_mask_discrete(stacked[0], actions, options, active)
+    return applicability_mask_continuous(stacked[0], stacked[1], actions, options, k, active)
 
 
 def build_call_and_return(cfg, obs_dim: int, n_options: int, seams: Seams,

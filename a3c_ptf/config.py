@@ -17,6 +17,7 @@ TRANSFER_WEIGHTS = ("ptf", "time", "constant", "none")
 TRANSFER_CLOCKS = ("episodes", "updates", "budget")
 TRANSFER_SCALES = ("absolute", "relative", "capped")
 TRANSFER_GATES = ("none", "value")
+MASK_ACTIVE = ("always", "selected")
 TERMINATION_UPDATES = ("batch", "transition")
 ACTIVATIONS = ("relu", "relu6", "tanh")
 BACKENDS = ("local", "ray")
@@ -175,6 +176,10 @@ class Config:
                             "--total-steps, so ε ends at 16 %% of the budget with the defaults)",
                             "ptf", choices=("episodes", "budget"))
     mask_k: float = _f(1.0, "continuous sources: a is applicable iff |a - μ| ≤ k σ", "ptf")
+    mask_active: str = _f("always", "which transitions train the active option's value (Alg. 2 "
+                          "l. 3): always (the authors' code: every one), or selected (only where "
+                          "its source selects a, as for every other option)", "ptf",
+                          choices=MASK_ACTIVE)
 
     # --- PPO (Schulman et al. 2017; paper Table 3 "PPO Hyperparameters") -------------------
     rollout_steps: int = _f(512, "PPO: steps per worker rollout", "ppo")
@@ -287,6 +292,7 @@ class Config:
                               ("transfer_gate", TRANSFER_GATES),
                               ("log_prob_of", LOG_PROB_OF),
                               ("epsilon_clock", ("episodes", "budget")),
+                              ("mask_active", MASK_ACTIVE),
                               ("termination_updates", TERMINATION_UPDATES)):
             if getattr(self, name) not in allowed:
                 raise ValueError(f"--{name.replace('_', '-')} {getattr(self, name)!r} is "

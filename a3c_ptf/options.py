@@ -59,25 +59,31 @@ def as_numpy(x) -> np.ndarray:
     return x.detach().numpy() if isinstance(x, Tensor) else np.asarray(x)
 
 
-def applicability_mask_discrete(source_probs: Tensor, actions: Tensor, options: Tensor) -> Tensor:
-    """m_i = 1 iff i = o or argmax_a π_i(a|s) = a, [B, n] float (Alg. 2 l. 3).
+def applicability_mask_discrete(source_probs: Tensor, actions: Tensor, options: Tensor,
+                                active: bool = True) -> Tensor:
+    """m_i = 1 iff i = o (unless ``active`` is False) or argmax_a π_i(a|s) = a, [B, n] float
+    (Alg. 2 l. 3).
 
     Ties between a source's most probable actions go to the first one (as torch.argmax and
     numpy's argmax both do). In numpy on the tensors' memory: a rollout's mask is a handful of
     tiny operations, each ~5× dearer in torch.
     """
     mask = as_numpy(source_probs).argmax(-1) == as_numpy(actions).astype(np.int64)[:, None]
-    mask[np.arange(len(mask)), as_numpy(options).astype(np.int64)] = True
+    if active:
+        mask[np.arange(len(mask)), as_numpy(options).astype(np.int64)] = True
     return torch.from_numpy(mask.astype(np.float32))
 
 
 def applicability_mask_continuous(
-    source_mean: Tensor, source_std: Tensor, actions: Tensor, options: Tensor, k: float = 1.0
+    source_mean: Tensor, source_std: Tensor, actions: Tensor, options: Tensor, k: float = 1.0,
+    active: bool = True,
 ) -> Tensor:
-    """m_i = 1 iff i = o or |a_d − μ_i,d(s)| ≤ k·σ_i,d(s) in every dimension d, [B, n] float (Alg. 2 l. 3)."""
+    """m_i = 1 iff i = o (unless ``active`` is False) or |a_d − μ_i,d(s)| ≤ k·σ_i,d(s) in every
+    dimension d, [B, n] float (Alg. 2 l. 3)."""
     inside = (np.abs(as_numpy(actions)[:, None, :] - as_numpy(source_mean))
               <= k * as_numpy(source_std)).all(-1)
-    inside[np.arange(len(inside)), as_numpy(options).astype(np.int64)] = True
+    if active:
+        inside[np.arange(len(inside)), as_numpy(options).astype(np.int64)] = True
     return torch.from_numpy(inside.astype(np.float32))
 
 

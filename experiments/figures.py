@@ -328,6 +328,10 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
     # Round 6: Alg. 1's absolute term, never more than 4× the policy gradient (finding 37: the
     # grid's absolute term is ~4× it early; pinball's 37× to 2,000×).
     methods["PTF-A3C capped"] = {**PTF_A3C, "transfer_scale": "capped"}
+    # Round 7: the option values could not tell the options apart (finding 33): with the active
+    # option trained on every transition, each Q(s, o) learns π's value, not its source's. Alg. 2
+    # l. 3 read literally trains an option only where its source selects a.
+    methods["PTF-A3C literal mask"] = {**PTF_A3C, "mask_active": "selected"}
     if domain in ("grid", "pinball"):  # round 5: Deep-CAPS's primitives among PTF's options
         with_primitives = {"sources": sources_with_primitives(domain)}
         methods["PTF-A3C with primitives"] = {**PTF_A3C, **with_primitives}
@@ -339,6 +343,10 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
                                                      "transfer_scale": "capped"}
         methods["PTF-A3C capped at 1 with primitives"] = {
             **methods["PTF-A3C capped with primitives"], "transfer_cap": 1.0}
+        methods["PTF-A3C literal mask with primitives"] = {
+            **methods["PTF-A3C with primitives"], "mask_active": "selected"}
+        methods["PTF-A3C relative literal mask with primitives"] = {
+            **methods["PTF-A3C relative with primitives"], "mask_active": "selected"}
         # Round 6: a stronger share (the grid's transfer needs imitation above the gradient).
         for lam in (3.0, 10.0):
             methods[f"PTF-A3C relative λ={lam:g} with primitives"] = {
@@ -354,7 +362,12 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
                          ("round 6: the absolute term capped at 4× the policy gradient",
                           ("A3C", "PTF-A3C", "PTF-A3C capped", "PTF-A3C capped with primitives",
                            "PTF-A3C capped at 1 with primitives",
-                           "PTF-A3C relative with primitives")))
+                           "PTF-A3C relative with primitives")),
+                         ("round 7: each option's value from its own source's actions only",
+                          ("A3C", "PTF-A3C", "PTF-A3C literal mask",
+                           "PTF-A3C literal mask with primitives",
+                           "PTF-A3C relative with primitives",
+                           "PTF-A3C relative literal mask with primitives")))
     if task.startswith("pinball"):  # round 4: the gate where V(s) starts at 0, not below
         extra_panels += (("round 4: the value gate on the sparse reward (compare success rates)",
                           ("A3C", "PTF-A3C value gate", "A3C sparse reward",

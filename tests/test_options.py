@@ -198,6 +198,11 @@ def test_applicability_mask_discrete():
     ])
     mask = applicability_mask_discrete(source_probs, torch.tensor([2, 1]), torch.tensor([1, 2]))
     torch.testing.assert_close(mask, torch.tensor([[0.0, 1.0, 1.0], [1.0, 0.0, 1.0]]))
+    # --mask-active selected: the active option only where its source selects a (row 0's
+    # option 1 does not; row 1's option 2 picks 0, not 1)
+    selected = applicability_mask_discrete(source_probs, torch.tensor([2, 1]), torch.tensor([1, 2]),
+                                           active=False)
+    torch.testing.assert_close(selected, torch.tensor([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0]]))
 
 
 def test_applicability_mask_continuous():
@@ -218,6 +223,9 @@ def test_applicability_mask_continuous():
     # k = 0.4: row 0's π_0 needs 0.1 ≤ 0.08 ✗; row 1's π_1 needs 0.05 ≤ 0.04 ✗
     mask_k = applicability_mask_continuous(mean, std, actions, options, k=0.4)
     torch.testing.assert_close(mask_k, torch.tensor([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0]]))
+    # --mask-active selected: row 0's active μ_2 is far from a, row 1's μ_0 too
+    selected = applicability_mask_continuous(mean, std, actions, options, active=False)
+    torch.testing.assert_close(selected, torch.tensor([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]))
 
 
 def test_sample_termination():

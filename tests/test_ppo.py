@@ -159,6 +159,23 @@ def test_ptf_ppo_adds_the_transfer_term_and_pushes_per_step_transitions(tmp_path
     assert len(episodes) == 2 and {"switches", "option_steps"} <= set(episodes[0])
 
 
+def test_mask_active_selected_trains_no_option_whose_source_did_not_select_a(tmp_path):
+    # Alg. 2 l. 3 read literally: the active option is no exception to the applicability mask.
+    sources = fake_sources(tmp_path)
+    worker, seams = _worker("ptf-ppo", sources, rollout_steps=40, epochs=1, minibatches=1,
+                            mask_active="selected")
+    worker.env = gym.make("ptf/GridWorld-v0", layout="W", goal=(5, 17), start=(15, 9),
+                          max_episode_steps=15)
+    worker.obs, _ = worker.env.reset(seed=0)
+    worker.options.begin_episode(worker.obs)
+    worker.rollout_and_update()
+    (batch,) = seams.transitions
+    s, a, r, s2, term, o, m = batch
+    greedy = np.array([[source.greedy(x) for source in worker.sources] for x in s])
+    np.testing.assert_array_equal(m, (greedy == a[:, None]).astype(np.float32))
+    assert (m[np.arange(40), o] == 0).any()  # the exception would have set these
+
+
 def _run(tmp_path, algo, **kw):
     cfg = Config(algo=algo, task="grid-g", workers=2, total_steps=3000, logdir=str(tmp_path),
                  run_name=algo, log_every=0.3, checkpoint_every=30.0, seed=2,

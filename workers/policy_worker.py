@@ -202,6 +202,7 @@ class PolicyWorker(Worker):
         """One rollout's ``(s, a, r, s′, terminated, o, m)`` as one queue message; never blocks
         (``terminated`` per step, Alg. 1 l. 11)."""
         executed = actions if self.discrete else np.clip(as_numpy(actions), -1.0, 1.0)
-        mask = applicability_mask(stacked, executed, options, self.cfg.mask_k)
+        mask = applicability_mask(stacked, executed, options, self.cfg.mask_k,
+                                  active=self.cfg.mask_active == "always")
         self.seams.push_transitions(transition_batch(obs, executed, rewards, next_obs, terminated,
                                                      options, mask))
