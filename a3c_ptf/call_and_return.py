@@ -193,12 +193,17 @@ def active_source_params(stacked: tuple[torch.Tensor, ...], options: np.ndarray)
 
 
 def applicability_mask(stacked, actions: torch.Tensor, options: torch.Tensor,
-                       k: float, active: bool = True) -> torch.Tensor:
+                       k: float, active: bool = True, self_option: bool = False) -> torch.Tensor:
     """The applicability mask m (Alg. 2 l. 3) for discrete or continuous sources; ``active``
-    False leaves the active option out unless its source selects a (``--mask-active selected``)."""
+    False leaves the active option out unless its source selects a (``--mask-active selected``);
+    ``self_option`` adds a last column of ones: π selects its own actions."""
     if len(stacked) == 1:
-        return applicability_mask_discrete(stacked[0], actions, options, active)
-    return applicability_mask_continuous(stacked[0], stacked[1], actions, options, k, active)
+        mask = applicability_mask_discrete(stacked[0], actions, options, active)
+    else:
+        mask = applicability_mask_continuous(stacked[0], stacked[1], actions, options, k, active)
+    if self_option:
+        mask = torch.cat([mask, torch.ones(len(mask), 1)], 1)
+    return mask
 
 
 def build_call_and_return(cfg, obs_dim: int, n_options: int, seams: Seams,

@@ -176,6 +176,9 @@ class Config:
                             "--total-steps, so ε ends at 16 %% of the budget with the defaults)",
                             "ptf", choices=("episodes", "budget"))
     mask_k: float = _f(1.0, "continuous sources: a is applicable iff |a - μ| ≤ k σ", "ptf")
+    self_option: bool = _f(False, "PTF: one more option, π itself: while it is active nothing is "
+                           "imitated, and its value, learned from every transition, is what a "
+                           "source's must beat to be chosen (docs/TRANSFER.md, H12)", "ptf")
     mask_active: str = _f("always", "which transitions train the active option's value (Alg. 2 "
                           "l. 3): always (the authors' code: every one), or selected (only where "
                           "its source selects a, as for every other option)", "ptf",
@@ -269,6 +272,9 @@ class Config:
         if self.transfer_gate == "value" and self.option_q_tanh:
             raise ValueError("--transfer-gate value compares Q(s, o) with V(s) in the return's "
                              "units, and --option-q-tanh squashes Q into (-1, 1); use one of them")
+        if self.self_option and self.algo not in ("ptf-a3c", "ptf-ppo"):
+            raise ValueError(f"--self-option adds an option to PTF's; --algo {self.algo} has "
+                             "none (allowed with ptf-a3c, ptf-ppo)")
         if self.source_std_ceiling and self.source_std_ceiling < self.source_std_floor:
             raise ValueError(f"--source-std-ceiling ({self.source_std_ceiling}) must be ≥ "
                              f"--source-std-floor ({self.source_std_floor}), or 0 for none")

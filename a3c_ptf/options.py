@@ -70,8 +70,16 @@ def applicability_mask_discrete(source_probs: Tensor, actions: Tensor, options: 
     """
     mask = as_numpy(source_probs).argmax(-1) == as_numpy(actions).astype(np.int64)[:, None]
     if active:
-        mask[np.arange(len(mask)), as_numpy(options).astype(np.int64)] = True
+        _mark_active(mask, options)
     return torch.from_numpy(mask.astype(np.float32))
+
+
+def _mark_active(mask: np.ndarray, options) -> None:
+    """m_o = 1 for the active option o, on the steps where o is one of the mask's sources (not
+    ``--self-option``'s extra option, which has no column here)."""
+    options = as_numpy(options).astype(np.int64)
+    rows = np.flatnonzero(options < mask.shape[1])
+    mask[rows, options[rows]] = True
 
 
 def applicability_mask_continuous(
@@ -83,7 +91,7 @@ def applicability_mask_continuous(
     inside = (np.abs(as_numpy(actions)[:, None, :] - as_numpy(source_mean))
               <= k * as_numpy(source_std)).all(-1)
     if active:
-        inside[np.arange(len(inside)), as_numpy(options).astype(np.int64)] = True
+        _mark_active(inside, options)
     return torch.from_numpy(inside.astype(np.float32))
 
 

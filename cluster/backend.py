@@ -38,7 +38,7 @@ from a3c_ptf.contract import Counter, Kind
 from a3c_ptf.networks import build_option_network
 from a3c_ptf.shared import SharedAdam
 from workers.common import build_models, obs_dim
-from workers.driver import RunBase, failures_in_a_row
+from workers.driver import RunBase, failures_in_a_row, n_options, option_names
 from workers.metrics import MetricsBoard
 
 INSTALL_HINT = "pip install -r requirements-ray.txt"
@@ -144,7 +144,7 @@ class RayRun(RunBase):
         net = None
         if self.ptf:
             net = build_option_network(config, obs_dim(self.observation_space),
-                                       len(self.source_paths))
+                                       n_options(config, len(self.source_paths), self.action_space))
         if checkpoint is not None:
             self.load_state(checkpoint, path, self.actor, self.critic, optimizer,
                             lambda saved: counters.update({k: int(v) for k, v in saved.items()
@@ -236,7 +236,8 @@ class RayRun(RunBase):
             shape = tuple(self.action_space.shape)
             self.learner = ray.remote(num_cpus=1, max_concurrency=4)(OptionLearnerActor).options(
                 name=self._name("option-learner"), runtime_env=env).remote(
-                cfg, len(self.source_paths), obs_dim(self.observation_space), shape,
+                cfg, n_options(self.config, len(self.source_paths), self.action_space),
+                obs_dim(self.observation_space), shape,
                 not shape, self.last_option, self.ps, self.sink)
             self.placement["option-learner"] = self.learner.node_id.remote()
             self.learner_ref = self.learner.run.remote()
@@ -284,7 +285,7 @@ class RayRun(RunBase):
             started = self._init_ray()
             self._check_resources()
             self.board = MetricsBoard(self.run_dir, self.config, self.counters,
-                                      [p.stem for p in self.source_paths],
+                                      option_names(self.config, self.source_paths),
                                       start_step=self.counters.get(Counter.ENV_STEPS),
                                       quiet=self.quiet)
             self._start_actors()

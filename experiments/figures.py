@@ -336,6 +336,11 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
     # rises to 0.96 within 20k steps (its option-value gaps exceed ξ) and ends the imitation,
     # while pinball's falls towards 0 (gaps of 3e-5), so f(β, t) stays high all run there.
     methods["PTF-A3C ξ relative"] = {**PTF_A3C, "xi": "relative"}
+    # An option that is π itself (--self-option): nothing imitated while it is active, and a
+    # source is chosen only where its value (from its own actions: the literal mask) beats π's.
+    methods["PTF-A3C self option"] = {**PTF_A3C, "self_option": True}
+    methods["PTF-A3C self option literal mask"] = {**PTF_A3C, "self_option": True,
+                                                   "mask_active": "selected"}
     if domain in ("grid", "pinball"):  # round 5: Deep-CAPS's primitives among PTF's options
         with_primitives = {"sources": sources_with_primitives(domain)}
         methods["PTF-A3C with primitives"] = {**PTF_A3C, **with_primitives}
@@ -351,6 +356,8 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
                                                           "xi": "relative"}
         methods["PTF-A3C literal mask with primitives"] = {
             **methods["PTF-A3C with primitives"], "mask_active": "selected"}
+        methods["PTF-A3C self option literal mask with primitives"] = {
+            **methods["PTF-A3C literal mask with primitives"], "self_option": True}
         methods["PTF-A3C relative literal mask with primitives"] = {
             **methods["PTF-A3C relative with primitives"], "mask_active": "selected"}
         # Round 6: a stronger share (the grid's transfer needs imitation above the gradient).
@@ -374,6 +381,11 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
                            "PTF-A3C literal mask with primitives",
                            "PTF-A3C relative with primitives",
                            "PTF-A3C relative literal mask with primitives")),
+                         ("round 7: an option that is π itself",
+                          ("A3C", "PTF-A3C", "PTF-A3C self option",
+                           "PTF-A3C self option literal mask",
+                           "PTF-A3C self option literal mask with primitives",
+                           "PTF-A3C relative with primitives")),
                          ("round 7: ξ in the option values' units, on the paper's scale",
                           ("A3C", "PTF-A3C", "PTF-A3C ξ relative",
                            "PTF-A3C ξ relative with primitives",

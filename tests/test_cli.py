@@ -36,6 +36,8 @@ BAD = [
     (["--workers", "0"], "--workers must be at least 1"),
     (["--lr", "-1"], "--lr must be > 0"),
     (["--transfer-cap", "0"], "--transfer-cap must be > 0"),
+    (["--algo", "a3c", "--self-option", "true"], "--self-option adds an option to PTF's"),
+    (["--mask-active", "never"], "invalid choice: 'never'"),
     (["--lr", "nan"], "--lr must be"),
     (["--total-steps", "ten"], "expected an integer"),
     (["--env", "NoSuchEnv-v0"], "neither a domain (grid, pinball, reacher) nor a Gymnasium id"),

@@ -10,6 +10,7 @@ import pytest
 import torch
 
 from a3c_ptf import option_steps
+from a3c_ptf.call_and_return import applicability_mask
 from a3c_ptf.networks import OptionNetwork
 from a3c_ptf.option_steps import OptionSteps
 from a3c_ptf.options import (
@@ -226,6 +227,11 @@ def test_applicability_mask_continuous():
     # --mask-active selected: row 0's active μ_2 is far from a, row 1's μ_0 too
     selected = applicability_mask_continuous(mean, std, actions, options, active=False)
     torch.testing.assert_close(selected, torch.tensor([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]))
+    # --self-option: o = 3 is π itself; no source column is marked for it, its own is all ones
+    with_self = applicability_mask((mean, std), actions, torch.tensor([3, 0]), 1.0,
+                                   self_option=True)
+    torch.testing.assert_close(with_self, torch.tensor([[1.0, 0.0, 0.0, 1.0],
+                                                        [1.0, 1.0, 0.0, 1.0]]))
 
 
 def test_sample_termination():

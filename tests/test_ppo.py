@@ -15,6 +15,8 @@ from tests.fakes import fake_sources  # noqa: F401  (test_caps imports it from h
 from envs.tasks import get_task
 from tests.tb import scalars
 from workers.common import build_models
+from workers.policy_worker import TransferTerm
+from workers.driver import n_options
 from workers.ppo_worker import PPOWorker
 from workers.supervisor import train
 
@@ -74,7 +76,7 @@ def _worker(algo="ppo", sources=(), lr=None, **kw):
     cfg = Config(algo=algo, task="grid-g", workers=1, seed=5, **kw)
     env = get_task("grid-g").make()
     seams = FakeSeams(cfg, env.observation_space, env.action_space,
-                      n_options=len(sources), lr=lr)
+                      n_options=n_options(cfg, len(sources), env.action_space), lr=lr)
     return PPOWorker(0, cfg, list(sources), seams), seams
 
 
@@ -174,6 +176,30 @@ def test_mask_active_selected_trains_no_option_whose_source_did_not_select_a(tmp
     greedy = np.array([[source.greedy(x) for source in worker.sources] for x in s])
     np.testing.assert_array_equal(m, (greedy == a[:, None]).astype(np.float32))
     assert (m[np.arange(40), o] == 0).any()  # the exception would have set these
+
+
+def test_the_self_option_imitates_nothing_and_learns_from_every_transition(tmp_path):
+    # --self-option: option n is π itself (its mask column is all ones, its steps unweighted).
+    sources = fake_sources(tmp_path)
+    worker, seams = _worker("ptf-ppo", sources, rollout_steps=40, epochs=1, minibatches=1,
+                            self_option=True)
+    assert worker.options.n == len(sources) + 1
+    worker.env = gym.make("ptf/GridWorld-v0", layout="W", goal=(5, 17), start=(15, 9),
+                          max_episode_steps=15)
+    worker.obs, _ = worker.env.reset(seed=0)
+    options = np.array([0, 2, 1, 2])
+    beta = np.zeros(4, np.float32)
+    obs = torch.zeros(4, 53)
+    stacked = worker.evaluate_sources(obs)
+    term = worker.transfer_term(stacked, options, beta, obs, None)
+    plain = TransferTerm(worker.cfg, seams.counter, stacked, np.array([0, 1, 1, 1]), beta, 1.0)
+    np.testing.assert_allclose(term.weights, plain.weights * [1, 0, 1, 0])
+    np.testing.assert_array_equal(term.source[0][[0, 2]], plain.source[0][[0, 2]])
+    worker.options.begin_episode(worker.obs)
+    worker.rollout_and_update()
+    (batch,) = seams.transitions
+    o, m = batch[5], batch[6]
+    assert m.shape == (40, 3) and (m[:, 2] == 1).all() and (m[np.arange(40), o] == 1).all()
 
 
 def _run(tmp_path, algo, **kw):

@@ -108,8 +108,9 @@ class PolicyWorker(Worker):
         if self.ptf:
             self.sources = [load_source(p, self.env) for p in source_paths]
             self.evaluate_sources = SourceStack(self.sources, self.cfg.source_std_ceiling)
-            self.options = build_call_and_return(self.cfg, self.obs.shape[0], len(self.sources),
-                                                 seams, self.rng)
+            self.options = build_call_and_return(
+                self.cfg, self.obs.shape[0], len(self.sources) + int(self.cfg.self_option),
+                seams, self.rng)
             self.options.begin_episode(self.obs)
 
     # ------------------------------------------------------------------------------------
@@ -129,6 +130,12 @@ class PolicyWorker(Worker):
         if self.cfg.transfer_gate == "value":
             gate = (self.options.active_value(obs, torch.as_tensor(options))
                     > values.detach()).float()
+        if self.cfg.self_option:  # π imitates nothing while the option "self" is active
+            options = as_numpy(options)
+            n = len(self.sources)
+            imitating = (options < n).astype(np.float32)
+            gate = imitating if gate is None else as_numpy(gate) * imitating
+            options = np.minimum(options, n - 1)  # any source's parameters: their weight is 0
         return TransferTerm(self.cfg, self.seams.counter, stacked, options, beta,
                             self.options.epsilon, gate)
 
@@ -203,6 +210,7 @@ class PolicyWorker(Worker):
         (``terminated`` per step, Alg. 1 l. 11)."""
         executed = actions if self.discrete else np.clip(as_numpy(actions), -1.0, 1.0)
         mask = applicability_mask(stacked, executed, options, self.cfg.mask_k,
-                                  active=self.cfg.mask_active == "always")
+                                  active=self.cfg.mask_active == "always",
+                                  self_option=self.cfg.self_option)
         self.seams.push_transitions(transition_batch(obs, executed, rewards, next_obs, terminated,
                                                      options, mask))

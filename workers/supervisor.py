@@ -33,7 +33,7 @@ from a3c_ptf.networks import build_option_network
 from a3c_ptf.shared import ParameterStore, SharedAdam
 from workers.channels import LaneQueue, StopFlag, release_orphaned_lock, transition_lane_bytes
 from workers.common import RunContext, SharedCounters, build_models, obs_dim, space_shapes
-from workers.driver import RunBase, failures_in_a_row, n_options
+from workers.driver import RunBase, failures_in_a_row, n_options, option_names
 from workers.metrics import MetricsBoard
 from workers.resources import check_memory, check_processes, memory_needed_bytes
 
@@ -181,7 +181,7 @@ class Supervisor(RunBase):
             self.ctx.transitions = LaneQueue(workers, lane_bytes, max_messages=per_lane)
             self._option_net = net  # a scratch copy to read the store into for checkpoints
         self.board = MetricsBoard(self.run_dir, config, counters,
-                                  [Path(p).stem for p in self.source_paths],
+                                  option_names(config, self.source_paths),
                                   start_step=counters.get(Counter.ENV_STEPS), quiet=quiet)
         self.children: list[Child] = []
         self.signal_received: int | None = None
