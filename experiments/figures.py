@@ -358,6 +358,11 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
             **methods["PTF-A3C with primitives"], "mask_active": "selected"}
         methods["PTF-A3C self option literal mask with primitives"] = {
             **methods["PTF-A3C literal mask with primitives"], "self_option": True}
+        # ... with ε on the budget clock: pinball's 500-step episodes keep ε above 0.5 for 200k
+        # steps, so the options are chosen at random for most of the run whatever their values.
+        methods["PTF-A3C self option literal mask with primitives ε budget"] = {
+            **methods["PTF-A3C self option literal mask with primitives"],
+            "epsilon_clock": "budget"}
         methods["PTF-A3C relative literal mask with primitives"] = {
             **methods["PTF-A3C relative with primitives"], "mask_active": "selected"}
         # Round 6: a stronger share (the grid's transfer needs imitation above the gradient).
@@ -385,6 +390,7 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
                           ("A3C", "PTF-A3C", "PTF-A3C self option",
                            "PTF-A3C self option literal mask",
                            "PTF-A3C self option literal mask with primitives",
+                           "PTF-A3C self option literal mask with primitives ε budget",
                            "PTF-A3C relative with primitives")),
                          ("round 7: ξ in the option values' units, on the paper's scale",
                           ("A3C", "PTF-A3C", "PTF-A3C ξ relative",
