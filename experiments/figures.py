@@ -356,6 +356,8 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
                                                           "xi": "relative"}
         methods["PTF-A3C literal mask with primitives"] = {
             **methods["PTF-A3C with primitives"], "mask_active": "selected"}
+        methods["PTF-A3C self option with primitives"] = {**methods["PTF-A3C with primitives"],
+                                                         "self_option": True}
         methods["PTF-A3C self option literal mask with primitives"] = {
             **methods["PTF-A3C literal mask with primitives"], "self_option": True}
         # ... with ε on the budget clock: pinball's 500-step episodes keep ε above 0.5 for 200k
@@ -388,6 +390,7 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
                            "PTF-A3C relative literal mask with primitives")),
                          ("round 7: an option that is π itself",
                           ("A3C", "PTF-A3C", "PTF-A3C self option",
+                           "PTF-A3C self option with primitives",
                            "PTF-A3C self option literal mask",
                            "PTF-A3C self option literal mask with primitives",
                            "PTF-A3C self option literal mask with primitives ε budget",
