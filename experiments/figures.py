@@ -356,6 +356,13 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
                                                           "xi": "relative"}
         methods["PTF-A3C literal mask with primitives"] = {
             **methods["PTF-A3C with primitives"], "mask_active": "selected"}
+        # The option values of pinball's runs end 4–100× above π's V(s) and within 2 % of
+        # each other (docs/TRANSFER.md, finding 44): the max in U overestimates; Double-DQN's
+        # max (the authors' choice) is the usual remedy.
+        methods["PTF-A3C with primitives double max"] = {**methods["PTF-A3C with primitives"],
+                                                        "double_max": True}
+        methods["PTF-A3C relative with primitives double max"] = {
+            **methods["PTF-A3C relative with primitives"], "double_max": True}
         methods["PTF-A3C self option with primitives"] = {**methods["PTF-A3C with primitives"],
                                                          "self_option": True}
         methods["PTF-A3C self option literal mask with primitives"] = {
@@ -395,6 +402,10 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
                            "PTF-A3C self option literal mask with primitives",
                            "PTF-A3C self option literal mask with primitives ε budget",
                            "PTF-A3C relative with primitives")),
+                         ("round 7: Double-DQN's max in U (the option values overestimate)",
+                          ("A3C", "PTF-A3C with primitives", "PTF-A3C with primitives double max",
+                           "PTF-A3C relative with primitives",
+                           "PTF-A3C relative with primitives double max")),
                          ("round 7: ξ in the option values' units, on the paper's scale",
                           ("A3C", "PTF-A3C", "PTF-A3C ξ relative",
                            "PTF-A3C ξ relative with primitives",
