@@ -115,10 +115,10 @@ class CallAndReturn:
         return beta.gather(1, options.unsqueeze(1)).squeeze(1)
 
     @torch.no_grad()
-    def active_value(self, obs: torch.Tensor, options: torch.Tensor) -> torch.Tensor:
-        """Q(s_t, o_t) on a rollout batch, for ``--transfer-gate value``."""
+    def option_values(self, obs: torch.Tensor) -> torch.Tensor:
+        """Q(s_t, ·) on a rollout batch, [T, n]: ``--transfer-gate value`` and the diagnostics."""
         q, _ = self.net(obs)
-        return q.gather(1, options.unsqueeze(1)).squeeze(1)
+        return q
 
 
 @torch.no_grad()

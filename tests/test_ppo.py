@@ -191,7 +191,7 @@ def test_the_self_option_imitates_nothing_and_learns_from_every_transition(tmp_p
     beta = np.zeros(4, np.float32)
     obs = torch.zeros(4, 53)
     stacked = worker.evaluate_sources(obs)
-    term = worker.transfer_term(stacked, options, beta, obs, None)
+    term = worker.transfer_term(stacked, options, beta, obs, torch.zeros(4))
     plain = TransferTerm(worker.cfg, seams.counter, stacked, np.array([0, 1, 1, 1]), beta, 1.0)
     np.testing.assert_allclose(term.weights, plain.weights * [1, 0, 1, 0])
     np.testing.assert_array_equal(term.source[0][[0, 2]], plain.source[0][[0, 2]])

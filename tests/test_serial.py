@@ -66,6 +66,10 @@ def test_the_value_gate_is_stored_with_the_share_of_steps_it_opens(tmp_path):
                         "--transfer-gate", "value", "--learning-starts", "300"))
     opened = [float(r["transfer_gate_open"]) for r in rows if r["transfer_gate_open"]]
     assert opened and all(0 <= v <= 1 for v in opened)
+    # ... and the option values' level and spread beside π's V(s), on the same rows
+    stored = [r for r in rows if r["transfer_gate_open"]]
+    assert all(r["option_value"] and r["value"] and float(r["option_value_spread"]) >= 0
+               for r in stored)
 
 
 def test_the_worker_profile_ablation_runs_with_ptfs_parts_made_free():

@@ -239,14 +239,17 @@ def test_the_value_gate_keeps_the_transfer_weight_only_where_the_option_beats_v(
     q = torch.tensor([[0.5, 0.1], [0.2, 0.9], [0.3, 0.3]])
     options = torch.tensor([0, 0, 1])
     worker = SimpleNamespace(cfg=cfg, seams=SimpleNamespace(counter=lambda name: 0),
-                             options=SimpleNamespace(epsilon=0.5, active_value=lambda obs, o:
-                                                     q.gather(1, o.unsqueeze(1)).squeeze(1)))
+                             options=SimpleNamespace(epsilon=0.5, option_values=lambda obs: q))
     values = torch.tensor([0.4, 0.4, 0.4], requires_grad=True)
     stacked = (torch.full((3, 2, 4), 0.25),)  # [T, options, actions]
     term = PolicyWorker.transfer_term(worker, stacked, options, torch.zeros(3), None, values)
     # Q(s, o_t) = 0.5, 0.2, 0.3 against V = 0.4: imitation on the first step only.
     assert term.weights.tolist() == [1.0, 0.0, 0.0]
     assert term.summary["transfer_gate_open"] == pytest.approx(1 / 3)
+    # The stored diagnostics: Q's mean and its spread across the options, and π's mean V.
+    assert term.summary["option_value"] == pytest.approx(2.3 / 6)
+    assert term.summary["option_value_spread"] == pytest.approx((0.4 + 0.7 + 0.0) / 3)
+    assert term.summary["value"] == pytest.approx(0.4)
     ungated = TransferTerm(cfg, lambda name: 0, stacked, options, torch.zeros(3), 0.5)
     assert ungated.weights.tolist() == [1.0, 1.0, 1.0] and "transfer_gate_open" not in ungated.summary
 

@@ -38,7 +38,8 @@ class TransferTerm:
     L_H reaches the graph as :func:`transfer_surrogate`'s term with L_H's gradient.
     """
 
-    def __init__(self, cfg, counter, stacked, options, beta, epsilon: float, gate=None):
+    def __init__(self, cfg, counter, stacked, options, beta, epsilon: float, gate=None,
+                 diagnostics: dict | None = None):
         self.cfg = cfg
         t_clock = transfer_time(cfg.transfer_clock, counter, cfg.total_steps)
         self.weights = as_numpy(transfer_weight(torch.as_tensor(beta), t_clock, cfg.transfer_weight,
@@ -54,6 +55,7 @@ class TransferTerm:
                         "transfer_weight": self._weight_mean_all, "epsilon": epsilon}
         if gate is not None:
             self.summary["transfer_gate_open"] = _mean(gate)
+        self.summary.update(diagnostics or {})
         self._grads = None
         self._weight_mean = 0.0
 
@@ -126,10 +128,14 @@ class PolicyWorker(Worker):
                       values: torch.Tensor) -> TransferTerm:
         """This rollout's Eq. (7) term, at the global clock t as it stands now (``options`` o_t and
         ``beta`` β(s_t, o_t): arrays or tensors); ``values`` V(s_t) for ``--transfer-gate value``."""
+        q = as_numpy(self.options.option_values(obs))
+        v = as_numpy(values.detach()).reshape(-1)
+        # Whether the option values can tell the options apart, and their level against π's V.
+        diagnostics = {"option_value": _mean(q), "option_value_spread": _mean(q.max(1) - q.min(1)),
+                       "value": _mean(v)}
         gate = None
         if self.cfg.transfer_gate == "value":
-            gate = (self.options.active_value(obs, torch.as_tensor(options))
-                    > values.detach()).float()
+            gate = (q[np.arange(len(q)), as_numpy(options).astype(np.int64)] > v).astype(np.float32)
         if self.cfg.self_option:  # π imitates nothing while the option "self" is active
             options = as_numpy(options)
             n = len(self.sources)
@@ -137,7 +143,7 @@ class PolicyWorker(Worker):
             gate = imitating if gate is None else as_numpy(gate) * imitating
             options = np.minimum(options, n - 1)  # any source's parameters: their weight is 0
         return TransferTerm(self.cfg, self.seams.counter, stacked, options, beta,
-                            self.options.epsilon, gate)
+                            self.options.epsilon, gate, diagnostics)
 
     @staticmethod
     def policy_report(dist) -> dict:
