@@ -97,11 +97,17 @@ class RunSpec:
                "--run-name", self.run_dir.name, "--log-every", str(self.log_every),
                "--checkpoint-every", str(self.checkpoint_every),
                "--log-every-steps", str(self.log_every_steps)]
-        return cmd + override_flags(self.overrides)
+        return cmd + override_flags(self.overrides) + NO_EPISODE_BUDGET
 
     def resume_command(self) -> list[str]:
         return [sys.executable, str(ROOT / "launch.py"), "--resume", str(self.run_dir),
-                "--total-steps", str(self.budget), "--log-every-steps", str(self.log_every_steps)]
+                "--total-steps", str(self.budget), "--log-every-steps", str(self.log_every_steps),
+                *NO_EPISODE_BUDGET]
+
+
+#: A figure's budget is in env steps, its x-axis: a preset's budget in episodes (the authors'
+#: reacher stops at 10,000, ≈ 800k steps once solved) must not end a run before it.
+NO_EPISODE_BUDGET = ["--total-episodes", "0"]
 
 
 def default_sources(task: str) -> list[str]:

@@ -173,6 +173,11 @@ def test_commands_parse_with_launch_py_into_the_intended_config(tmp_path):
     assert c.algo == "caps" and len(c.sources) == 4 and "imperfect" in c.sources[0]
     assert runner.override_flags({"xi": "adaptive", "imitation_coef": 0.01}) == \
         ["--xi", "adaptive", "--imitation-coef", "0.01"]
+    # The budget is in env steps even where a preset sets one in episodes (reacher: 10,000).
+    ten = next(s for s in runner.plan(FIGURES["fig10"], tmp_path)
+               if s.method == "PTF-A3C authors preset")
+    c = launch.config_from_args(launch.build_parser().parse_args(ten.fresh_command()[2:]))
+    assert c.preset == "authors" and c.total_episodes == 0 and c.total_steps == ten.budget
 
 
 # --- the runner, with a fake launcher -------------------------------------------------------
