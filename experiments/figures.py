@@ -341,6 +341,8 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
     methods["PTF-A3C self option"] = {**PTF_A3C, "self_option": True}
     methods["PTF-A3C self option literal mask"] = {**PTF_A3C, "self_option": True,
                                                    "mask_active": "selected"}
+    methods["PTF-A3C self option double max"] = {**PTF_A3C, "self_option": True,
+                                                 "double_max": True}
     if domain in ("grid", "pinball"):  # round 5: Deep-CAPS's primitives among PTF's options
         with_primitives = {"sources": sources_with_primitives(domain)}
         methods["PTF-A3C with primitives"] = {**PTF_A3C, **with_primitives}
@@ -365,6 +367,8 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
             **methods["PTF-A3C relative with primitives"], "double_max": True}
         methods["PTF-A3C self option with primitives"] = {**methods["PTF-A3C with primitives"],
                                                          "self_option": True}
+        methods["PTF-A3C self option with primitives double max"] = {
+            **methods["PTF-A3C self option with primitives"], "double_max": True}
         methods["PTF-A3C self option literal mask with primitives"] = {
             **methods["PTF-A3C literal mask with primitives"], "self_option": True}
         # ... with ε on the budget clock: pinball's 500-step episodes keep ε above 0.5 for 200k
@@ -405,7 +409,9 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
                          ("round 7: Double-DQN's max in U (the option values overestimate)",
                           ("A3C", "PTF-A3C with primitives", "PTF-A3C with primitives double max",
                            "PTF-A3C relative with primitives",
-                           "PTF-A3C relative with primitives double max")),
+                           "PTF-A3C relative with primitives double max",
+                           "PTF-A3C self option double max",
+                           "PTF-A3C self option with primitives double max")),
                          ("round 7: ξ in the option values' units, on the paper's scale",
                           ("A3C", "PTF-A3C", "PTF-A3C ξ relative",
                            "PTF-A3C ξ relative with primitives",
