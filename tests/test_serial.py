@@ -1,6 +1,7 @@
 """``--serial`` (workers/serial.py): one process, the same run folder, the same rows for a seed."""
 import csv
 
+import numpy as np
 import pytest
 
 import launch
@@ -59,6 +60,9 @@ def test_a_continuous_run_stores_pis_std_and_its_saturation(tmp_path):
     for r in rows:
         assert 0 < float(r["action_std"]) < 5
         assert 0 <= float(r["mean_saturation"]) <= 1
+    from experiments.option_values import option_values
+    with pytest.raises(ValueError, match="no option network"):
+        option_values(run)
 
 
 def test_the_value_gate_is_stored_with_the_share_of_steps_it_opens(tmp_path):
@@ -70,6 +74,12 @@ def test_the_value_gate_is_stored_with_the_share_of_steps_it_opens(tmp_path):
     stored = [r for r in rows if r["transfer_gate_open"]]
     assert all(r["option_value"] and r["value"] and float(r["option_value_spread"]) >= 0
                for r in stored)
+    # ... and the checkpoint's option values can be read back against π's V(s)
+    from experiments.option_values import option_values
+    out = option_values(tmp_path / "gate", episodes=1)
+    assert out["states"] > 0 and np.isfinite(out["value"])
+    assert list(out["options"]) == ["grid-G1", "grid-G2", "grid-G3", "grid-G4"]
+    assert sum(share for _, share in out["options"].values()) == pytest.approx(1.0)
 
 
 def test_the_worker_profile_ablation_runs_with_ptfs_parts_made_free():
