@@ -369,6 +369,9 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
                                                          "self_option": True}
         methods["PTF-A3C self option with primitives double max"] = {
             **methods["PTF-A3C self option with primitives"], "double_max": True}
+        methods["PTF-A3C self option literal mask with primitives double max"] = {
+            **methods["PTF-A3C self option with primitives double max"],
+            "mask_active": "selected"}
         methods["PTF-A3C self option literal mask with primitives"] = {
             **methods["PTF-A3C literal mask with primitives"], "self_option": True}
         # ... with ε on the budget clock: pinball's 500-step episodes keep ε above 0.5 for 200k
@@ -411,7 +414,8 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
                            "PTF-A3C relative with primitives",
                            "PTF-A3C relative with primitives double max",
                            "PTF-A3C self option double max",
-                           "PTF-A3C self option with primitives double max")),
+                           "PTF-A3C self option with primitives double max",
+                           "PTF-A3C self option literal mask with primitives double max")),
                          ("round 7: ξ in the option values' units, on the paper's scale",
                           ("A3C", "PTF-A3C", "PTF-A3C ξ relative",
                            "PTF-A3C ξ relative with primitives",
