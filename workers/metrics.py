@@ -46,7 +46,7 @@ LOSS_TAGS = {"policy_loss": "losses/policy_loss", "value_loss": "losses/value_lo
              "transfer_weight": "ptf/transfer_weight", "epsilon": "ptf/epsilon",
              "action_std": "policy/action_std", "mean_saturation": "policy/mean_saturation",
              "transfer_gate_open": "ptf/transfer_gate_open", "option_value": "ptf/option_value",
-             "option_value_spread": "ptf/option_value_spread", "value": "losses/value"}
+             "option_value_spread": "ptf/option_value_spread", "value": "ptf/value"}
 #: Option-learner values that are states, not rates: the row takes the last one, not the mean.
 LAST_VALUE = ("queue_backlog", "buffer_size", "version")
 
