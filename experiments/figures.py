@@ -332,17 +332,11 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
     # option trained on every transition, each Q(s, o) learns π's value, not its source's. Alg. 2
     # l. 3 read literally trains an option only where its source selects a.
     methods["PTF-A3C literal mask"] = {**PTF_A3C, "mask_active": "selected"}
-    # ... and ξ in the option values' units on the paper's scale: with ξ = 0.001 the grid's β
-    # rises to 0.96 within 20k steps (its option-value gaps exceed ξ) and ends the imitation,
-    # while pinball's falls towards 0 (gaps of 3e-5), so f(β, t) stays high all run there.
-    methods["PTF-A3C ξ relative"] = {**PTF_A3C, "xi": "relative"}
     # An option that is π itself (--self-option): nothing imitated while it is active, and a
     # source is chosen only where its value (from its own actions: the literal mask) beats π's.
     methods["PTF-A3C self option"] = {**PTF_A3C, "self_option": True}
     methods["PTF-A3C self option literal mask"] = {**PTF_A3C, "self_option": True,
                                                    "mask_active": "selected"}
-    methods["PTF-A3C self option double max"] = {**PTF_A3C, "self_option": True,
-                                                 "double_max": True}
     if domain in ("grid", "pinball"):  # round 5: Deep-CAPS's primitives among PTF's options
         with_primitives = {"sources": sources_with_primitives(domain)}
         methods["PTF-A3C with primitives"] = {**PTF_A3C, **with_primitives}
@@ -354,19 +348,13 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
                                                      "transfer_scale": "capped"}
         methods["PTF-A3C capped at 1 with primitives"] = {
             **methods["PTF-A3C capped with primitives"], "transfer_cap": 1.0}
-        methods["PTF-A3C ξ relative with primitives"] = {**methods["PTF-A3C with primitives"],
-                                                          "xi": "relative"}
         methods["PTF-A3C literal mask with primitives"] = {
             **methods["PTF-A3C with primitives"], "mask_active": "selected"}
-        # The option values of pinball's runs end 4–100× above π's V(s) and within 2 % of
-        # each other (docs/TRANSFER.md, finding 44): the max in U overestimates; Double-DQN's
-        # max (the authors' choice) is the usual remedy.
-        methods["PTF-A3C with primitives double max"] = {**methods["PTF-A3C with primitives"],
-                                                        "double_max": True}
-        methods["PTF-A3C relative with primitives double max"] = {
-            **methods["PTF-A3C relative with primitives"], "double_max": True}
         methods["PTF-A3C self option with primitives"] = {**methods["PTF-A3C with primitives"],
                                                          "self_option": True}
+        # The option values of pinball's runs end 2–900× above π's V(s) and within 2.5 % of
+        # each other (docs/TRANSFER.md, finding 44): the max in U overestimates; Double-DQN's
+        # max (the authors' choice) is the usual remedy.
         methods["PTF-A3C self option with primitives double max"] = {
             **methods["PTF-A3C self option with primitives"], "double_max": True}
         methods["PTF-A3C self option literal mask with primitives double max"] = {
@@ -410,16 +398,10 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
                            "PTF-A3C self option literal mask with primitives ε budget",
                            "PTF-A3C relative with primitives")),
                          ("round 7: Double-DQN's max in U (the option values overestimate)",
-                          ("A3C", "PTF-A3C with primitives", "PTF-A3C with primitives double max",
-                           "PTF-A3C relative with primitives",
-                           "PTF-A3C relative with primitives double max",
-                           "PTF-A3C self option double max",
+                          ("A3C", "PTF-A3C self option with primitives",
                            "PTF-A3C self option with primitives double max",
-                           "PTF-A3C self option literal mask with primitives double max")),
-                         ("round 7: ξ in the option values' units, on the paper's scale",
-                          ("A3C", "PTF-A3C", "PTF-A3C ξ relative",
-                           "PTF-A3C ξ relative with primitives",
-                           "PTF-A3C relative with primitives")))
+                           "PTF-A3C self option literal mask with primitives",
+                           "PTF-A3C self option literal mask with primitives double max")))
     if task.startswith("pinball"):  # round 4: the gate where V(s) starts at 0, not below
         extra_panels += (("round 4: the value gate on the sparse reward (compare success rates)",
                           ("A3C", "PTF-A3C value gate", "A3C sparse reward",
