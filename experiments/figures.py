@@ -328,6 +328,15 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
     # Round 6: Alg. 1's absolute term, never more than 4× the policy gradient (finding 37: the
     # grid's absolute term is ~4× it early; pinball's 37× to 2,000×).
     methods["PTF-A3C capped"] = {**PTF_A3C, "transfer_scale": "capped"}
+    # Round 7: the option values could not tell the options apart (finding 33): with the active
+    # option trained on every transition, each Q(s, o) learns π's value, not its source's. Alg. 2
+    # l. 3 read literally trains an option only where its source selects a.
+    methods["PTF-A3C literal mask"] = {**PTF_A3C, "mask_active": "selected"}
+    # An option that is π itself (--self-option): nothing imitated while it is active, and a
+    # source is chosen only where its value (from its own actions: the literal mask) beats π's.
+    methods["PTF-A3C self option"] = {**PTF_A3C, "self_option": True}
+    methods["PTF-A3C self option literal mask"] = {**PTF_A3C, "self_option": True,
+                                                   "mask_active": "selected"}
     if domain in ("grid", "pinball"):  # round 5: Deep-CAPS's primitives among PTF's options
         with_primitives = {"sources": sources_with_primitives(domain)}
         methods["PTF-A3C with primitives"] = {**PTF_A3C, **with_primitives}
@@ -339,6 +348,27 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
                                                      "transfer_scale": "capped"}
         methods["PTF-A3C capped at 1 with primitives"] = {
             **methods["PTF-A3C capped with primitives"], "transfer_cap": 1.0}
+        methods["PTF-A3C literal mask with primitives"] = {
+            **methods["PTF-A3C with primitives"], "mask_active": "selected"}
+        methods["PTF-A3C self option with primitives"] = {**methods["PTF-A3C with primitives"],
+                                                         "self_option": True}
+        # The option values of pinball's runs end 2–900× above π's V(s) and within 2.5 % of
+        # each other (docs/TRANSFER.md, finding 44): the max in U overestimates; Double-DQN's
+        # max (the authors' choice) is the usual remedy.
+        methods["PTF-A3C self option with primitives double max"] = {
+            **methods["PTF-A3C self option with primitives"], "double_max": True}
+        methods["PTF-A3C self option literal mask with primitives double max"] = {
+            **methods["PTF-A3C self option with primitives double max"],
+            "mask_active": "selected"}
+        methods["PTF-A3C self option literal mask with primitives"] = {
+            **methods["PTF-A3C literal mask with primitives"], "self_option": True}
+        # ... with ε on the budget clock: pinball's 500-step episodes keep ε above 0.5 for 200k
+        # steps, so the options are chosen at random for most of the run whatever their values.
+        methods["PTF-A3C self option literal mask with primitives ε budget"] = {
+            **methods["PTF-A3C self option literal mask with primitives"],
+            "epsilon_clock": "budget"}
+        methods["PTF-A3C relative literal mask with primitives"] = {
+            **methods["PTF-A3C relative with primitives"], "mask_active": "selected"}
         # Round 6: a stronger share (the grid's transfer needs imitation above the gradient).
         for lam in (3.0, 10.0):
             methods[f"PTF-A3C relative λ={lam:g} with primitives"] = {
@@ -354,7 +384,24 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
                          ("round 6: the absolute term capped at 4× the policy gradient",
                           ("A3C", "PTF-A3C", "PTF-A3C capped", "PTF-A3C capped with primitives",
                            "PTF-A3C capped at 1 with primitives",
-                           "PTF-A3C relative with primitives")))
+                           "PTF-A3C relative with primitives")),
+                         ("round 7: each option's value from its own source's actions only",
+                          ("A3C", "PTF-A3C", "PTF-A3C literal mask",
+                           "PTF-A3C literal mask with primitives",
+                           "PTF-A3C relative with primitives",
+                           "PTF-A3C relative literal mask with primitives")),
+                         ("round 7: an option that is π itself",
+                          ("A3C", "PTF-A3C", "PTF-A3C self option",
+                           "PTF-A3C self option with primitives",
+                           "PTF-A3C self option literal mask",
+                           "PTF-A3C self option literal mask with primitives",
+                           "PTF-A3C self option literal mask with primitives ε budget",
+                           "PTF-A3C relative with primitives")),
+                         ("round 7: Double-DQN's max in U (the option values overestimate)",
+                          ("A3C", "PTF-A3C self option with primitives",
+                           "PTF-A3C self option with primitives double max",
+                           "PTF-A3C self option literal mask with primitives",
+                           "PTF-A3C self option literal mask with primitives double max")))
     if task.startswith("pinball"):  # round 4: the gate where V(s) starts at 0, not below
         extra_panels += (("round 4: the value gate on the sparse reward (compare success rates)",
                           ("A3C", "PTF-A3C value gate", "A3C sparse reward",
