@@ -36,6 +36,8 @@ class CallAndReturn:
         self.option = 0
         self.episode_switches = 0
         self.episode_option_steps = np.zeros(self.n, np.int64)
+        #: Q(s_t, ·) of the last rollout played, [T, n] (its diagnostics and the value gate reuse it)
+        self.rollout_q: np.ndarray | None = None
         for p in self.net.parameters():
             p.requires_grad_(False)
         self._forward = option_net.numpy_forward()  # once per step: numpy, not torch
@@ -104,6 +106,7 @@ class CallAndReturn:
                 self.episode_switches += new != option
                 option = new
         self.option = option
+        self.rollout_q = q[:steps]
         options = np.array(options, np.int64)
         self.episode_option_steps += np.bincount(options, minlength=self.n)  # np.add.at: 4× dearer
         return options, beta[np.arange(steps), options]

@@ -69,6 +69,9 @@ def test_a_rollout_played_after_it_is_the_step_by_step_call_and_return(episode_e
     # β(s_t, o_t) for Eq. (7), as the torch network gives it on the rollout batch
     want_beta = batch.active_beta(torch.as_tensor(states[:32]), torch.as_tensor(got))
     np.testing.assert_allclose(got_beta, want_beta.numpy(), rtol=1e-5, atol=1e-6)
+    # Q(s_t, ·), kept for the worker's diagnostics and value gate, as the torch network gives it
+    want_q = batch.option_values(torch.as_tensor(states[:32]))
+    np.testing.assert_allclose(batch.rollout_q, want_q.numpy(), rtol=1e-5, atol=1e-6)
 
 
 def test_an_option_that_never_terminates_stays_for_the_whole_rollout():

@@ -74,7 +74,8 @@ class A3CWorker(PolicyWorker):
         transfer = None
         if self.ptf:
             stacked = self.evaluate_sources(obs_t)
-            transfer = self.transfer_term(stacked, opt_np, beta_np, obs_t, values)
+            transfer = self.transfer_term(stacked, opt_np, beta_np, obs_t, values,
+                                          self.options.rollout_q)
             loss = transfer.add_to(loss, dist, self.actor_params, report)
 
         if not self.apply_update(loss, report, transfer):

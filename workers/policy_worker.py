@@ -124,11 +124,12 @@ class PolicyWorker(Worker):
         next_obs, reward, terminated, truncated, info = self.env.step(env_action)
         return action, next_obs, float(reward), terminated, truncated, info
 
-    def transfer_term(self, stacked, options, beta, obs: torch.Tensor,
-                      values: torch.Tensor) -> TransferTerm:
+    def transfer_term(self, stacked, options, beta, obs: torch.Tensor, values: torch.Tensor,
+                      q: np.ndarray | None = None) -> TransferTerm:
         """This rollout's Eq. (7) term, at the global clock t as it stands now (``options`` o_t and
-        ``beta`` β(s_t, o_t): arrays or tensors); ``values`` V(s_t) for ``--transfer-gate value``."""
-        q = as_numpy(self.options.option_values(obs))
+        ``beta`` β(s_t, o_t): arrays or tensors); ``values`` V(s_t) for ``--transfer-gate value``;
+        ``q`` Q(s_t, ·) where the rollout's options were played from it (else computed here)."""
+        q = as_numpy(self.options.option_values(obs)) if q is None else q
         v = as_numpy(values.detach()).reshape(-1)
         # Whether the option values can tell the options apart, and their level against π's V.
         diagnostics = {"option_value": _mean(q), "option_value_spread": _mean(q.max(1) - q.min(1)),
