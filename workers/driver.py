@@ -33,7 +33,7 @@ def n_options(config: Config, n_sources: int, action_space) -> int:
 def option_names(config: Config, source_paths) -> list[str]:
     """The options' names in the logs: the sources' file stems, then (``--self-option``) "self"."""
     names = [Path(p).stem for p in source_paths]
-    return names + ["self"] if config.self_option and config.algo != "caps" else names
+    return names + ["self"] if config.self_option else names
 
 
 def failures_in_a_row(before: int, started_at: float, rapid_s: float) -> int:

@@ -19,6 +19,7 @@ from a3c_ptf.transfer import (apply_capped_transfer_gradient, apply_transfer_gra
                               transfer_gradients, transfer_surrogate, transfer_time,
                               transfer_weight)
 from workers.common import build_models
+from workers.driver import n_options
 from workers.worker_kit import Worker, episode_message
 
 #: |μ| beyond which the tanh mean head counts as saturated (pre-activation past 2.5).
@@ -111,8 +112,8 @@ class PolicyWorker(Worker):
             self.sources = [load_source(p, self.env) for p in source_paths]
             self.evaluate_sources = SourceStack(self.sources, self.cfg.source_std_ceiling)
             self.options = build_call_and_return(
-                self.cfg, self.obs.shape[0], len(self.sources) + int(self.cfg.self_option),
-                seams, self.rng)
+                self.cfg, self.obs.shape[0],
+                n_options(self.cfg, len(self.sources), self.env.action_space), seams, self.rng)
             self.options.begin_episode(self.obs)
 
     # ------------------------------------------------------------------------------------
