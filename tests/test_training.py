@@ -1,9 +1,12 @@
 """End-to-end: short multi-process A3C runs write the tags, checkpoints, and resume from them."""
+import queue
+
 import pytest
 import torch
 
 from a3c_ptf.checkpoint import load_checkpoint
 from a3c_ptf.config import Config
+from a3c_ptf.contract import Kind
 from tests.tb import scalars
 from workers.supervisor import train
 
@@ -154,9 +157,12 @@ def test_a_late_row_mark_does_not_write_the_row_twice(tmp_path):
     assert [int(r["env_steps"]) for r in _rows(tmp_path / "progress.csv")] == [5012, 10_020]
 
 
-@pytest.mark.parametrize("last_count, rows", [(10_020, [10_020]), (10_500, [10_020, 10_500])])
-def test_the_final_row_is_written_once(tmp_path, last_count, rows):
-    """The row forced at the end of a run is skipped when the last row already has its count."""
+@pytest.mark.parametrize("last_count, late, rows", [(10_020, False, [10_020]),
+                                                     (10_500, False, [10_020, 10_500]),
+                                                     (10_020, True, [10_020, 10_020])])
+def test_the_final_row_is_written_once(tmp_path, last_count, late, rows):
+    """The row forced at the end of a run is skipped when the last row already has its count,
+    unless reports arrived after it (a worker's last losses come after its last step)."""
     from workers.metrics import MetricsBoard
 
     counters = _StepCounters(10_020)
@@ -164,5 +170,11 @@ def test_the_final_row_is_written_once(tmp_path, last_count, rows):
                          counters, [], quiet=True)
     board.log_if_due()
     counters.value = last_count
+    if late:
+        q = queue.Queue()
+        q.put({"kind": Kind.LOSSES, "who": 0, "policy_loss": 0.25})
+        board.drain(q)
     board.close(final=True)
-    assert [int(r["env_steps"]) for r in _rows(tmp_path / "progress.csv")] == rows
+    written = _rows(tmp_path / "progress.csv")
+    assert [int(r["env_steps"]) for r in written] == rows
+    assert [r["policy_loss"] for r in written][-1] == ("0.25" if late else "")

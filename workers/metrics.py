@@ -221,7 +221,10 @@ class MetricsBoard:
 
     def close(self, final: bool = False) -> None:
         if final:
-            if self.counters.get(Counter.ENV_STEPS) > self.last_steps:  # else that row is written
+            # A last row, unless the one at this count is written and nothing came since: the
+            # workers' and the learner's last reports arrive after their final step.
+            moved = self.counters.get(Counter.ENV_STEPS) > self.last_steps
+            if moved or self.episodes or self.losses or self.option:
                 self.log_if_due(force=True)
             write_hparams(self.writer, self.config, self.run_dir, self.last_steps, self.recent,
                           self.option_names)
