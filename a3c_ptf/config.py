@@ -179,6 +179,11 @@ class Config:
     self_option: bool = _f(False, "PTF: one more option, π itself: while it is active nothing is "
                            "imitated, and its value, learned from every transition, is what a "
                            "source's must beat to be chosen (docs/TRANSFER.md, H12)", "ptf")
+    execute_options: float = _f(0.0, "PTF-A3C: the share of episodes, times f(t), in which the "
+                                "active option's source acts instead of π, with call-and-return "
+                                "as Deep-CAPS runs it; their transitions train the option values "
+                                "only, so each option's value is its own source's, not π's "
+                                "(docs/TRANSFER.md, H14); 0: never, as the paper", "ptf")
     mask_active: str = _f("always", "which transitions train the active option's value (Alg. 2 "
                           "l. 3): always (the authors' code: every one), or selected (only where "
                           "its source selects a, as for every other option)", "ptf",
@@ -275,6 +280,12 @@ class Config:
         if self.self_option and self.algo not in ("ptf-a3c", "ptf-ppo"):
             raise ValueError(f"--self-option adds an option to PTF's; --algo {self.algo} has "
                              "none (allowed with ptf-a3c, ptf-ppo)")
+        if not 0 <= self.execute_options <= 1:
+            raise ValueError(f"--execute-options is a share of episodes: it must lie in [0, 1] "
+                             f"(got {self.execute_options})")
+        if self.execute_options and self.algo != "ptf-a3c":
+            raise ValueError(f"--execute-options runs sources in PTF-A3C's worker; --algo "
+                             f"{self.algo} has no such episodes (allowed with ptf-a3c)")
         if self.source_std_ceiling and self.source_std_ceiling < self.source_std_floor:
             raise ValueError(f"--source-std-ceiling ({self.source_std_ceiling}) must be ≥ "
                              f"--source-std-floor ({self.source_std_floor}), or 0 for none")

@@ -37,6 +37,8 @@ BAD = [
     (["--lr", "-1"], "--lr must be > 0"),
     (["--transfer-cap", "0"], "--transfer-cap must be > 0"),
     (["--algo", "a3c", "--self-option", "true"], "--self-option adds an option to PTF's"),
+    (["--execute-options", "1.5"], "--execute-options is a share of episodes: it must lie in"),
+    (["--algo", "ptf-ppo", "--execute-options", "0.2"], "(allowed with ptf-a3c)"),
     (["--mask-active", "never"], "invalid choice: 'never'"),
     (["--lr", "nan"], "--lr must be"),
     (["--total-steps", "ten"], "expected an integer"),

@@ -12,7 +12,9 @@ import numpy as np
 import torch
 
 from a3c_ptf.a3c import a3c_loss
+from a3c_ptf.caps import option_action
 from a3c_ptf.returns import n_step_returns
+from a3c_ptf.transfer import f_time, transfer_time
 from workers.common import RunContext
 from workers.policy_worker import PolicyWorker
 from workers.worker_kit import Rollout, run_worker
@@ -26,7 +28,14 @@ def run_a3c_worker(rank: int, ctx: RunContext, restart: int = 0) -> None:
 class A3CWorker(PolicyWorker):
     """One thread of Algorithm 1: t_max steps with π, then one Hogwild update."""
 
+    #: Whether the sources act in this episode (``--execute-options``), and this worker's env
+    #: steps in all and in such episodes (``executed_share``).
+    executing = False
+    steps_seen = executed_steps = 0
+
     def rollout_and_update(self) -> None:
+        if self.executing:
+            return self.executed_rollout()
         cfg, seams = self.cfg, self.seams
         seams.pull_parameters(self.actor, self.critic)
         if self.ptf:
@@ -81,11 +90,64 @@ class A3CWorker(PolicyWorker):
         if not self.apply_update(loss, report, transfer):
             return
         seams.add_counters(env_steps=steps, episodes=int(finished), updates=1)
+        self.steps_seen += steps
+        if cfg.execute_options:
+            report["executed_share"] = self.executed_steps / self.steps_seen
         if self.ptf:
             term = np.zeros(steps, np.float32)
             term[-1] = float(terminated)  # an A3C rollout ends at the latest with its episode
             self.push_transitions(obs_np, act_np, rewards, states[1:], term, opt_np, stacked)
         self.losses.add(report)
         self.losses.send_due(seams, self.rank)
+        if finished:
+            self.begin_episode()
+
+    def begin_episode(self) -> None:
+        """A fresh episode; with ``--execute-options P`` the sources act in it with probability
+        P·f(t) (f of Eq. (7) on the run's clock)."""
+        super().begin_episode()
+        share = self.cfg.execute_options
+        if share:
+            t = transfer_time(self.cfg.transfer_clock, self.seams.counter, self.cfg.total_steps)
+            self.executing = bool(self.rng.random() < share * f_time(t, self.cfg.f_decay))
+
+    def executed_rollout(self) -> None:
+        """``t_max`` steps in which the active option's source acts (call-and-return, Alg. 1
+        l. 6 and 12, as Deep-CAPS executes it; the option "self" acts with π). The transitions
+        train the option values only: π and V learn nothing from actions that were not π's,
+        and the episode is not one of π's in the learning curve."""
+        cfg, seams, options = self.cfg, self.seams, self.options
+        options.refresh()
+        buf = Rollout()
+        terminated = truncated = False
+        n = len(self.sources)
+        box = None if self.discrete else self.env.action_space
+        for _ in range(cfg.t_max):
+            o = options.option
+            if o < n:
+                action = option_action(o, self.obs, self.sources, [], None, box)
+            else:
+                action = self.sample(self.obs, self.rng)
+            next_obs, reward, terminated, truncated, _ = self.env.step(
+                action if self.discrete else np.clip(action, -1.0, 1.0))
+            buf.add(obs=self.obs, actions=action, rewards=float(reward), next_obs=next_obs,
+                    options=o)
+            options.count_step()
+            if terminated or truncated:
+                break
+            options.after_step(next_obs)
+            self.obs = next_obs
+        steps = len(buf["rewards"])
+        finished = terminated or truncated
+        obs_np = np.asarray(buf["obs"], dtype=np.float32)
+        term = np.zeros(steps, np.float32)
+        term[-1] = float(terminated)
+        self.push_transitions(obs_np, np.asarray(buf["actions"]), buf["rewards"],
+                              np.asarray(buf["next_obs"], dtype=np.float32), term,
+                              np.asarray(buf["options"], np.int64),
+                              self.evaluate_sources(torch.as_tensor(obs_np)), by_pi=False)
+        seams.add_counters(env_steps=steps, episodes=int(finished))
+        self.steps_seen += steps
+        self.executed_steps += steps
         if finished:
             self.begin_episode()

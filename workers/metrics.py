@@ -31,7 +31,7 @@ CURVE_FIELDS = ("env_steps", "wall_s", "episodes", "discounted_return", "episodi
 LOSS_FIELDS = ("policy_loss", "value_loss", "entropy", "transfer_loss", "grad_norm", "pg_grad_norm",
                "approx_kl", "clipfrac", "f", "beta", "transfer_weight", "epsilon",
                "action_std", "mean_saturation", "transfer_gate_open", "option_value",
-               "option_value_spread", "value")
+               "option_value_spread", "value", "executed_share")
 #: ... and the option learner's (means over the row; the counters as they stand).
 OPTION_FIELDS = ("q_loss", "termination_loss", "updates_per_s", "updates_per_transition",
                  "queue_backlog", "batches_dropped", "transitions_received")
@@ -46,7 +46,8 @@ LOSS_TAGS = {"policy_loss": "losses/policy_loss", "value_loss": "losses/value_lo
              "transfer_weight": "ptf/transfer_weight", "epsilon": "ptf/epsilon",
              "action_std": "policy/action_std", "mean_saturation": "policy/mean_saturation",
              "transfer_gate_open": "ptf/transfer_gate_open", "option_value": "ptf/option_value",
-             "option_value_spread": "ptf/option_value_spread", "value": "ptf/value"}
+             "option_value_spread": "ptf/option_value_spread", "value": "ptf/value",
+             "executed_share": "ptf/executed_share"}
 #: Option-learner values that are states, not rates: the row takes the last one, not the mean.
 LAST_VALUE = ("queue_backlog", "buffer_size", "version")
 

@@ -213,12 +213,16 @@ class PolicyWorker(Worker):
         if self.ptf:
             self.options.begin_episode(self.obs)
 
-    def push_transitions(self, obs, actions, rewards, next_obs, terminated, options, stacked):
+    def push_transitions(self, obs, actions, rewards, next_obs, terminated, options, stacked,
+                         by_pi: bool = True):
         """One rollout's ``(s, a, r, s′, terminated, o, m)`` as one queue message; never blocks
-        (``terminated`` per step, Alg. 1 l. 11)."""
+        (``terminated`` per step, Alg. 1 l. 11). ``by_pi`` False: the sources acted
+        (``--execute-options``), so the option "self" selected only its own steps' actions."""
         executed = actions if self.discrete else np.clip(as_numpy(actions), -1.0, 1.0)
         mask = applicability_mask(stacked, executed, options, self.cfg.mask_k,
                                   active=self.cfg.mask_active == "always",
                                   self_option=self.cfg.self_option)
+        if self.cfg.self_option and not by_pi:
+            mask[:, -1] = torch.as_tensor(as_numpy(options) == len(self.sources))
         self.seams.push_transitions(transition_batch(obs, executed, rewards, next_obs, terminated,
                                                      options, mask))
