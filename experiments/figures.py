@@ -367,6 +367,16 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
         methods["PTF-A3C self option literal mask with primitives ε budget"] = {
             **methods["PTF-A3C self option literal mask with primitives"],
             "epsilon_clock": "budget"}
+        # Round 8: the option values separate only if an option's value is learned from its own
+        # source's behaviour; here the sources act in a share of the episodes (Deep-CAPS's
+        # execution), π learning nothing from them (docs/TRANSFER.md, H14).
+        executed = {"execute_options": 0.2}
+        methods["PTF-A3C self option executed"] = {**PTF_A3C, "self_option": True, **executed}
+        methods["PTF-A3C self option executed with primitives"] = {
+            **methods["PTF-A3C self option with primitives"], **executed}
+        methods["PTF-A3C value gate literal mask executed with primitives"] = {
+            **methods["PTF-A3C value gate with primitives"], "mask_active": "selected",
+            **executed}
         methods["PTF-A3C relative literal mask with primitives"] = {
             **methods["PTF-A3C relative with primitives"], "mask_active": "selected"}
         # Round 6: a stronger share (the grid's transfer needs imitation above the gradient).
@@ -402,6 +412,12 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
                            "PTF-A3C self option with primitives double max",
                            "PTF-A3C self option literal mask with primitives",
                            "PTF-A3C self option literal mask with primitives double max")))
+        extra_panels += (("round 8: the sources act in a fifth of the episodes (their values "
+                          "learned from their own actions)",
+                          ("A3C", "PTF-A3C self option", "PTF-A3C self option executed",
+                           "PTF-A3C self option with primitives",
+                           "PTF-A3C self option executed with primitives",
+                           "PTF-A3C value gate literal mask executed with primitives")),)
     if task.startswith("pinball"):  # round 4: the gate where V(s) starts at 0, not below
         extra_panels += (("round 4: the value gate on the sparse reward (compare success rates)",
                           ("A3C", "PTF-A3C value gate", "A3C sparse reward",
