@@ -423,6 +423,13 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
                           ("A3C", "PTF-A3C value gate", "A3C sparse reward",
                            "PTF-A3C value gate sparse reward")),)
     if task.startswith("reacher"):  # round 4: sources whose σ saturated or collapsed
+        # Round 8: the authors' preset beats A3C here (finding 42); which of its settings pays?
+        # Its transfer (λ, f, ξ, option network, ε, terminations) on this project's A3C (the
+        # network, lr, entropy and log π of the defaults), and its λ alone.
+        methods["PTF-A3C authors' transfer, our A3C"] = {
+            **PTF_A3C, "preset": "authors", "hidden": 64, "hidden_layers": 2,
+            "activation": "relu", "lr": 3e-4, "entropy_coef": 1e-4, "log_prob_of": "sampled"}
+        methods["PTF-A3C λ=0.001"] = {**PTF_A3C, "imitation_coef": 0.001}
         extra_panels = (("round 4: mean-only imitation and the σ ceiling",
                          ("A3C", "PTF-A3C relative λ=0.1 ξ adaptive budget clock",
                           "PTF-A3C relative λ=0.1 ξ adaptive budget clock mean only σ ≥ 0.1",
@@ -432,7 +439,10 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
                         ("round 5: π's σ bounded (--std-max 1), log π of the clipped action",
                          ("A3C", "A3C std max 1", "PTF-A3C clipped log π", "PTF-A3C std max 1",
                           "PTF-A3C relative λ=0.1 ξ adaptive budget clock",
-                          "PTF-A3C relative λ=0.1 ξ adaptive budget clock std max 1")))
+                          "PTF-A3C relative λ=0.1 ξ adaptive budget clock std max 1")),
+                        ("round 8: which of the authors' settings pays",
+                         ("A3C", "PTF-A3C", "PTF-A3C authors' transfer, our A3C",
+                          "PTF-A3C λ=0.001")))
     return Figure(
         name=name, paper="extra", task=task,
         title=f"Hypotheses for a PTF-A3C default that transfers, {task} (exploration)",
