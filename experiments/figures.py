@@ -377,6 +377,13 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
         methods["PTF-A3C value gate literal mask executed with primitives"] = {
             **methods["PTF-A3C value gate with primitives"], "mask_active": "selected",
             **executed}
+        # ... with ξ adaptive: with ξ = 0.001 β rose to 0.99 on pinball, so every option lasted
+        # one step and its value was that of one action, then the best option's: no source's
+        # route could show in it. The authors' gap keeps the best option running.
+        methods["PTF-A3C self option executed with primitives ξ adaptive"] = {
+            **methods["PTF-A3C self option executed with primitives"], "xi": "adaptive"}
+        methods["PTF-A3C self option executed ξ adaptive"] = {
+            **methods["PTF-A3C self option executed"], "xi": "adaptive"}
         methods["PTF-A3C relative literal mask with primitives"] = {
             **methods["PTF-A3C relative with primitives"], "mask_active": "selected"}
         # Round 6: a stronger share (the grid's transfer needs imitation above the gradient).
@@ -417,7 +424,9 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
                           ("A3C", "PTF-A3C self option", "PTF-A3C self option executed",
                            "PTF-A3C self option with primitives",
                            "PTF-A3C self option executed with primitives",
-                           "PTF-A3C value gate literal mask executed with primitives")),)
+                           "PTF-A3C value gate literal mask executed with primitives",
+                           "PTF-A3C self option executed with primitives ξ adaptive",
+                           "PTF-A3C self option executed ξ adaptive")),)
     if task.startswith("pinball"):  # round 4: the gate where V(s) starts at 0, not below
         extra_panels += (("round 4: the value gate on the sparse reward (compare success rates)",
                           ("A3C", "PTF-A3C value gate", "A3C sparse reward",
