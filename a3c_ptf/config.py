@@ -184,6 +184,10 @@ class Config:
                                 "as Deep-CAPS runs it; their transitions train the option values "
                                 "only, so each option's value is its own source's, not π's "
                                 "(docs/TRANSFER.md, H14); 0: never, as the paper", "ptf")
+    imitate_executed: bool = _f(False, "with --execute-options: π also learns from those "
+                                "episodes, by λ·f(β_o, t)·L_H alone (Alg. 1 l. 18 without the "
+                                "A3C terms; the absolute scale): it imitates the options as they "
+                                "act (docs/TRANSFER.md, H15)", "ptf")
     mask_active: str = _f("always", "which transitions train the active option's value (Alg. 2 "
                           "l. 3): always (the authors' code: every one), or selected (only where "
                           "its source selects a, as for every other option)", "ptf",
@@ -286,6 +290,11 @@ class Config:
         if self.execute_options and self.algo != "ptf-a3c":
             raise ValueError(f"--execute-options runs sources in PTF-A3C's worker; --algo "
                              f"{self.algo} has no such episodes (allowed with ptf-a3c)")
+        if self.imitate_executed and not (self.execute_options and
+                                          self.transfer_scale == "absolute"):
+            raise ValueError("--imitate-executed needs --execute-options > 0 and --transfer-scale "
+                             "absolute (a scale relative to the policy gradient is 0 where π "
+                             f"did not act; got {self.execute_options}, {self.transfer_scale})")
         if self.source_std_ceiling and self.source_std_ceiling < self.source_std_floor:
             raise ValueError(f"--source-std-ceiling ({self.source_std_ceiling}) must be ≥ "
                              f"--source-std-floor ({self.source_std_floor}), or 0 for none")

@@ -86,3 +86,32 @@ def test_without_the_flag_no_episode_is_executed(tmp_path):
         assert not worker.executing
     worker.rollout_and_update()
     assert seams.pushes == 1 and "executed_share" not in worker.losses.sums
+
+
+def test_imitating_the_executed_options_moves_the_actor_toward_them_and_not_the_critic(tmp_path):
+    worker, seams = _worker(fake_sources(tmp_path), execute_options=1.0, imitate_executed=True,
+                            transfer_weight="time")
+    critic_before = copy.deepcopy(seams.critic.state_dict())
+    worker.options.option = 1
+    worker.options.after_step = lambda obs: 1  # source 1 acts on every step
+    obs = torch.as_tensor(np.asarray([worker.obs], np.float32))
+    target = worker.sources[1].dist_params(obs)[0]
+    def cross_entropy():
+        with torch.no_grad():
+            logits = seams.actor(obs).logits
+        return float(-(target * torch.log_softmax(logits, -1)).sum())
+    before = cross_entropy()
+    worker.executing = True
+    worker.rollout_and_update()
+    assert seams.pushes == 1  # one step of π, on L_H alone
+    for name, value in seams.critic.state_dict().items():
+        torch.testing.assert_close(value, critic_before[name])
+    assert cross_entropy() < before  # π moved toward the source that acted
+
+
+def test_imitate_executed_needs_the_absolute_scale_and_executed_episodes():
+    with pytest.raises(ValueError, match="--imitate-executed needs --execute-options > 0"):
+        Config(task="grid-g", imitate_executed=True).validate()
+    with pytest.raises(ValueError, match="absolute"):
+        Config(task="grid-g", imitate_executed=True, execute_options=0.5,
+               transfer_scale="relative").validate()

@@ -142,12 +142,29 @@ class A3CWorker(PolicyWorker):
         obs_np = np.asarray(buf["obs"], dtype=np.float32)
         term = np.zeros(steps, np.float32)
         term[-1] = float(terminated)
+        stacked = self.evaluate_sources(torch.as_tensor(obs_np))
         self.push_transitions(obs_np, np.asarray(buf["actions"]), buf["rewards"],
                               np.asarray(buf["next_obs"], dtype=np.float32), term,
-                              np.asarray(buf["options"], np.int64),
-                              self.evaluate_sources(torch.as_tensor(obs_np)), by_pi=False)
+                              np.asarray(buf["options"], np.int64), stacked, by_pi=False)
+        if cfg.imitate_executed:
+            self.imitate_options(obs_np, np.asarray(buf["options"], np.int64), stacked)
         seams.add_counters(env_steps=steps, episodes=int(finished))
         self.steps_seen += steps
         self.executed_steps += steps
         if finished:
             self.begin_episode()
+
+    def imitate_options(self, obs_np: np.ndarray, options: np.ndarray, stacked) -> None:
+        """``--imitate-executed``: one Hogwild step of π on λ·f(β_o, t)·L_H alone over an
+        executed rollout's states, the active options' sources as the targets (the critic
+        takes no step: the returns were not π's)."""
+        self.seams.pull_parameters(self.actor, self.critic)
+        obs_t = torch.as_tensor(obs_np)
+        opt_t = torch.as_tensor(options)
+        beta = self.options.active_beta(obs_t, opt_t)
+        with torch.no_grad():
+            values = self.critic(obs_t)
+        transfer = self.transfer_term(stacked, options, beta, obs_t, values)
+        report: dict = {}
+        loss = transfer.add_to(torch.zeros(()), self.actor(obs_t), self.actor_params, report)
+        self.apply_update(loss, report, transfer)
