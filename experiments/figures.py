@@ -384,6 +384,12 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
             **methods["PTF-A3C self option executed with primitives"], "xi": "adaptive"}
         methods["PTF-A3C self option executed ξ adaptive"] = {
             **methods["PTF-A3C self option executed"], "xi": "adaptive"}
+        # ... and π imitating the options as they act (H15): Deep-CAPS's behaviour early (its
+        # success rate reached 0.97-1.0 on pinball by 400k steps), π's own as f decays within
+        # the budget; f without (1 − β), β being near 1 with one-step options.
+        methods["PTF-A3C executed imitated budget clock with primitives"] = {
+            **methods["PTF-A3C with primitives"], "execute_options": 1.0,
+            "imitate_executed": True, "transfer_clock": "budget", "transfer_weight": "time"}
         methods["PTF-A3C relative literal mask with primitives"] = {
             **methods["PTF-A3C relative with primitives"], "mask_active": "selected"}
         # Round 6: a stronger share (the grid's transfer needs imitation above the gradient).
@@ -426,7 +432,8 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
                            "PTF-A3C self option executed with primitives",
                            "PTF-A3C value gate literal mask executed with primitives",
                            "PTF-A3C self option executed with primitives ξ adaptive",
-                           "PTF-A3C self option executed ξ adaptive")),)
+                           "PTF-A3C self option executed ξ adaptive",
+                           "PTF-A3C executed imitated budget clock with primitives")),)
     if task.startswith("pinball"):  # round 4: the gate where V(s) starts at 0, not below
         extra_panels += (("round 4: the value gate on the sparse reward (compare success rates)",
                           ("A3C", "PTF-A3C value gate", "A3C sparse reward",
