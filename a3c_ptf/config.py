@@ -148,7 +148,9 @@ class Config:
                                   choices=TERMINATION_UPDATES)
     xi: str = _f("0.001", "ξ of Eq. (5): a number; 'adaptive' (0.8 × gap of the two largest "
                  "option values, the authors' code); or 'relative' (0.001 × the mean |Q(s′, ·)|: "
-                 "the paper's 0.001 in units of the option values, whatever the reward scale)",
+                 "the paper's 0.001 in units of the option values, whatever the reward scale); or "
+                 "'spread' (0.5 × the largest − the smallest option value: the options in the "
+                 "upper half of their range keep running, docs/TRANSFER.md, H16)",
                  "ptf")
     option_lr: float = _f(1e-3, "Adam learning rate of the option network", "ptf")
     option_hidden: int = _f(32, "units in each hidden layer of the option network", "ptf")
@@ -216,9 +218,9 @@ class Config:
 
     @property
     def xi_value(self) -> float | str | None:
-        """ξ as a number, None for the adaptive rule, or "relative"."""
-        if self.xi == "relative":
-            return "relative"
+        """ξ as a number, None for the adaptive rule, or "relative" or "spread"."""
+        if self.xi in ("relative", "spread"):
+            return self.xi
         return None if self.xi == "adaptive" else float(self.xi)
 
     def budget_spent(self, counter) -> bool:
@@ -306,11 +308,11 @@ class Config:
             raise ValueError(f"--learner-nice must lie in 0..19 (got {self.learner_nice})")
         if self.option_queue_size < 1:
             raise ValueError(f"--option-queue-size must be ≥ 1 (got {self.option_queue_size})")
-        if self.xi not in ("adaptive", "relative"):
+        if self.xi not in ("adaptive", "relative", "spread"):
             try:
                 float(self.xi)
             except ValueError:
-                raise ValueError(f"--xi must be a number, 'adaptive' or 'relative' "
+                raise ValueError(f"--xi must be a number, 'adaptive', 'relative' or 'spread' "
                                  f"(got {self.xi!r})") from None
         for name, allowed in (("transfer_weight", TRANSFER_WEIGHTS),
                               ("transfer_clock", TRANSFER_CLOCKS), ("activation", ACTIVATIONS),

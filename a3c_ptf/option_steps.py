@@ -24,7 +24,7 @@ import torch
 from torch import nn
 
 from a3c_ptf.networks import ACTIVATIONS, ONE, OptionNetwork, linears
-from a3c_ptf.options import XI_ADAPTIVE, XI_RELATIVE
+from a3c_ptf.options import XI_ADAPTIVE, XI_RELATIVE, XI_SPREAD
 
 
 def option_value_upon_arrival(q_target_next: np.ndarray, beta_next: np.ndarray,
@@ -92,12 +92,21 @@ def relative_xi(q_next: np.ndarray, fraction: float = XI_RELATIVE) -> np.ndarray
     return fraction * np.abs(q_next).mean(1)
 
 
+def spread_xi(q_next: np.ndarray, share: float = XI_SPREAD) -> np.ndarray:
+    """``--xi spread``, ξ of Eq. (5) per row [B]: ``share`` × (largest − smallest Q(s′, o)), so
+    that an option in the upper part of the range keeps running, whatever the values' scale."""
+    return share * (q_next.max(1) - q_next.min(1))
+
+
 def termination_xi(q_next: np.ndarray, xi: float | str | None) -> float | np.ndarray:
-    """ξ of Eq. (5): ``xi`` itself, :func:`adaptive_xi` for None, :func:`relative_xi` for "relative"."""
+    """ξ of Eq. (5): ``xi`` itself, :func:`adaptive_xi` for None, :func:`relative_xi` for
+    "relative", :func:`spread_xi` for "spread"."""
     if xi is None:
         return adaptive_xi(q_next)
     if xi == "relative":
         return relative_xi(q_next)
+    if xi == "spread":
+        return spread_xi(q_next)
     return xi
 
 

@@ -17,6 +17,8 @@ XI_ADAPTIVE = 0.8
 #: ``--xi relative``: ξ is this fraction of the mean |option value| at s′ (the paper's 0.001 for
 #: values of about 1), so that it stays below the option-value gaps at any reward scale.
 XI_RELATIVE = 0.001
+#: ``--xi spread``: ξ as this share of the spread (largest − smallest) of Q(s′, ·).
+XI_SPREAD = 0.5
 
 
 class EpsilonSchedule:

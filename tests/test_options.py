@@ -251,3 +251,15 @@ def test_relative_xi_is_a_thousandth_of_the_mean_absolute_option_value():
     np.testing.assert_allclose(option_steps.termination_xi(q.numpy(), "relative"), [0.002, 1e-7],
                                rtol=1e-5)
     assert option_steps.termination_xi(q.numpy(), 0.25) == 0.25
+
+
+def test_spread_xi_is_half_the_range_of_the_option_values():
+    # rows: range 2 − (−3) = 5 → 2.5; all equal → 0
+    q = np.array([[1.0, -3.0, 2.0], [0.4, 0.4, 0.4]], np.float32)
+    np.testing.assert_allclose(option_steps.termination_xi(q, "spread"), [2.5, 0.0])
+    # Eq. (5)'s weight A + ξ: the options above the middle of the range keep running (> 0
+    # lowers β), the one below it terminates sooner
+    rows = np.zeros(3, np.int64)
+    weight = (option_steps.option_advantage(q[rows], np.arange(3))
+              + option_steps.termination_xi(q[rows], "spread"))
+    np.testing.assert_allclose(weight, [1.5, -2.5, 2.5])
