@@ -384,6 +384,12 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
             **methods["PTF-A3C self option executed with primitives"], "xi": "adaptive"}
         methods["PTF-A3C self option executed ξ adaptive"] = {
             **methods["PTF-A3C self option executed"], "xi": "adaptive"}
+        # ... with ξ half the spread of the option values (H16): the upper half of the options
+        # keeps running, so an executed source's value is that of its route, not of one push.
+        methods["PTF-A3C self option executed with primitives ξ spread"] = {
+            **methods["PTF-A3C self option executed with primitives"], "xi": "spread"}
+        methods["PTF-A3C self option with primitives ξ spread"] = {
+            **methods["PTF-A3C self option with primitives"], "xi": "spread"}
         # ... and π imitating the options as they act (H15): Deep-CAPS's behaviour early (its
         # success rate reached 0.97-1.0 on pinball by 400k steps), π's own as f decays within
         # the budget; f without (1 − β), β being near 1 with one-step options.
@@ -433,7 +439,9 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
                            "PTF-A3C value gate literal mask executed with primitives",
                            "PTF-A3C self option executed with primitives ξ adaptive",
                            "PTF-A3C self option executed ξ adaptive",
-                           "PTF-A3C executed imitated budget clock with primitives")),)
+                           "PTF-A3C executed imitated budget clock with primitives",
+                           "PTF-A3C self option executed with primitives ξ spread",
+                           "PTF-A3C self option with primitives ξ spread")),)
     if task.startswith("pinball"):  # round 4: the gate where V(s) starts at 0, not below
         extra_panels += (("round 4: the value gate on the sparse reward (compare success rates)",
                           ("A3C", "PTF-A3C value gate", "A3C sparse reward",
