@@ -454,6 +454,12 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
             **PTF_A3C, "preset": "authors", "hidden": 64, "hidden_layers": 2,
             "activation": "relu", "lr": 3e-4, "entropy_coef": 1e-4, "log_prob_of": "sampled"}
         methods["PTF-A3C λ=0.001"] = {**PTF_A3C, "imitation_coef": 0.001}
+        # ... neither came near the preset on seed 1: the preset with one of its A3C settings
+        # put back to this project's, on seed 2 (where A3C with the preset fails and PTF-A3C
+        # with it learns T).
+        methods["PTF-A3C authors preset, our network"] = {
+            **PTF_A3C, "preset": "authors", "hidden": 64, "hidden_layers": 2, "activation": "relu"}
+        methods["PTF-A3C authors preset, lr 3e-4"] = {**PTF_A3C, "preset": "authors", "lr": 3e-4}
         extra_panels = (("round 4: mean-only imitation and the σ ceiling",
                          ("A3C", "PTF-A3C relative λ=0.1 ξ adaptive budget clock",
                           "PTF-A3C relative λ=0.1 ξ adaptive budget clock mean only σ ≥ 0.1",
@@ -466,7 +472,8 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
                           "PTF-A3C relative λ=0.1 ξ adaptive budget clock std max 1")),
                         ("round 8: which of the authors' settings pays",
                          ("A3C", "PTF-A3C", "PTF-A3C authors' transfer, our A3C",
-                          "PTF-A3C λ=0.001")))
+                          "PTF-A3C λ=0.001", "PTF-A3C authors preset, our network",
+                          "PTF-A3C authors preset, lr 3e-4")))
     return Figure(
         name=name, paper="extra", task=task,
         title=f"Hypotheses for a PTF-A3C default that transfers, {task} (exploration)",
