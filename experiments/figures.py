@@ -460,6 +460,11 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
         methods["PTF-A3C authors preset, our network"] = {
             **PTF_A3C, "preset": "authors", "hidden": 64, "hidden_layers": 2, "activation": "relu"}
         methods["PTF-A3C authors preset, lr 3e-4"] = {**PTF_A3C, "preset": "authors", "lr": 3e-4}
+        # ... the network was what mattered (seed 1): the authors' one (1 × 256, relu6) alone,
+        # under A3C and the paper's PTF-A3C.
+        authors_net = {"hidden": 256, "hidden_layers": 1, "activation": "relu6"}
+        methods["A3C authors' network"] = {**A3C, **authors_net}
+        methods["PTF-A3C authors' network"] = {**PTF_A3C, **authors_net}
         extra_panels = (("round 4: mean-only imitation and the σ ceiling",
                          ("A3C", "PTF-A3C relative λ=0.1 ξ adaptive budget clock",
                           "PTF-A3C relative λ=0.1 ξ adaptive budget clock mean only σ ≥ 0.1",
@@ -473,7 +478,8 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
                         ("round 8: which of the authors' settings pays",
                          ("A3C", "PTF-A3C", "PTF-A3C authors' transfer, our A3C",
                           "PTF-A3C λ=0.001", "PTF-A3C authors preset, our network",
-                          "PTF-A3C authors preset, lr 3e-4")))
+                          "PTF-A3C authors preset, lr 3e-4", "A3C authors' network",
+                          "PTF-A3C authors' network")))
     return Figure(
         name=name, paper="extra", task=task,
         title=f"Hypotheses for a PTF-A3C default that transfers, {task} (exploration)",
