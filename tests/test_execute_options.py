@@ -50,7 +50,7 @@ def test_an_executed_rollout_acts_with_the_sources_and_trains_only_the_options(t
     assert worker.executed_steps == worker.steps_seen == 12
 
 
-def test_with_the_self_option_pi_acts_while_it_is_active_and_selects_only_those_actions(tmp_path):
+def test_with_the_self_option_it_is_applicable_only_to_the_steps_it_was_active(tmp_path):
     worker, seams = _worker(fake_sources(tmp_path), execute_options=1.0, self_option=True)
     worker.executing = True
     for option in (2, 0):  # "self", then a source, for a whole rollout each (β is ignored)

@@ -117,6 +117,7 @@ class A3CWorker(PolicyWorker):
         train the option values only: π and V learn nothing from actions that were not π's,
         and the episode is not one of π's in the learning curve."""
         cfg, seams, options = self.cfg, self.seams, self.options
+        seams.pull_parameters(self.actor, self.critic)  # the option "self" acts with π as it is now
         options.refresh()
         buf = Rollout()
         terminated = truncated = False
@@ -157,8 +158,7 @@ class A3CWorker(PolicyWorker):
     def imitate_options(self, obs_np: np.ndarray, options: np.ndarray, stacked) -> None:
         """``--imitate-executed``: one Hogwild step of π on λ·f(β_o, t)·L_H alone over an
         executed rollout's states, the active options' sources as the targets (the critic
-        takes no step: the returns were not π's)."""
-        self.seams.pull_parameters(self.actor, self.critic)
+        takes no step: the returns were not π's); the parameters are the rollout's pull."""
         obs_t = torch.as_tensor(obs_np)
         opt_t = torch.as_tensor(options)
         beta = self.options.active_beta(obs_t, opt_t)
