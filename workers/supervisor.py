@@ -435,12 +435,21 @@ class Supervisor(RunBase):
         return self.write_checkpoint(
             {k: v.detach().clone() for k, v in ctx.actor.state_dict().items()},
             {k: v.detach().clone() for k, v in ctx.critic.state_dict().items()},
-            ctx.optimizer.state_dict(), ctx.counters.snapshot(), option_network,
+            _cloned_optimizer_state(ctx.optimizer), ctx.counters.snapshot(), option_network,
             "shared parameters")
 
     def save_policy(self, path: Path) -> Path:
         """The current global actor as a source-policy file (docs/SOURCES.md)."""
         return self.save_actor(path, self.ctx.actor, self.ctx.counters.get(Counter.ENV_STEPS))
+
+def _cloned_optimizer_state(optimizer: torch.optim.Optimizer) -> dict:
+    """The shared Adam's state_dict with its moments copied: workers step it while the file is
+    written, and torch.save's checksum of a tensor that changes under it fails on load."""
+    state = optimizer.state_dict()
+    state["state"] = {i: {k: v.clone() if torch.is_tensor(v) else v for k, v in s.items()}
+                      for i, s in state["state"].items()}
+    return state
+
 
 def train(config: Config, resume: str | None = None, quiet: bool = False) -> int:
     """Build everything, train, and return the exit status (0, 1, 130 or 143)."""
