@@ -2,17 +2,20 @@
 """What a lagging option learner does to PTF-A3C: time and env steps to 90 % against R.
 
   python benchmarks/update_ratio.py [--task grid-gprime] [--workers 2] [--ratios 1 0.5 0.25]
-                                    [--seeds 5]
+                                    [--seeds 5] [--flags "--self-option true"] [--baseline]
 
 Each run is ``launch.py --algo ptf-a3c --option-update-ratio R`` with the experiment runner's
 logging flags (a progress row every 1/200 of the 300k budget), read as the scaling study reads
 its runs: env steps and wall seconds from launch to 90 % of the task's optimum (the smoothed
 curve's first crossing), and env steps/s after warm-up. R caps the learner's option-value
 updates per arriving transition, so a lower R leaves the workers the learner's spare cycles.
+``--flags`` passes more launch.py flags to every PTF-A3C run; ``--baseline`` first runs A3C on
+the same seeds, so that both are measured in one sitting (wall times move with the load).
 """
 from __future__ import annotations
 
 import argparse
+import shlex
 import subprocess
 import sys
 import tempfile
@@ -31,15 +34,18 @@ from experiments.stats import (GRID_POINTS, curve, read_progress, resample, smoo
 BUDGET = 300_000
 
 
-def one_run(task: str, workers: int, ratio: float, seed: int) -> tuple[float, float, float]:
-    """(env steps to 90 %, wall s to 90 %, env steps/s) of one run; NaN where never reached."""
+def one_run(task: str, workers: int, ratio: float | None, seed: int,
+            flags: list[str] = ()) -> tuple[float, float, float]:
+    """(env steps to 90 %, wall s to 90 %, env steps/s) of one run; NaN where never reached.
+    ``ratio`` None runs A3C."""
+    algo = ["--algo", "a3c"] if ratio is None else [
+        "--algo", "ptf-a3c", "--option-update-ratio", str(ratio), *flags]
     with tempfile.TemporaryDirectory() as d:
-        subprocess.run([sys.executable, "launch.py", "--algo", "ptf-a3c", "--task", task,
+        subprocess.run([sys.executable, "launch.py", *algo, "--task", task,
                         "--workers", str(workers), "--seed", str(seed),
                         "--total-steps", str(BUDGET), "--logdir", d, "--run-name", "run",
                         "--log-every", "2", "--checkpoint-every", "60",
-                        "--log-every-steps", str(BUDGET // GRID_POINTS),
-                        "--option-update-ratio", str(ratio)],
+                        "--log-every-steps", str(BUDGET // GRID_POINTS)],
                        check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=ROOT)
         progress = read_progress(Path(d) / "run" / "progress.csv")
     grid = step_grid(BUDGET)
@@ -57,14 +63,19 @@ def main() -> int:
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--ratios", type=float, nargs="+", default=[1.0, 0.5, 0.25])
     p.add_argument("--seeds", type=int, default=5, help="seeds 1..N")
+    p.add_argument("--flags", default="", help='more launch.py flags for the PTF-A3C runs, '
+                   'quoted: --flags "--self-option true"')
+    p.add_argument("--baseline", action="store_true", help="run A3C on the same seeds first")
     args = p.parse_args()
+    flags = shlex.split(args.flags)
     print(f"load average {open('/proc/loadavg').read().split()[:3]} (start)")
-    for ratio in args.ratios:
-        runs = np.array([one_run(args.task, args.workers, ratio, s)
+    for ratio in ([None] if args.baseline else []) + args.ratios:
+        runs = np.array([one_run(args.task, args.workers, ratio, s, flags)
                          for s in range(1, args.seeds + 1)])
         steps, walls, sps = runs.T
         reached = int(np.isfinite(walls).sum())
-        print(f"{args.task} workers {args.workers} R {ratio:<5}  steps/s {np.mean(sps):8,.0f}  "
+        what = "A3C     " if ratio is None else f"R {ratio:<5} {args.flags}".rstrip()
+        print(f"{args.task} workers {args.workers} {what}  steps/s {np.mean(sps):8,.0f}  "
               f"env steps to 90 % {np.nanmean(steps) / 1e3:5.0f}k  wall s to 90 % "
               f"{np.nanmean(walls):5.1f} (reached {reached}/{args.seeds}; per seed "
               f"{', '.join(f'{w:.1f}' for w in walls)})")
