@@ -2,7 +2,9 @@
 
 ``launch.py`` builds its command line from these fields (``--total-steps`` for ``total_steps``),
 so a new hyper-parameter is one new field here. Values the paper leaves open carry the authors'
-code's or our choice; ``docs/DESIGN.md`` and ``docs/PRESETS.md`` say which is which.
+code's or our choice; ``docs/DESIGN.md`` and ``docs/PRESETS.md`` say which is which. A run
+resolves them through its preset (``a3c_ptf/presets.py``): the default preset changes PTF-A3C's
+transfer per domain, ``--preset paper`` keeps these field defaults as they are.
 """
 from __future__ import annotations
 
@@ -37,9 +39,11 @@ class Config:
 
     # --- the run ---------------------------------------------------------------------------
     algo: str = _f("ptf-a3c", "algorithm", "run", choices=ALGOS)
-    preset: str = _f("default", "a set of defaults that explicit flags override: default (this "
-                     "project's), paper (the paper's text, literally), authors (the authors' "
-                     "published configuration per domain); docs/PRESETS.md", "run",
+    preset: str = _f("default", "a set of defaults that explicit flags override: default (the "
+                     "paper's, and for ptf-a3c the best measured per domain: the self option "
+                     "on grid, the relative scale with the primitive options on pinball, the "
+                     "authors' on reacher), paper (the paper's text, literally), authors (the "
+                     "authors' published configuration per domain); docs/PRESETS.md", "run",
                      choices=PRESETS)
     env: str | None = _f(None, "grid | pinball | reacher, or any Gymnasium id with Box/Discrete "
                          "spaces (e.g. CartPole-v1); default: the task's domain, else pinball",

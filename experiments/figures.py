@@ -3,7 +3,9 @@ task, methods (Config overrides), panels, budget, seeds.
 
 Budgets and seed counts are sized for a 2-core machine (the paper averages 20 seeds at larger
 budgets); ``python -m experiments run FIG --seeds N --budget STEPS`` overrides both.
-Methods are named as in the paper's panels; a method is a dict of ``Config`` fields.
+Methods are named as in the paper's panels; a method is a dict of ``Config`` fields over the
+paper's configuration (``--preset paper``; the runner passes it unless the method names another
+preset). "PTF-A3C" is the paper's; "PTF-A3C default" is what ``launch.py`` runs with no flags.
 """
 from __future__ import annotations
 
@@ -58,7 +60,7 @@ class Figure:
             return ()
         from a3c_ptf.presets import preset_values
         return tuple(m for m, o in self.methods.items()
-                     if o.get("reward") or preset_values(o.get("preset", "default"),
+                     if o.get("reward") or preset_values(o.get("preset", "paper"),
                                                          self.domain, o["algo"]).get("reward"))
 
     def __post_init__(self):
@@ -78,17 +80,44 @@ def slug(name: str) -> str:
     return re.sub(r"[^a-z0-9.]+", "-", text).strip("-")
 
 
+def sources_with_primitives(domain: str) -> list[str]:
+    """The domain's shipped sources, then its primitive policies (``sources/primitives.py``)."""
+    from a3c_ptf.sources import PRIMITIVE_NAMES
+    from envs.tasks import SOURCE_TASKS
+    return ([f"sources/{t}.pt" for t in SOURCE_TASKS[domain]]
+            + [f"sources/primitive/{domain}-{n}.pt" for n in PRIMITIVE_NAMES[domain]])
+
+
+def default_method(domain: str) -> dict:
+    """PTF-A3C as ``launch.py`` runs it with no flags (``--preset default``, a3c_ptf/presets.py),
+    spelled as the runs that measured it spelled it, so that the runner shares them: π as an
+    option on the grid, the relative scale with the primitive options on pinball, the authors'
+    preset on reacher. ``tests/test_figures.py`` holds each to what launch.py resolves."""
+    if domain == "reacher":
+        return {**PTF_A3C, "preset": "authors"}
+    if domain == "pinball":
+        return {**PTF_A3C, "transfer_scale": "relative",
+                "sources": sources_with_primitives("pinball")}
+    return {**PTF_A3C, "self_option": True}
+
+
+DEFAULT = "PTF-A3C default"
+DEFAULT_PANEL = ("A3C vs this project's default PTF-A3C", ("A3C", DEFAULT))
+DEFAULT_CLAIMS = ("(this project's default) PTF-A3C's AUC and final return are at or above A3C's",)
+
+
 def _three_pairs(name, paper, title, task, domain, optimum=None, claims_extra=(), notes="",
                  extra_methods=None, extra_panels=()):
     return Figure(
         name=name, paper=paper, title=title, task=task,
         methods={"A3C": A3C, "PTF-A3C": PTF_A3C, "PPO": PPO, "PTF-PPO": PTF_PPO,
-                 "Deep-CAPS": CAPS, **(extra_methods or {})},
-        panels=(PAIRS_A3C, PAIRS_PPO, PAIRS_CAPS) + tuple(extra_panels),
+                 "Deep-CAPS": CAPS, DEFAULT: default_method(domain), **(extra_methods or {})},
+        panels=(PAIRS_A3C, PAIRS_PPO, PAIRS_CAPS, DEFAULT_PANEL) + tuple(extra_panels),
         budget=BUDGET[domain], seeds=SEEDS[domain], optimum=optimum,
         claims=("PTF-A3C learns faster than A3C",
                 "PTF-PPO learns faster than PPO",
-                "PTF-A3C learns faster than Deep-CAPS and ends above it") + tuple(claims_extra),
+                "PTF-A3C learns faster than Deep-CAPS and ends above it") + tuple(claims_extra)
+        + DEFAULT_CLAIMS,
         notes=notes)
 
 
@@ -277,14 +306,6 @@ HYPOTHESES = {
 }
 
 
-def sources_with_primitives(domain: str) -> list[str]:
-    """The domain's shipped sources, then its primitive policies (``sources/primitives.py``)."""
-    from envs.tasks import SOURCE_TASKS
-    from sources.primitives import NAMES
-    return ([f"sources/{t}.pt" for t in SOURCE_TASKS[domain]]
-            + [f"sources/primitive/{domain}-{n}.pt" for n in NAMES[domain]])
-
-
 def _hypotheses(name: str, task: str, budget: int) -> Figure:
     methods = {"A3C": A3C, "PTF-A3C": PTF_A3C,
                **{k: {**PTF_A3C, **v} for k, v in HYPOTHESES.items()},
@@ -465,6 +486,10 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
         authors_net = {"hidden": 256, "hidden_layers": 1, "activation": "relu6"}
         methods["A3C authors' network"] = {**A3C, **authors_net}
         methods["PTF-A3C authors' network"] = {**PTF_A3C, **authors_net}
+        # Round 9: the preset is reacher's default, and its λ = 0.001 a scale of the reward;
+        # the relative scale (L_H's gradient at λ × the policy gradient's norm) in its place.
+        methods["PTF-A3C authors preset, relative"] = {
+            **PTF_A3C, "preset": "authors", "transfer_scale": "relative", "imitation_coef": 1.0}
         extra_panels = (("round 4: mean-only imitation and the σ ceiling",
                          ("A3C", "PTF-A3C relative λ=0.1 ξ adaptive budget clock",
                           "PTF-A3C relative λ=0.1 ξ adaptive budget clock mean only σ ≥ 0.1",
@@ -479,7 +504,9 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
                          ("A3C", "PTF-A3C", "PTF-A3C authors' transfer, our A3C",
                           "PTF-A3C λ=0.001", "PTF-A3C authors preset, our network",
                           "PTF-A3C authors preset, lr 3e-4", "A3C authors' network",
-                          "PTF-A3C authors' network")))
+                          "PTF-A3C authors' network")),
+                        ("round 9: the authors' preset with the relative scale (scale-free)",
+                         ("A3C", "PTF-A3C authors preset", "PTF-A3C authors preset, relative")))
     return Figure(
         name=name, paper="extra", task=task,
         title=f"Hypotheses for a PTF-A3C default that transfers, {task} (exploration)",
@@ -544,11 +571,16 @@ FIGURES: dict[str, Figure] = {f.name: f for f in [
         name="fig6", paper="Figure 6", task="grid-g",
         title="PTF-A3C and Deep-CAPS on task g, grid world W, with imperfect sources",
         methods={"PTF-A3C": {**PTF_A3C, "sources": IMPERFECT_GRID},
-                 "Deep-CAPS": {**CAPS, "sources": IMPERFECT_GRID}, "A3C": A3C},
-        panels=(PAIRS_CAPS, ("A3C vs PTF-A3C (imperfect sources)", ("A3C", "PTF-A3C"))),
+                 "Deep-CAPS": {**CAPS, "sources": IMPERFECT_GRID}, "A3C": A3C,
+                 DEFAULT: {**default_method("grid"), "sources": IMPERFECT_GRID}},
+        panels=(PAIRS_CAPS, ("A3C vs PTF-A3C (imperfect sources)", ("A3C", "PTF-A3C")),
+                ("A3C vs this project's default PTF-A3C (imperfect sources)",
+                 ("A3C", DEFAULT, "Deep-CAPS"))),
         budget=BUDGET["grid"], seeds=SEEDS["grid"], optimum=GRID_OPTIMUM["W"],
         claims=("With imperfect sources PTF-A3C ends above Deep-CAPS",
-                "With imperfect sources PTF-A3C does not end below A3C (no negative transfer)"),
+                "With imperfect sources PTF-A3C does not end below A3C (no negative transfer)",
+                "(this project's default) With imperfect sources PTF-A3C ends above Deep-CAPS "
+                "and not below A3C"),
         notes="Sources: sources/imperfect/grid-G*.pt (40–70 % success). A3C is an extra panel "
               "for the no-negative-transfer claim (its runs are shared with fig3)."),
     _three_pairs("fig8", "Figure 8", "Average discounted return on task g, pinball",
@@ -563,9 +595,10 @@ FIGURES: dict[str, Figure] = {f.name: f for f in [
                  **PINBALL_EXTRAS),
     *(Figure(
         name=f"{fig}-long", paper="extra", task=task,
-        title=f"The long view: A3C and PTF-A3C on task {goal}, pinball, to 5M env steps",
-        methods={"A3C": A3C, "PTF-A3C": PTF_A3C}, panels=(PAIRS_A3C,), budget=5_000_000,
-        seeds=3,
+        title=f"The long view: A3C and the default PTF-A3C on task {goal}, pinball, to 5M env "
+              "steps",
+        methods={"A3C": A3C, DEFAULT: default_method("pinball")}, panels=(DEFAULT_PANEL,),
+        budget=5_000_000, seeds=3,
         claims=("After its imitation phase PTF-A3C reaches A3C's level within 5M env steps",),
         notes="The authors trained pinball for 20,000 episodes (up to 10M env steps). f(t) "
               "counts finished episodes and halves after 3,000 of them (1.5M env steps at "
@@ -577,12 +610,11 @@ FIGURES: dict[str, Figure] = {f.name: f for f in [
         name="main-job", paper="extra", task="pinball-gprime",
         title="The README's main job: `python launch.py --workers 2 --env pinball`, against "
               "`--algo a3c`",
-        methods={"A3C": A3C, "PTF-A3C": PTF_A3C,
-                 "PTF-A3C relative with primitives": {
-                     **PTF_A3C, "transfer_scale": "relative",
-                     "sources": sources_with_primitives("pinball")}},
-        panels=(PAIRS_A3C, ("A3C vs the relative scale with the primitives",
-                            ("A3C", "PTF-A3C relative with primitives"))),
+        methods={"A3C": A3C, "PTF-A3C": PTF_A3C, DEFAULT: default_method("pinball")},
+        panels=(("A3C vs the default PTF-A3C (the relative scale with the primitive options)",
+                 ("A3C", DEFAULT)),
+                ("A3C vs the paper's PTF-A3C (`--preset paper`)",
+                 ("A3C", "PTF-A3C"))),
         budget=2_000_000, seeds=10, workers=2, metric="success_rate",
         claims=("Within the default budget PTF-A3C's success rate rises above A3C's",),
         notes="The main job's settings: task pinball-gprime, 2 workers, 2M env steps (the "
@@ -592,10 +624,14 @@ FIGURES: dict[str, Figure] = {f.name: f for f in [
         name="fig10", paper="Figure 10", task="reacher-T", title="PTF on reacher (task T)",
         methods={"A3C": A3C, "PTF-A3C": PTF_A3C, "PPO": PPO, "PTF-PPO": PTF_PPO,
                  **AUTHORS_PRESET},
-        panels=(PAIRS_A3C, PAIRS_PPO, AUTHORS_PANEL), budget=BUDGET["reacher"],
+        panels=(PAIRS_A3C, PAIRS_PPO, AUTHORS_PANEL,
+                ("A3C vs this project's default PTF-A3C (on reacher: the authors' preset)",
+                 ("A3C", "PTF-A3C authors preset"))), budget=BUDGET["reacher"],
         seeds=SEEDS["reacher"],
         claims=("PTF-A3C reaches a higher return than A3C",
-                "PTF-PPO reaches a higher return than PPO", AUTHORS_CLAIM)),
+                "PTF-PPO reaches a higher return than PPO", AUTHORS_CLAIM, *DEFAULT_CLAIMS),
+        notes="On reacher the default PTF-A3C is the authors' preset (a3c_ptf/presets.py): its "
+              "runs are the 'PTF-A3C authors preset' ones."),
     Figure(
         name="fig11", paper="Figure 11", task="grid-g",
         title="Influence of the weighting factor f(β_o, t) (Eq. (7)) on PTF-A3C, task g, W",

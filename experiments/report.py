@@ -192,7 +192,11 @@ def figure_section(figure: Figure, out: Path, verdicts: dict, doc: Path = RESULT
 
 
 def _flags(overrides: dict) -> str:
+    """The method's launch.py flags. A method is over the paper's configuration (the runner
+    passes ``--preset paper``), which only PTF-A3C's default differs from."""
     from experiments.runner import override_flags
+    if overrides.get("algo") == "ptf-a3c" and "preset" not in overrides:
+        overrides = {**overrides, "preset": "paper"}
     return " ".join(override_flags(overrides)) or "defaults"
 
 

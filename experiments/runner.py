@@ -97,7 +97,7 @@ class RunSpec:
                "--run-name", self.run_dir.name, "--log-every", str(self.log_every),
                "--checkpoint-every", str(self.checkpoint_every),
                "--log-every-steps", str(self.log_every_steps)]
-        return cmd + override_flags(self.overrides) + NO_EPISODE_BUDGET
+        return cmd + override_flags({"preset": "paper", **self.overrides}) + NO_EPISODE_BUDGET
 
     def resume_command(self) -> list[str]:
         return [sys.executable, str(ROOT / "launch.py"), "--resume", str(self.run_dir),
@@ -105,6 +105,10 @@ class RunSpec:
                 *NO_EPISODE_BUDGET]
 
 
+#: A method is a set of changes to the paper's configuration, ``--preset paper`` unless it names
+#: another preset (experiments/figures.py): the stored runs were made while the paper's was
+#: launch.py's default, and their keys (the overrides alone) still name the same experiment.
+#:
 #: A figure's budget is in env steps, its x-axis: a preset's budget in episodes (the authors'
 #: reacher stops at 10,000, ≈ 800k steps once solved) must not end a run before it.
 NO_EPISODE_BUDGET = ["--total-episodes", "0"]

@@ -31,7 +31,8 @@ import torch  # noqa: E402
 
 from a3c_ptf.caps import primitive_actions  # noqa: E402
 from a3c_ptf.networks import MIN_STD  # noqa: E402
-from a3c_ptf.sources import default_source_paths, load_source, save_source  # noqa: E402
+from a3c_ptf.sources import (PRIMITIVE_NAMES, default_source_paths, load_source,  # noqa: E402
+                             save_source)
 from envs.tasks import SOURCE_TASKS, get_task  # noqa: E402
 
 #: Probability mass a discrete primitive leaves to the other actions.
@@ -39,10 +40,7 @@ EPSILON = 0.03
 #: A continuous primitive's mean, as a share of its push, and its σ.
 MEAN_SCALE, STD = 0.9, 0.5
 OUT = ROOT / "sources" / "primitive"
-#: Names of the pushes (primitive_actions' order for Box(2,): +e1, +e2, −e1, −e2, 0) and of the
-#: grid's moves (envs/gridworld.py ACTIONS: 0: y−1, 1: x−1, 2: y+1, 3: x+1).
-NAMES = {"pinball": ("x+", "y+", "x-", "y-", "null"), "reacher": ("d1+", "d2+", "d1-", "d2-", "null"),
-         "grid": ("y-", "x-", "y+", "x+")}
+NAMES = PRIMITIVE_NAMES
 
 
 def primitive_actor(template, action_space, action) -> torch.nn.Module:

@@ -10,11 +10,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import launch
+
 from a3c_ptf.config import Config
 from experiments import data, report, runner, scaling, stats
 from experiments.__main__ import main as cli
 from experiments.data import completed, read_json, run_dir
-from experiments.figures import FIGURES, Figure, slug
+from experiments.figures import FIGURES, Figure, default_method, slug
 from experiments.plots import plot_figure
 from experiments.report import PENDING, regenerate_command, write_report
 from envs.tasks import TASKS
@@ -224,6 +226,29 @@ class FakeLauncher:
             self.interrupt.discard((spec.method, spec.seed))
             return 130
         return 0
+
+
+def test_the_figures_default_method_is_what_launch_runs_with_no_flags(tmp_path):
+    """"PTF-A3C default" (experiments/figures.py) runs as ``launch.py --algo ptf-a3c`` with no
+    other flag; "PTF-A3C" (no preset named) as the paper's. Budgets are the runner's."""
+    bookkeeping = {"preset", "total_steps", "total_episodes", "sources", "seed", "workers",
+                   "logdir", "run_name", "log_every", "checkpoint_every", "log_every_steps"}
+
+    def settings(c):
+        out = {k: v for k, v in vars(c).items() if k not in bookkeeping}
+        return out, [Path(s).resolve() for s in c.sources or []]
+
+    for fig, task in (("fig3", "grid-g"), ("fig8", "pinball-g"), ("fig10", "reacher-T")):
+        spec = {s.method: s for s in runner.plan(FIGURES[fig], tmp_path, seeds=1)}
+        if fig == "fig10":  # on reacher the default is the authors' preset, and its runs
+            assert FIGURES[fig].methods["PTF-A3C authors preset"] == default_method("reacher")
+            spec["PTF-A3C default"] = spec["PTF-A3C authors preset"]
+        parse = lambda argv: launch.config_from_args(launch.build_parser().parse_args(argv))
+        ran = parse(spec["PTF-A3C default"].fresh_command()[2:])
+        assert settings(ran) == settings(parse(["--algo", "ptf-a3c", "--task", task]))
+        paper = parse(spec["PTF-A3C"].fresh_command()[2:])
+        assert settings(paper) == settings(parse(["--preset", "paper", "--task", task]))
+        assert settings(paper) != settings(ran)
 
 
 def test_processes_per_run_and_default_jobs(tmp_path):

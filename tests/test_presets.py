@@ -1,5 +1,6 @@
 """--preset: the paper's text and the authors' configuration as defaults that flags override."""
 import json
+from pathlib import Path
 
 import pytest
 
@@ -28,20 +29,45 @@ def test_the_authors_preset_sets_each_domains_values_and_flags_override_them():
     assert _config("--preset", "authors", "--algo", "ptf-ppo", "--task", "grid-g").imitation_coef == 1.0
 
 
-def test_the_paper_preset_is_the_papers_text_and_default_changes_nothing():
+def test_the_paper_preset_is_the_papers_text_and_the_config_fields_defaults():
+    """The figures' methods are over the paper's preset, and their stored runs were made when it
+    was launch.py's default (experiments/runner.py): every field the paper's text sets has its
+    value as the Config field's default."""
     c = _config("--preset", "paper", "--task", "grid-g")
     assert all(getattr(c, k) == v for k, v in PAPER.items())
-    assert preset_values("default", "grid", "ptf-a3c") == {}
-    assert _config("--task", "grid-g") == Config(task="grid-g", workers=Config().workers)
+    assert c == Config(task="grid-g", workers=Config().workers, preset="paper")
+    assert {k: getattr(Config(), k) for k in PAPER} == PAPER
     with pytest.raises(ValueError, match="allowed: default, paper, authors"):
         preset_values("nope", "grid", "a3c")
 
 
-def test_the_default_is_the_papers_preset_so_the_figures_share_its_runs():
-    """The figures' paper-preset panel is their A3C vs PTF-A3C panel (experiments/figures.py):
-    true while every field the paper's text sets has its value in the default config."""
-    default = Config()
-    assert {k: getattr(default, k) for k in PAPER} == PAPER
+def test_the_default_is_the_papers_but_for_ptf_a3c_on_the_three_domains():
+    """docs/TRANSFER.md, "The default": the self option on the grid, the relative scale with the
+    primitive options on pinball, the authors' configuration (not its budget) on reacher."""
+    for algo in ("a3c", "ppo", "ptf-ppo", "caps"):
+        for domain in ("grid", "pinball", "reacher", None):
+            assert preset_values("default", domain, algo) == {}
+    assert _config("--algo", "a3c", "--task", "grid-g") == \
+        Config(algo="a3c", task="grid-g", workers=Config().workers)
+    assert preset_values("default", None, "ptf-a3c") == {}
+    assert preset_values("default", "grid", "ptf-a3c") == {"self_option": True}
+    main_job = _config("--workers", "2", "--env", "pinball")
+    assert (main_job.algo, main_job.transfer_scale, main_job.imitation_coef) == \
+        ("ptf-a3c", "relative", 1.0)
+    names = [Path(s).name for s in main_job.sources]
+    assert names == ["pinball-G1.pt", "pinball-G2.pt", "pinball-G3.pt", "pinball-x+.pt",
+                     "pinball-y+.pt", "pinball-x-.pt", "pinball-y-.pt", "pinball-null.pt"]
+    assert all(Path(s).is_file() for s in main_job.sources)
+    assert _config("--env", "pinball", "--sources", "sources/pinball-G1.pt").sources == \
+        ["sources/pinball-G1.pt"]  # an explicit flag wins
+    reacher = _config("--task", "reacher-T")
+    authors = _config("--task", "reacher-T", "--preset", "authors")
+    assert (reacher.hidden, reacher.lr, reacher.imitation_coef, reacher.option_q_tanh) == \
+        (256, 1e-4, 0.001, True)
+    assert (reacher.total_steps, reacher.total_episodes) == \
+        (Config().total_steps, Config().total_episodes)
+    differ = {k for k in vars(reacher) if getattr(reacher, k) != getattr(authors, k)}
+    assert differ == {"preset", "total_steps", "total_episodes"}
 
 
 def test_a_run_records_its_preset_and_stops_at_its_episode_budget(tmp_path):

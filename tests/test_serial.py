@@ -66,8 +66,9 @@ def test_a_continuous_run_stores_pis_std_and_its_saturation(tmp_path):
 
 
 def test_the_value_gate_is_stored_with_the_share_of_steps_it_opens(tmp_path):
-    rows = _rows(_train(tmp_path, "gate", "--algo", "ptf-a3c", "--total-steps", "3000",
-                        "--transfer-gate", "value", "--learning-starts", "300"))
+    rows = _rows(_train(tmp_path, "gate", "--algo", "ptf-a3c", "--preset", "paper",
+                        "--total-steps", "3000", "--transfer-gate", "value",
+                        "--learning-starts", "300"))
     opened = [float(r["transfer_gate_open"]) for r in rows if r["transfer_gate_open"]]
     assert opened and all(0 <= v <= 1 for v in opened)
     # ... and the option values' level and spread beside π's V(s), on the same rows
