@@ -196,7 +196,7 @@ def _flags(overrides: dict) -> str:
     passes ``--preset paper``), which only PTF-A3C's default differs from."""
     from experiments.runner import override_flags
     if overrides.get("algo") == "ptf-a3c" and "preset" not in overrides:
-        overrides = {**overrides, "preset": "paper"}
+        overrides = {"preset": "paper", **overrides}
     return " ".join(override_flags(overrides)) or "defaults"
 
 
