@@ -141,10 +141,16 @@ PINBALL_CLAIMS = ("(not the paper's) With the authors' λ = 0.01 PTF-A3C learns 
 PINBALL_EXTRAS = dict(
     extra_methods={"PTF-A3C λ=0.01": {**PTF_A3C, "imitation_coef": 0.01},
                    "PTF-A3C t in updates": {**PTF_A3C, "transfer_clock": "updates"},
-                   **AUTHORS_PRESET},
+                   **AUTHORS_PRESET,
+                   # Round 9: PTF-A3C's pinball default, on PTF-PPO (docs/TRANSFER.md).
+                   "PTF-PPO relative with primitives": {
+                       **PTF_PPO, "transfer_scale": "relative",
+                       "sources": sources_with_primitives("pinball")}},
     extra_panels=(("A3C vs PTF-A3C with the authors' λ = 0.01, or t in updates",
                    ("A3C", "PTF-A3C", "PTF-A3C λ=0.01", "PTF-A3C t in updates")),
-                  AUTHORS_PANEL),
+                  AUTHORS_PANEL,
+                  ("PPO vs PTF-PPO with PTF-A3C's pinball default (the relative scale, the "
+                   "primitive options)", ("PPO", "PTF-PPO", "PTF-PPO relative with primitives"))),
     notes="Extra panel: PTF-A3C with the authors' λ = 0.01, and with t counted in updates "
           "(the paper's λ = 1 and t in episodes elsewhere).")
 
