@@ -78,7 +78,8 @@ class Config:
     policy_snapshot_every: int = _f(0, "also save the policy as a source file every N env "
                                     "steps (0: only with each checkpoint)", "run")
     sources: list[str] | None = _f(None, "source-policy files for ptf-*/caps; default: the "
-                                   "shipped sources of the task's domain", "run", nargs="+")
+                                   "shipped sources of the task's domain (ptf-a3c on pinball: and the primitive "
+                                   "policies, by --preset default)", "run", nargs="+")
     backend: str = _f("local", "local (shared memory on this machine) or ray (a Ray cluster)",
                       "run", choices=BACKENDS)
     ray_address: str | None = _f(None, "with --backend ray: 'auto', HOST:PORT, or none for a "
@@ -120,7 +121,8 @@ class Config:
                              "relative: the transfer gradient is λ·mean f(β,t) × the policy "
                              "gradient's norm (a share independent of the reward scale); "
                              "capped: absolute, its norm at most --transfer-cap × the policy "
-                             "gradient's", "ptf", choices=TRANSFER_SCALES)
+                             "gradient's (ptf-a3c on pinball: relative, by --preset default)", "ptf",
+                             choices=TRANSFER_SCALES)
     transfer_cap: float = _f(4.0, "capped scale: the most the transfer gradient's norm may be, "
                              "as a multiple of the policy gradient's", "ptf")
     source_std_floor: float = _f(0.0, "continuous sources: σ of the source taken as at least "
@@ -184,7 +186,8 @@ class Config:
     mask_k: float = _f(1.0, "continuous sources: a is applicable iff |a - μ| ≤ k σ", "ptf")
     self_option: bool = _f(False, "PTF: one more option, π itself: while it is active nothing is "
                            "imitated, and its value, learned from every transition, is what a "
-                           "source's must beat to be chosen (docs/TRANSFER.md, H12)", "ptf")
+                           "source's must beat to be chosen (docs/TRANSFER.md, H12; ptf-a3c on the grid: "
+                           "true, by --preset default)", "ptf")
     execute_options: float = _f(0.0, "PTF-A3C: the share of episodes, times f(t), in which the "
                                 "active option's source acts instead of π, with call-and-return "
                                 "as Deep-CAPS runs it; their transitions train the option values "
