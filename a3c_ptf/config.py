@@ -41,10 +41,10 @@ class Config:
     algo: str = _f("ptf-a3c", "algorithm", "run", choices=ALGOS)
     preset: str = _f("default", "a set of defaults that explicit flags override: default (the "
                      "paper's, and for ptf-a3c the best measured per domain: the self option "
-                     "on grid, the relative scale with the primitive options on pinball, the "
-                     "authors' on reacher), paper (the paper's text, literally), authors (the "
-                     "authors' published configuration per domain); docs/PRESETS.md", "run",
-                     choices=PRESETS)
+                     "on grid, the relative scale with the primitive options on pinball (also "
+                     "ptf-ppo's), the authors' on reacher), paper (the paper's text, "
+                     "literally), authors (the authors' published configuration per domain); "
+                     "docs/PRESETS.md", "run", choices=PRESETS)
     env: str | None = _f(None, "grid | pinball | reacher, or any Gymnasium id with Box/Discrete "
                          "spaces (e.g. CartPole-v1); default: the task's domain, else pinball",
                          "run")
@@ -78,8 +78,9 @@ class Config:
     policy_snapshot_every: int = _f(0, "also save the policy as a source file every N env "
                                     "steps (0: only with each checkpoint)", "run")
     sources: list[str] | None = _f(None, "source-policy files for ptf-*/caps; default: the "
-                                   "shipped sources of the task's domain (ptf-a3c on pinball: and the primitive "
-                                   "policies, by --preset default)", "run", nargs="+")
+                                   "shipped sources of the task's domain (ptf-a3c and ptf-ppo on "
+                                   "pinball: and the primitive policies, by --preset default)",
+                                   "run", nargs="+")
     backend: str = _f("local", "local (shared memory on this machine) or ray (a Ray cluster)",
                       "run", choices=BACKENDS)
     ray_address: str | None = _f(None, "with --backend ray: 'auto', HOST:PORT, or none for a "
@@ -121,7 +122,8 @@ class Config:
                              "relative: the transfer gradient is λ·mean f(β,t) × the policy "
                              "gradient's norm (a share independent of the reward scale); "
                              "capped: absolute, its norm at most --transfer-cap × the policy "
-                             "gradient's (ptf-a3c on pinball: relative, by --preset default)", "ptf",
+                             "gradient's (ptf-a3c and ptf-ppo on pinball: relative, by --preset "
+                             "default)", "ptf",
                              choices=TRANSFER_SCALES)
     transfer_cap: float = _f(4.0, "capped scale: the most the transfer gradient's norm may be, "
                              "as a multiple of the policy gradient's", "ptf")

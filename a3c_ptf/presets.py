@@ -6,10 +6,10 @@ and the preset's name, are what the run records (its checkpoint, the TensorBoard
 
 - ``paper``: the paper's text, literally (its Sec. 4 and the appendix's Tables 1–4; Alg. 1 with
   λ = 1 since it writes no λ). These are the ``Config`` field defaults.
-- ``default``: the paper's, and for PTF-A3C on the three domains the configuration that
-  transferred best in this project's experiments (docs/TRANSFER.md, "The default"): π itself as
-  an option on the grid, the relative scale with the primitive policies among the options on
-  pinball, the authors' configuration on reacher.
+- ``default``: the paper's, and for PTF-A3C on the three domains (PTF-PPO on pinball) the
+  configuration that transferred best in this project's experiments (docs/TRANSFER.md, "The
+  default"): π itself as an option on the grid, the relative scale with the primitive policies
+  among the options on pinball, the authors' configuration on reacher.
 - ``authors``: the authors' published commands and code, per domain, as far as each setting can
   be expressed here (docs/PRESETS.md lists each, and what is left out).
 """
@@ -56,15 +56,18 @@ _AUTHORS = {
 _BUDGETS = ("total_episodes", "total_steps")
 
 
-def _default_ptf_a3c(domain: str | None) -> dict:
-    """PTF-A3C's measured best per domain (docs/TRANSFER.md, "The default", findings 38, 42, 47)."""
-    if domain == "grid":
-        return {"self_option": True}
-    if domain == "pinball":
+def _default_ptf(domain: str | None, algo: str) -> dict:
+    """PTF's measured best per domain (docs/TRANSFER.md, "The default"): PTF-A3C on the three
+    domains (findings 38, 42, 47), PTF-PPO on pinball (finding 54)."""
+    if domain == "pinball" and algo in ("ptf-a3c", "ptf-ppo"):
         from a3c_ptf.sources import default_source_paths, primitive_source_paths
         return {"transfer_scale": "relative",
                 "sources": [str(p) for p in default_source_paths(domain)
                             + primitive_source_paths(domain)]}
+    if algo != "ptf-a3c":
+        return {}
+    if domain == "grid":
+        return {"self_option": True}
     if domain == "reacher":
         values = preset_values("authors", domain, "ptf-a3c")
         return {k: v for k, v in values.items() if k not in _BUDGETS}
@@ -76,7 +79,7 @@ def preset_values(preset: str, domain: str | None, algo: str) -> dict:
     if preset not in PRESETS:
         raise ValueError(f"--preset {preset!r} is unknown; allowed: {', '.join(PRESETS)}")
     if preset == "default":
-        return _default_ptf_a3c(domain) if algo == "ptf-a3c" else {}
+        return _default_ptf(domain, algo)
     if preset == "paper":
         return dict(PAPER)
     values = dict(_AUTHORS_COMMON)

@@ -92,7 +92,8 @@ def default_method(domain: str) -> dict:
     """PTF-A3C as ``launch.py`` runs it with no flags (``--preset default``, a3c_ptf/presets.py),
     spelled as the runs that measured it spelled it, so that the runner shares them: π as an
     option on the grid, the relative scale with the primitive options on pinball, the authors'
-    preset on reacher. ``tests/test_figures.py`` holds each to what launch.py resolves."""
+    preset on reacher. ``tests/test_experiments.py`` holds each to what launch.py resolves (and
+    fig8's "PTF-PPO default", pinball's PTF-PPO)."""
     if domain == "reacher":
         return {**PTF_A3C, "preset": "authors"}
     if domain == "pinball":
@@ -107,7 +108,7 @@ DEFAULT_CLAIMS = ("(this project's default) PTF-A3C's AUC and final return are a
 
 
 def _three_pairs(name, paper, title, task, domain, optimum=None, claims_extra=(), notes="",
-                 extra_methods=None, extra_panels=()):
+                 extra_methods=None, extra_panels=(), claims_last=()):
     return Figure(
         name=name, paper=paper, title=title, task=task,
         methods={"A3C": A3C, "PTF-A3C": PTF_A3C, "PPO": PPO, "PTF-PPO": PTF_PPO,
@@ -117,7 +118,7 @@ def _three_pairs(name, paper, title, task, domain, optimum=None, claims_extra=()
         claims=("PTF-A3C learns faster than A3C",
                 "PTF-PPO learns faster than PPO",
                 "PTF-A3C learns faster than Deep-CAPS and ends above it") + tuple(claims_extra)
-        + DEFAULT_CLAIMS,
+        + DEFAULT_CLAIMS + tuple(claims_last),
         notes=notes)
 
 
@@ -138,19 +139,21 @@ AUTHORS_CLAIM = "(the authors' preset) PTF-A3C ends at or above A3C run with the
 #: cause: the authors' λ = 0.01, and t counted in updates (f halves after ≈ 96k steps).
 PINBALL_CLAIMS = ("(not the paper's) With the authors' λ = 0.01 PTF-A3C learns faster than A3C",
                   "(not the paper's) With t counted in updates PTF-A3C learns faster than A3C")
+PINBALL_PPO_CLAIMS = ("(this project's default) PTF-PPO's AUC and final return are at or above "
+                      "PPO's",)
 PINBALL_EXTRAS = dict(
     extra_methods={"PTF-A3C λ=0.01": {**PTF_A3C, "imitation_coef": 0.01},
                    "PTF-A3C t in updates": {**PTF_A3C, "transfer_clock": "updates"},
                    **AUTHORS_PRESET,
-                   # Round 9: PTF-A3C's pinball default, on PTF-PPO (docs/TRANSFER.md).
-                   "PTF-PPO relative with primitives": {
+                   # PTF-A3C's pinball default on PTF-PPO (docs/TRANSFER.md, finding 54).
+                   "PTF-PPO default": {
                        **PTF_PPO, "transfer_scale": "relative",
                        "sources": sources_with_primitives("pinball")}},
     extra_panels=(("A3C vs PTF-A3C with the authors' λ = 0.01, or t in updates",
                    ("A3C", "PTF-A3C", "PTF-A3C λ=0.01", "PTF-A3C t in updates")),
                   AUTHORS_PANEL,
-                  ("PPO vs PTF-PPO with PTF-A3C's pinball default (the relative scale, the "
-                   "primitive options)", ("PPO", "PTF-PPO", "PTF-PPO relative with primitives"))),
+                  ("PPO vs this project's default PTF-PPO (on pinball: the relative scale, the "
+                   "primitive options)", ("PPO", "PTF-PPO", "PTF-PPO default"))),
     notes="Extra panel: PTF-A3C with the authors' λ = 0.01, and with t counted in updates "
           "(the paper's λ = 1 and t in episodes elsewhere).")
 
@@ -593,12 +596,12 @@ FIGURES: dict[str, Figure] = {f.name: f for f in [
                  "pinball-g", "pinball",
                  claims_extra=("Deep-CAPS ends above A3C and PPO (target close to a source)",
                                *PINBALL_CLAIMS, AUTHORS_CLAIM),
-                 **PINBALL_EXTRAS),
+                 claims_last=PINBALL_PPO_CLAIMS, **PINBALL_EXTRAS),
     _three_pairs("fig9", "Figure 9", "Average discounted return on task g′, pinball",
                  "pinball-gprime", "pinball",
                  claims_extra=("Deep-CAPS fails (target far from every source)",
                                *PINBALL_CLAIMS, AUTHORS_CLAIM),
-                 **PINBALL_EXTRAS),
+                 claims_last=PINBALL_PPO_CLAIMS, **PINBALL_EXTRAS),
     *(Figure(
         name=f"{fig}-long", paper="extra", task=task,
         title=f"The long view: A3C and the default PTF-A3C on task {goal}, pinball, to 5M env "

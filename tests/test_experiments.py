@@ -249,6 +249,9 @@ def test_the_figures_default_method_is_what_launch_runs_with_no_flags(tmp_path):
         paper = parse(spec["PTF-A3C"].fresh_command()[2:])
         assert settings(paper) == settings(parse(["--preset", "paper", "--task", task]))
         assert settings(paper) != settings(ran)
+        if fig == "fig8":  # and PTF-PPO's on pinball
+            ppo = parse(spec["PTF-PPO default"].fresh_command()[2:])
+            assert settings(ppo) == settings(parse(["--algo", "ptf-ppo", "--task", task]))
 
 
 def test_processes_per_run_and_default_jobs(tmp_path):

@@ -46,7 +46,10 @@ def test_the_default_is_the_papers_but_for_ptf_a3c_on_the_three_domains():
     primitive options on pinball, the authors' configuration (not its budget) on reacher."""
     for algo in ("a3c", "ppo", "ptf-ppo", "caps"):
         for domain in ("grid", "pinball", "reacher", None):
-            assert preset_values("default", domain, algo) == {}
+            if (algo, domain) != ("ptf-ppo", "pinball"):
+                assert preset_values("default", domain, algo) == {}
+    assert preset_values("default", "pinball", "ptf-ppo") == \
+        preset_values("default", "pinball", "ptf-a3c")
     assert _config("--algo", "a3c", "--task", "grid-g") == \
         Config(algo="a3c", task="grid-g", workers=Config().workers)
     assert preset_values("default", None, "ptf-a3c") == {}
