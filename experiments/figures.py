@@ -146,9 +146,7 @@ PINBALL_EXTRAS = dict(
                    "PTF-A3C t in updates": {**PTF_A3C, "transfer_clock": "updates"},
                    **AUTHORS_PRESET,
                    # PTF-A3C's pinball default on PTF-PPO (docs/TRANSFER.md, finding 54).
-                   "PTF-PPO default": {
-                       **PTF_PPO, "transfer_scale": "relative",
-                       "sources": sources_with_primitives("pinball")}},
+                   "PTF-PPO default": {**default_method("pinball"), **PTF_PPO}},
     extra_panels=(("A3C vs PTF-A3C with the authors' λ = 0.01, or t in updates",
                    ("A3C", "PTF-A3C", "PTF-A3C λ=0.01", "PTF-A3C t in updates")),
                   AUTHORS_PANEL,

@@ -40,7 +40,6 @@ EPSILON = 0.03
 #: A continuous primitive's mean, as a share of its push, and its σ.
 MEAN_SCALE, STD = 0.9, 0.5
 OUT = ROOT / "sources" / "primitive"
-NAMES = PRIMITIVE_NAMES
 
 
 def primitive_actor(template, action_space, action) -> torch.nn.Module:
@@ -71,7 +70,8 @@ def write_primitives(domain: str, out: Path = OUT) -> list[Path]:
     env = get_task(SOURCE_TASKS[domain][0]).make()
     template = load_source(default_source_paths(domain)[0], env).actor
     paths = []
-    for name, action in zip(NAMES[domain], primitive_actions(env.action_space), strict=True):
+    actions = primitive_actions(env.action_space)
+    for name, action in zip(PRIMITIVE_NAMES[domain], actions, strict=True):
         actor = primitive_actor(template, env.action_space, action)
         paths.append(save_source(out / f"{domain}-{name}.pt", actor, env.observation_space,
                                  env.action_space, task=f"primitive {name}",
