@@ -154,6 +154,11 @@ class Config:
     termination_updates: str = _f("batch", "Eq. (5) steps: one per arriving rollout batch, or "
                                   "one per transition (Alg. 1 l. 19–20, the authors)", "ptf",
                                   choices=TERMINATION_UPDATES)
+    termination_batch: int = _f(0, "with --termination-updates batch: the arrived non-terminal "
+                                "transitions are held until there are at least this many, and "
+                                "Eq. (5) takes one step on them all (512: PTF-PPO's rate, one "
+                                "step per rollout of 512; docs/TRANSFER.md, H18); 0: one step "
+                                "per arriving rollout batch", "ptf")
     xi: str = _f("0.001", "ξ of Eq. (5): a number; 'adaptive' (0.8 × gap of the two largest "
                  "option values, the authors' code); or 'relative' (0.001 × the mean |Q(s′, ·)|: "
                  "the paper's 0.001 in units of the option values, whatever the reward scale); or "
@@ -278,7 +283,7 @@ class Config:
         for name in ("entropy_coef", "imitation_coef", "f_decay", "learning_starts",
                      "option_update_ratio", "epsilon_decay", "mask_k", "ppo_entropy_coef",
                      "policy_snapshot_every", "log_every_steps", "source_std_floor",
-                     "source_std_ceiling", "total_episodes", "std_max"):
+                     "source_std_ceiling", "total_episodes", "std_max", "termination_batch"):
             if getattr(self, name) < 0:
                 raise ValueError(f"--{name.replace('_', '-')} must be ≥ 0 "
                                  f"(got {getattr(self, name)})")

@@ -23,6 +23,7 @@ PAPER = {
     "transfer_clock": "episodes", "f_decay": 0.001, "xi": "0.001", "double_max": False,
     "source_std_floor": 0.0, "source_std_ceiling": 0.0, "imitate_std": True,
     "imitate_mean_only": False, "source_mean_limit": 1.0, "transfer_gate": "none", "termination_updates": "batch",
+    "termination_batch": 0,
     "learning_starts": 1000, "hidden": 64, "hidden_layers": 2, "option_hidden": 32,
     "option_layers": 2, "activation": "relu", "log_prob_of": "sampled", "reward": None,
     "option_q_tanh": False, "option_separate_adam": False, "std_max": 0.0,

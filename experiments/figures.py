@@ -374,6 +374,15 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
                                                        "transfer_scale": "relative"}
         methods["PTF-A3C capped with primitives"] = {**PTF_A3C, **with_primitives,
                                                      "transfer_scale": "capped"}
+        # Round 10: in pinball's default runs β of the active option is 0.92 by 100k steps and
+        # 0.99 by 400k, so f(β_o, t) = f(t)(1 − β) shuts imitation off early; PTF-PPO's β stays
+        # at 0.5–0.8 and its weight at ~0.45 until f(t) decays. PTF-PPO takes one Eq. (5) step
+        # per 512 transitions, PTF-A3C one per 32: H18 gives PTF-A3C PTF-PPO's rate, H19
+        # drops the (1 − β) factor (the authors' f(t)).
+        methods["PTF-A3C relative with primitives β batch 512"] = {
+            **methods["PTF-A3C relative with primitives"], "termination_batch": 512}
+        methods["PTF-A3C relative with primitives f(t)"] = {
+            **methods["PTF-A3C relative with primitives"], "transfer_weight": "time"}
         methods["PTF-A3C capped at 1 with primitives"] = {
             **methods["PTF-A3C capped with primitives"], "transfer_cap": 1.0}
         methods["PTF-A3C literal mask with primitives"] = {

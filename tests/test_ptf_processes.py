@@ -158,6 +158,27 @@ def test_per_transition_termination_updates_step_once_per_non_terminal_transitio
     assert steps == {"batch": 1, "transition": 5}  # 6 transitions, the last one terminated
 
 
+def test_a_termination_batch_holds_the_arrivals_and_steps_once_on_all_of_them():
+    """--termination-batch 10: batches of 5 non-terminal transitions each; the step comes with the
+    second, on all 10, and moves the network as one step on the two batches joined."""
+    spawn = mp.get_context("spawn")
+    held = OptionLearner(_context(spawn, termination_batch=10))
+    joined = OptionLearner(_context(spawn))  # the same seed: the same network
+    first, second = _batch(3, t=6), _batch(4, t=6)  # each: 5 non-terminal, the last terminated
+    held.receive(*first)
+    assert held.stats["n_term"] == 0 and held.n_held == 5
+    held.receive(*second)
+    assert held.stats["n_term"] == 1 and held.n_held == 0
+    joined.received_at_start = 0
+    joined.update_termination(np.concatenate([first[3][:5], second[3][:5]]), np.zeros(10),
+                              np.concatenate([first[5][:5], second[5][:5]]))
+    assert joined.stats["n_term"] == 1
+    for a, b in zip(held.net.parameters(), joined.net.parameters()):
+        torch.testing.assert_close(a, b)
+    assert not torch.equal(held.net.beta_head.weight, OptionLearner(_context(
+        spawn)).net.beta_head.weight)  # the step moved β
+
+
 def test_a_learner_with_the_default_capacity_takes_its_first_batch_within_a_second():
     from workers.channels import LaneQueue
     from workers.option_learner import ReplayBuffer, replay_bytes

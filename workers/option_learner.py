@@ -157,6 +157,8 @@ class OptionLearner:
         self.last_report = time.monotonic()
         self.updates_at_report = 0
         self.received_at_report = 0
+        self.held = []  # --termination-batch: (s′, o) of arrived transitions not yet stepped on
+        self.n_held = 0
 
     @property
     def learning(self) -> bool:
@@ -219,13 +221,22 @@ class OptionLearner:
             self.changed = False
 
     def update_termination(self, next_obs, terminated, options) -> None:
-        """Eq. (5) on the arriving non-terminal transitions: one gradient step on the batch, or
+        """Eq. (5) on the arriving non-terminal transitions: one gradient step on the batch (or,
+        with ``--termination-batch N``, on the batches held until N have come), or
         (``--termination-updates transition``) one per transition, as Alg. 1 l. 19–20."""
         keep = terminated < 0.5
         if not keep.any():
             return
         next_obs = np.asarray(next_obs[keep], np.float32)
         options = np.asarray(options[keep])
+        if self.cfg.termination_batch and self.cfg.termination_updates == "batch":
+            self.held.append((next_obs, options))
+            self.n_held += len(options)
+            if self.n_held < self.cfg.termination_batch:
+                return
+            next_obs = np.concatenate([o for o, _ in self.held])
+            options = np.concatenate([o for _, o in self.held])
+            self.held, self.n_held = [], 0
         if self.cfg.termination_updates == "transition":
             batches = [(next_obs[i:i + 1], options[i:i + 1]) for i in range(len(options))]
         else:
