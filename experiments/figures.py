@@ -383,6 +383,12 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
             **methods["PTF-A3C relative with primitives"], "termination_batch": 512}
         methods["PTF-A3C relative with primitives f(t)"] = {
             **methods["PTF-A3C relative with primitives"], "transfer_weight": "time"}
+        # ... with H18 β stays near 0.5, but f(t) counts episodes, and PTF-A3C's pinball
+        # episodes stay long (~220 steps at 450k): f is still 0.97 there, and imitation keeps
+        # π's σ at the sources' (entropy 2.3–2.5; PTF-PPO's falls to −0.2 once its f decays).
+        # H20: f on the budget clock (halves at half the budget, whatever the episodes).
+        methods["PTF-A3C relative with primitives β batch 512 budget clock"] = {
+            **methods["PTF-A3C relative with primitives β batch 512"], "transfer_clock": "budget"}
         methods["PTF-A3C capped at 1 with primitives"] = {
             **methods["PTF-A3C capped with primitives"], "transfer_cap": 1.0}
         methods["PTF-A3C literal mask with primitives"] = {
