@@ -389,6 +389,12 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
         # H20: f on the budget clock (halves at half the budget, whatever the episodes).
         methods["PTF-A3C relative with primitives β batch 512 budget clock"] = {
             **methods["PTF-A3C relative with primitives β batch 512"], "transfer_clock": "budget"}
+        # H21: the relative scale sizes L_H's gradient by the policy gradient's norm, and on a
+        # 32-step rollout that norm is mostly noise, which cancels over updates while L_H's pull
+        # does not; PTF-PPO's minibatches are 128 steps (half the noise). A smaller share.
+        methods["PTF-A3C relative λ=0.3 with primitives β batch 512 budget clock"] = {
+            **methods["PTF-A3C relative with primitives β batch 512 budget clock"],
+            "imitation_coef": 0.3}
         methods["PTF-A3C capped at 1 with primitives"] = {
             **methods["PTF-A3C capped with primitives"], "transfer_cap": 1.0}
         methods["PTF-A3C literal mask with primitives"] = {
