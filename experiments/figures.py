@@ -395,6 +395,9 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
         methods["PTF-A3C relative λ=0.3 with primitives β batch 512 budget clock"] = {
             **methods["PTF-A3C relative with primitives β batch 512 budget clock"],
             "imitation_coef": 0.3}
+        methods["PTF-A3C relative λ=0.1 with primitives β batch 512 budget clock"] = {
+            **methods["PTF-A3C relative with primitives β batch 512 budget clock"],
+            "imitation_coef": 0.1}
         methods["PTF-A3C capped at 1 with primitives"] = {
             **methods["PTF-A3C capped with primitives"], "transfer_cap": 1.0}
         methods["PTF-A3C literal mask with primitives"] = {
