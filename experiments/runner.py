@@ -456,8 +456,12 @@ def run_figure(figure: Figure, out: Path, seeds: int | None = None, budget: int 
             skipped += 1
             continue
         if stale and spec.run_dir.exists():
-            log(f"{spec.label}: its folder was made with other settings; kept as "
-                f"{set_aside(spec.run_dir).name}")
+            if dry_run:  # a dry run changes nothing on disk
+                log(f"{spec.label}: its folder was made with other settings; a run would set "
+                    f"it aside")
+            else:
+                log(f"{spec.label}: its folder was made with other settings; kept as "
+                    f"{set_aside(spec.run_dir).name}")
         work.append((spec, action, source))
     to_run = [w[0] for w in work if w[1] != "reuse"]
     jobs = jobs or default_jobs(to_run, cores)

@@ -325,6 +325,11 @@ def test_a_folder_made_with_other_settings_is_set_aside(tmp_path):
     fake = FakeLauncher()
     runner.run_figure(fig, tmp_path, log=lambda *_: None, launcher=fake)
     changed = _tiny(methods={"A3C": {"algo": "a3c", "lr": 1e-3}}, seeds=1)
+    lines = []
+    runner.run_figure(changed, tmp_path, dry_run=True, log=lines.append, launcher=fake)
+    assert any("would set it aside" in line for line in lines)
+    assert not list((tmp_path / "t" / "a3c").glob("seed1.stale-*"))  # a dry run moves nothing
+    assert (tmp_path / "t" / "a3c" / "seed1" / "done.json").exists()
     r = runner.run_figure(changed, tmp_path, log=lambda *_: None, launcher=fake)
     assert r.count("ok") == 1 and len(fake.calls) == 2
     assert list((tmp_path / "t" / "a3c").glob("seed1.stale-*"))
