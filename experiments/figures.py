@@ -103,6 +103,11 @@ def default_method(domain: str) -> dict:
 
 
 DEFAULT = "PTF-A3C default"
+#: The candidate for pinball's default (docs/TRANSFER.md, H21, finding 60): PTF-PPO's rate of
+#: termination steps, f on the budget clock, λ = 0.3 on the relative scale.
+PINBALL_CANDIDATE = "PTF-A3C H21"
+PINBALL_CANDIDATE_CHANGES = {"termination_batch": 512, "transfer_clock": "budget",
+                             "imitation_coef": 0.3}
 DEFAULT_PANEL = ("A3C vs this project's default PTF-A3C", ("A3C", DEFAULT))
 DEFAULT_CLAIMS = ("(this project's default) PTF-A3C's AUC and final return are at or above A3C's",)
 
@@ -393,8 +398,7 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
         # 32-step rollout that norm is mostly noise, which cancels over updates while L_H's pull
         # does not; PTF-PPO's minibatches are 128 steps (half the noise). A smaller share.
         methods["PTF-A3C relative λ=0.3 with primitives β batch 512 budget clock"] = {
-            **methods["PTF-A3C relative with primitives β batch 512 budget clock"],
-            "imitation_coef": 0.3}
+            **methods["PTF-A3C relative with primitives"], **PINBALL_CANDIDATE_CHANGES}
         methods["PTF-A3C relative λ=0.1 with primitives β batch 512 budget clock"] = {
             **methods["PTF-A3C relative with primitives β batch 512 budget clock"],
             "imitation_coef": 0.1}
@@ -641,11 +645,15 @@ FIGURES: dict[str, Figure] = {f.name: f for f in [
         name="main-job", paper="extra", task="pinball-gprime",
         title="The README's main job: `python launch.py --workers 2 --env pinball`, against "
               "`--algo a3c`",
-        methods={"A3C": A3C, "PTF-A3C": PTF_A3C, DEFAULT: default_method("pinball")},
+        methods={"A3C": A3C, "PTF-A3C": PTF_A3C, DEFAULT: default_method("pinball"),
+                 PINBALL_CANDIDATE: {**default_method("pinball"), **PINBALL_CANDIDATE_CHANGES}},
         panels=(("A3C vs the default PTF-A3C (the relative scale with the primitive options)",
                  ("A3C", DEFAULT)),
                 ("A3C vs the paper's PTF-A3C (`--preset paper`)",
-                 ("A3C", "PTF-A3C"))),
+                 ("A3C", "PTF-A3C")),
+                ("A3C vs the candidate for pinball's default (H21: `--termination-batch 512 "
+                 "--transfer-clock budget --imitation-coef 0.3` on the default)",
+                 ("A3C", DEFAULT, PINBALL_CANDIDATE))),
         budget=2_000_000, seeds=10, workers=2, metric="success_rate",
         claims=("Within the default budget PTF-A3C's success rate rises above A3C's",),
         notes="The main job's settings: task pinball-gprime, 2 workers, 2M env steps (the "
