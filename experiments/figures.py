@@ -318,6 +318,30 @@ HYPOTHESES = {
 }
 
 
+#: Round 10 of docs/TRANSFER.md (H20–H22), run at the figures' 1M steps.
+ROUND10 = ("PTF-A3C relative with primitives β batch 512 budget clock",
+           "PTF-A3C relative λ=0.3 with primitives β batch 512 budget clock",
+           "PTF-A3C relative λ=0.1 with primitives β batch 512 budget clock")
+
+
+def _round10(name: str, task: str) -> Figure:
+    """A3C, pinball's default and round 10's hypotheses at fig8/fig9's budget (1M env steps):
+    a figure of its own, as the 500k hypothesis figures keep their budget."""
+    hypotheses = _hypotheses("h-" + task, task, 500_000).methods
+    methods = {"A3C": A3C, DEFAULT: default_method("pinball"),
+               **{m: hypotheses[m] for m in ROUND10}}
+    return Figure(
+        name=name, paper="extra", task=task,
+        title=f"Round 10 on {task}: PTF-PPO's rate of termination steps, f on the budget clock, "
+              "and the relative scale's share (docs/TRANSFER.md, H20–H22)",
+        methods=methods,
+        panels=(("A3C, the default, H20 (λ = 1), H21 (λ = 0.3), H22 (λ = 0.1)",
+                 tuple(methods)),),
+        budget=1_000_000, seeds=4,
+        claims=("(H21, the candidate for pinball's default) PTF-A3C's AUC and final return are "
+                "at or above A3C's",))
+
+
 def _hypotheses(name: str, task: str, budget: int) -> Figure:
     methods = {"A3C": A3C, "PTF-A3C": PTF_A3C,
                **{k: {**PTF_A3C, **v} for k, v in HYPOTHESES.items()},
@@ -696,6 +720,8 @@ FIGURES: dict[str, Figure] = {f.name: f for f in [
     _sensitivity(),
     _hypotheses("h-pinball-gprime", "pinball-gprime", 500_000),
     _hypotheses("h-pinball-g", "pinball-g", 500_000),
+    _round10("h10-pinball-g", "pinball-g"),
+    _round10("h10-pinball-gprime", "pinball-gprime"),
     _hypotheses("h-grid-gprime", "grid-gprime", 300_000),
     _hypotheses("h-grid-Wprime-gprime", "grid-Wprime-gprime", 300_000),
     _hypotheses("h-grid-g", "grid-g", 300_000),
