@@ -418,9 +418,10 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
         # H20: f on the budget clock (halves at half the budget, whatever the episodes).
         methods["PTF-A3C relative with primitives β batch 512 budget clock"] = {
             **methods["PTF-A3C relative with primitives β batch 512"], "transfer_clock": "budget"}
-        # H21: the relative scale sizes L_H's gradient by the policy gradient's norm, and on a
-        # 32-step rollout that norm is mostly noise, which cancels over updates while L_H's pull
-        # does not; PTF-PPO's minibatches are 128 steps (half the noise). A smaller share.
+        # H21: the relative scale sizes L_H's gradient by the policy gradient's norm; on a
+        # 32-step rollout that norm may be mostly noise (not measured), which cancels over
+        # updates while L_H's pull does not (PTF-PPO's minibatches are 128 steps). A smaller
+        # share, and H22 a smaller one still.
         methods["PTF-A3C relative λ=0.3 with primitives β batch 512 budget clock"] = {
             **methods["PTF-A3C relative with primitives"], **PINBALL_CANDIDATE_CHANGES}
         methods["PTF-A3C relative λ=0.1 with primitives β batch 512 budget clock"] = {
