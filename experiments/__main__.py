@@ -63,6 +63,8 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument("--budget", type=_positive, help="env steps per run (default: the "
                         "figure's)")
         sp.add_argument("--seeds", type=_positive, help="seeds 1..N (default: the figure's)")
+        sp.add_argument("--first-seed", type=_positive, default=1, help="start at this seed, "
+                        "to split one sweep across runners or machines (default 1)")
         sp.add_argument("--jobs", type=_positive, help="most runs at once (default: as many as "
                         "fit the cores); never more processes than cores")
         sp.add_argument("--cores", type=_positive, help="cores to use (default and most: all "
@@ -132,7 +134,7 @@ def cmd_run(args) -> int:
         f = _restrict(f, args.methods)
         r = run_figure(f, args.out, args.seeds, args.budget, args.workers_per_run, args.jobs,
                        args.cores, args.log_every, args.checkpoint_every, args.restart,
-                       args.dry_run, command=command)
+                       args.dry_run, command=command, first_seed=args.first_seed)
         reports.append(r)
         if r.count("interrupted"):
             break
@@ -163,7 +165,8 @@ def cmd_scaling(args) -> int:
                                  args.seeds or 1, args.task)
     command = "python -m experiments " + " ".join(sys.argv[1:])
     r = run_figure(fig, args.out, fig.seeds, fig.budget, None, 1, args.cores, args.log_every,
-                   args.checkpoint_every, args.restart, args.dry_run, command=command)
+                   args.checkpoint_every, args.restart, args.dry_run, command=command,
+                   first_seed=args.first_seed)
     if not args.dry_run:
         rows = scaling.measure(fig, args.out, fig.budget)
         cores = r.record.get("cores") or args.cores

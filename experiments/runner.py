@@ -139,12 +139,16 @@ def override_flags(overrides: dict) -> list[str]:
 
 def plan(figure: Figure, out: Path, seeds: int | None = None, budget: int | None = None,
          workers: int | None = None, log_every: float = 2.0,
-         checkpoint_every: float = 60.0) -> list[RunSpec]:
-    """Every run of the figure, seed-major (so a partial sweep has every method at each seed)."""
+         checkpoint_every: float = 60.0, first_seed: int = 1) -> list[RunSpec]:
+    """Every run of the figure at seeds first_seed..seeds, seed-major (so a partial sweep has
+    every method at each seed)."""
     seeds = seeds or figure.seeds
     budget = budget or figure.budget
+    if first_seed > seeds:
+        raise ValueError(f"--first-seed {first_seed} is above the last seed, {seeds}: "
+                         f"give a first seed from 1 to {seeds}")
     specs = []
-    for seed in range(1, seeds + 1):
+    for seed in range(first_seed, seeds + 1):
         for method, overrides in figure.methods.items():
             w = int(overrides.get("workers", workers or figure.workers))
             specs.append(RunSpec(figure.name, method, seed, figure.task, dict(overrides),
@@ -443,11 +447,11 @@ def run_figure(figure: Figure, out: Path, seeds: int | None = None, budget: int 
                workers: int | None = None, jobs: int | None = None, cores: int | None = None,
                log_every: float = 2.0, checkpoint_every: float = 60.0, restart: bool = False,
                dry_run: bool = False, log: Callable = print, command: str | None = None,
-               launcher: Callable = launch_subprocess) -> SweepReport:
+               launcher: Callable = launch_subprocess, first_seed: int = 1) -> SweepReport:
     """Plan, skip what is done, run the rest, record the sweep and write the combined CSV."""
     out = Path(out)
     cores = available_cores() if cores is None else min(cores, available_cores())
-    specs = plan(figure, out, seeds, budget, workers, log_every, checkpoint_every)
+    specs = plan(figure, out, seeds, budget, workers, log_every, checkpoint_every, first_seed)
     index = done_index(out)
     work, skipped = [], 0
     for spec in specs:
@@ -467,7 +471,8 @@ def run_figure(figure: Figure, out: Path, seeds: int | None = None, budget: int 
     jobs = jobs or default_jobs(to_run, cores)
     big = sorted({s.processes for s in to_run if s.processes > cores})
     log(f"{figure.name} ({figure.task}): {len(specs)} runs ({len(specs) // len(figure.methods)} "
-        f"seeds × {len(figure.methods)} methods), budget {specs[0].budget:,} env steps, "
+        f"seeds{f' from seed {first_seed}' if first_seed > 1 else ''} × "
+        f"{len(figure.methods)} methods), budget {specs[0].budget:,} env steps, "
         f"{'/'.join(map(str, sorted({s.workers for s in specs})))} worker(s) per run; "
         f"{skipped} complete, "
         f"{sum(w[1] == 'reuse' for w in work)} reused, "
@@ -487,7 +492,8 @@ def run_figure(figure: Figure, out: Path, seeds: int | None = None, budget: int 
     record = {"started": started.isoformat(timespec="seconds"),
               "finished": datetime.now().isoformat(timespec="seconds"),
               "wall_s": round(wall, 1), "budget": specs[0].budget,
-              "seeds": len(specs) // len(figure.methods), "workers": specs[0].workers,
+              "seeds": len(specs) // len(figure.methods), "first_seed": first_seed,
+              "workers": specs[0].workers,
               "jobs": jobs, "cores": cores, "planned": len(specs), "skipped": skipped,
               "command": command}
     for status in ("ok", "reused", "failed", "interrupted"):

@@ -276,6 +276,19 @@ def test_execute_never_runs_more_processes_than_cores(tmp_path):
     assert fake.overlaps >= 2  # and the small runs did share the machine
 
 
+def test_first_seed_splits_a_sweep_and_a_first_seed_past_the_last_is_refused(tmp_path, capsys):
+    fig = _tiny()
+    fake = FakeLauncher()
+    r = runner.run_figure(fig, tmp_path, seeds=3, first_seed=3, log=lambda *_: None,
+                          launcher=fake)
+    assert {(o.spec.method, o.spec.seed) for o in r.outcomes} == \
+        {(m, 3) for m in fig.methods}  # seeds 1 and 2 are left to another runner
+    assert r.record["first_seed"] == 3
+    assert cli(["run", "fig3", "--seeds", "2", "--first-seed", "5", "--dry-run",
+                "--out", str(tmp_path)]) == 2
+    assert "give a first seed from 1 to 2" in capsys.readouterr().err
+
+
 def test_interrupted_runs_resume_and_complete_ones_are_skipped(tmp_path):
     fig = _tiny()
     fake = FakeLauncher(interrupt={("PTF-A3C", 2)})
