@@ -14,11 +14,11 @@ from pathlib import Path
 from experiments import scaling
 from experiments.data import (IMAGE_DIR, ROOT, completed, effective_budget, figure_dir,
                               load_curves, runs_with_old_sources, sweeps)
-from experiments.figures import FIGURES, Figure
+from experiments.figures import DEFAULT, FIGURES, Figure
 from experiments.plots import plot_figure, plot_scaling
 from experiments.runner import available_cores, fmt_duration
 from experiments.stats import (CONFIDENCE, FINAL_FRACTION, GRID_POINTS, SMOOTH_WINDOW,
-                               THRESHOLD_FRACTION, summarize)
+                               THRESHOLD_FRACTION, Estimate, steps_to_value, summarize)
 
 RESULTS_MD = ROOT / "docs" / "RESULTS.md"
 PENDING = "_pending — holds / does not hold / mixed, with the numbers_"
@@ -125,6 +125,24 @@ def threshold_text(figure: Figure, summaries: dict, thr: float) -> str:
             f"return ({name}, {best.final.value:.3f}) = {thr:.3f}." if best else "")
 
 
+def steps_to_a3c_final_text(figure: Figure, summaries: dict, budget: int) -> str:
+    """How soon the default reaches where A3C ends (issue 14's pinball-g line: ≤ 0.6× A3C's
+    env steps): on each seed's smoothed curve, the first step at A3C's mean final value."""
+    a3c, default = summaries.get("A3C"), summaries.get(DEFAULT)
+    if a3c is None or default is None or not a3c.seeds or not default.seeds:
+        return ""
+    value = a3c.final.value
+    found = {}
+    for m, s in (("A3C", a3c), (DEFAULT, default)):
+        steps = steps_to_value(s, value)
+        found[m] = (Estimate.of([budget if v is None else v for v in steps]),
+                    sum(v is not None for v in steps), len(steps))
+    (a, ra, na), (d, rd, nd) = found["A3C"], found[DEFAULT]
+    return (f"Steps to A3C's final value ({value:.3f}) on the smoothed curves (a seed that "
+            f"never reaches it counts at the budget): A3C {_steps(a)} ({ra}/{na} seeds), "
+            f"{DEFAULT} {_steps(d)} ({rd}/{nd}), {d.value / a.value:.2f}× A3C's.")
+
+
 def resolution_text(summaries: dict) -> str:
     """The curves' resolution: env steps between progress rows, per method (median over seeds)."""
     parts = [f"{m} {s.resolution:,.0f}" for m, s in summaries.items()
@@ -181,7 +199,9 @@ def figure_section(figure: Figure, out: Path, verdicts: dict, doc: Path = RESULT
         body += [f"![{figure.name}]({_link(image, doc)})", "",
                  f"Runs: seeds {_ranges(seeds)}, budget {budget:,} env steps, "
                  f"{_workers(figure)} worker(s) per run. {sweep_text(figure, out)}",
-                 threshold_text(figure, summaries, thr), resolution_text(summaries), "",
+                 threshold_text(figure, summaries, thr),
+                 steps_to_a3c_final_text(figure, summaries, budget), resolution_text(summaries),
+                 "",
                  figure_table(figure, summaries, thr, budget)]
     claims = ["", "Claims, each with a verdict written from the numbers above (kept when "
               "regenerated):"] if figure.claims else []

@@ -249,6 +249,11 @@ class MethodSummary:
         return sum(s is not None for s in self.steps)
 
 
+def steps_to_value(summary: "MethodSummary", value: float, window: int = SMOOTH_WINDOW):
+    """Per seed, the first env step where the smoothed curve reaches ``value`` (None: never)."""
+    return [steps_to_threshold(summary.grid, smooth(c, window), value) for c in summary.curves]
+
+
 def summarize(runs: dict[str, dict[int, tuple]], budget: float, optimum: float | None = None,
               window: int = SMOOTH_WINDOW, points: int = GRID_POINTS,
               other_scale: tuple[str, ...] = ()):

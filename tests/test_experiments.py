@@ -3,6 +3,7 @@ reuse logic with a fake launcher, plots and report from synthetic runs, one tiny
 import csv
 import json
 import math
+import re
 import threading
 import time
 from pathlib import Path
@@ -414,6 +415,22 @@ def test_plot_and_report_from_synthetic_runs(tmp_path):
                       methods=fig.methods, panels=(("a", ("PTF-A3C",)),), budget=1000, seeds=3,
                       metric="option_switch_frequency")
     assert plot_figure(switches, tmp_path, image_dir=tmp_path / "img2").exists()
+
+
+def test_the_report_gives_the_defaults_steps_to_a3cs_final_value(tmp_path):
+    """Twice A3C's slope reaches A3C's final value in about half its steps."""
+    fig = _tiny(methods={"A3C": {"algo": "a3c"}, "PTF-A3C default": {"algo": "ptf-a3c"}},
+                budget=1000)
+    _synthetic(tmp_path, fig, {"A3C": 3.0, "PTF-A3C default": 6.0})
+    text = report.figure_section(fig, tmp_path, {}, doc=tmp_path / "R.md",
+                                 image_dir=tmp_path / "img")
+    line = next(t for t in text.splitlines() if t.startswith("Steps to A3C's final value"))
+    ratio = float(re.search(r"(\d+\.\d+)× A3C's", line).group(1))
+    assert 0.4 < ratio < 0.6, line
+    assert "PTF-A3C default" in line and "(3/3)" in line
+    alone = _tiny(methods={"A3C": {"algo": "a3c"}}, budget=1000)
+    assert "Steps to A3C's final" not in report.figure_section(
+        alone, tmp_path, {}, doc=tmp_path / "R.md", image_dir=tmp_path / "img")
 
 
 def test_regenerate_command_is_the_recorded_sweep_behind_the_numbers():
