@@ -113,11 +113,13 @@ class Config:
     transfer_weight: str = _f("ptf", "ablation of Eq. (7): ptf = f(t)(1-β), time = f(t), "
                               "constant = 1, none = no transfer", "ptf", choices=TRANSFER_WEIGHTS)
     imitation_coef: float = _f(1.0, "λ on the transfer loss (paper 1; the authors' PTF-A3C 0.001, "
-                                    "pinball 0.0005: docs/PRESETS.md)", "ptf")
+                                    "pinball 0.0005: docs/PRESETS.md; ptf-a3c on pinball: 0.3, "
+                                    "by --preset default)", "ptf")
     f_decay: float = _f(0.001, "c in f(t) = (1 + tanh(3 - c t)) / 2", "ptf")
     transfer_clock: str = _f("episodes", "what t in f(t) counts: finished episodes (authors), "
                              "updates, or budget (env steps scaled to 0…6000 over --total-steps: with "
-                             "c = 0.001 f halves at half the budget)", "ptf", choices=TRANSFER_CLOCKS)
+                             "c = 0.001 f halves at half the budget; ptf-a3c on pinball: budget, by "
+                             "--preset default)", "ptf", choices=TRANSFER_CLOCKS)
     transfer_scale: str = _f("absolute", "absolute: λ·f·∇L_H as Alg. 1 l. 18 writes it; "
                              "relative: the transfer gradient is λ·mean f(β,t) × the policy "
                              "gradient's norm (a share independent of the reward scale); "
@@ -158,7 +160,8 @@ class Config:
                                 "transitions are held until there are at least this many, and "
                                 "Eq. (5) takes one step on them all (512: PTF-PPO's rate, one "
                                 "step per rollout of 512; docs/TRANSFER.md, H18); 0: one step "
-                                "per arriving rollout batch", "ptf")
+                                "per arriving rollout batch (ptf-a3c on pinball: 512, by --preset "
+                                "default)", "ptf")
     xi: str = _f("0.001", "ξ of Eq. (5): a number; 'adaptive' (0.8 × gap of the two largest "
                  "option values, the authors' code); or 'relative' (0.001 × the mean |Q(s′, ·)|: "
                  "the paper's 0.001 in units of the option values, whatever the reward scale); or "

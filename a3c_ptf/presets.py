@@ -9,7 +9,8 @@ and the preset's name, are what the run records (its checkpoint, the TensorBoard
 - ``default``: the paper's, and for PTF-A3C on the three domains (PTF-PPO on pinball) the
   configuration that transferred best in this project's experiments (docs/TRANSFER.md, "The
   default"): π itself as an option on the grid, the relative scale with the primitive policies
-  among the options on pinball, the authors' configuration on reacher.
+  among the options on pinball (for PTF-A3C with λ = 0.3, f on the budget clock and one
+  termination step per 512 transitions), the authors' configuration on reacher.
 - ``authors``: the authors' published commands and code, per domain, as far as each setting can
   be expressed here (docs/PRESETS.md lists each, and what is left out).
 """
@@ -57,14 +58,21 @@ _AUTHORS = {
 _BUDGETS = ("total_episodes", "total_steps")
 
 
+#: What round 10 added to PTF-A3C's pinball default (docs/TRANSFER.md, H21, finding 62): one
+#: Eq. (5) step per 512 transitions (PTF-PPO's rate), so that β of the active option does not
+#: run to 1 and close f(β_o, t); f on the budget clock; a smaller share of the relative scale.
+PINBALL_PTF_A3C = {"termination_batch": 512, "transfer_clock": "budget", "imitation_coef": 0.3}
+
+
 def _default_ptf(domain: str | None, algo: str) -> dict:
     """PTF's measured best per domain (docs/TRANSFER.md, "The default"): PTF-A3C on the three
-    domains (findings 38, 42, 47), PTF-PPO on pinball (finding 54)."""
+    domains (grid: finding 47; pinball: 62; reacher: 42, 55), PTF-PPO on pinball (finding 54)."""
     if domain == "pinball" and algo in ("ptf-a3c", "ptf-ppo"):
         from a3c_ptf.sources import default_source_paths, primitive_source_paths
         return {"transfer_scale": "relative",
                 "sources": [str(p) for p in default_source_paths(domain)
-                            + primitive_source_paths(domain)]}
+                            + primitive_source_paths(domain)],
+                **(PINBALL_PTF_A3C if algo == "ptf-a3c" else {})}
     if algo != "ptf-a3c":
         return {}
     if domain == "grid":

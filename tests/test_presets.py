@@ -43,20 +43,23 @@ def test_the_paper_preset_is_the_papers_text_and_the_config_fields_defaults():
 
 def test_the_default_is_the_papers_but_for_ptf_a3c_on_the_three_domains():
     """docs/TRANSFER.md, "The default": the self option on the grid, the relative scale with the
-    primitive options on pinball, the authors' configuration (not its budget) on reacher."""
+    primitive options on pinball (for PTF-A3C λ = 0.3, the budget clock, a termination batch of
+    512), the authors' configuration (not its budget) on reacher."""
     for algo in ("a3c", "ppo", "ptf-ppo", "caps"):
         for domain in ("grid", "pinball", "reacher", None):
             if (algo, domain) != ("ptf-ppo", "pinball"):
                 assert preset_values("default", domain, algo) == {}
+    ptf_a3c = preset_values("default", "pinball", "ptf-a3c")
     assert preset_values("default", "pinball", "ptf-ppo") == \
-        preset_values("default", "pinball", "ptf-a3c")
+        {k: v for k, v in ptf_a3c.items() if k in ("transfer_scale", "sources")}
     assert _config("--algo", "a3c", "--task", "grid-g") == \
         Config(algo="a3c", task="grid-g", workers=Config().workers)
     assert preset_values("default", None, "ptf-a3c") == {}
     assert preset_values("default", "grid", "ptf-a3c") == {"self_option": True}
     main_job = _config("--workers", "2", "--env", "pinball")
-    assert (main_job.algo, main_job.transfer_scale, main_job.imitation_coef) == \
-        ("ptf-a3c", "relative", 1.0)
+    assert (main_job.algo, main_job.transfer_scale, main_job.imitation_coef,
+            main_job.transfer_clock, main_job.termination_batch) == \
+        ("ptf-a3c", "relative", 0.3, "budget", 512)
     names = [Path(s).name for s in main_job.sources]
     assert names == ["pinball-G1.pt", "pinball-G2.pt", "pinball-G3.pt", "pinball-x+.pt",
                      "pinball-y+.pt", "pinball-x-.pt", "pinball-y-.pt", "pinball-null.pt"]
