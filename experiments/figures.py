@@ -12,6 +12,8 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 
+from a3c_ptf.presets import PINBALL_PTF_A3C
+
 #: Default env-step budgets per domain (overridable with --budget).
 BUDGET = {"grid": 300_000, "pinball": 1_000_000, "reacher": 2_000_000}
 #: Default seeds per domain (the paper used 20).
@@ -97,19 +99,20 @@ def default_method(domain: str) -> dict:
     if domain == "reacher":
         return {**PTF_A3C, "preset": "authors"}
     if domain == "pinball":
-        return {**PTF_A3C, "transfer_scale": "relative",
-                "sources": sources_with_primitives("pinball")}
+        return {**PINBALL_RELATIVE, **PINBALL_PTF_A3C}
     return {**PTF_A3C, "self_option": True}
 
 
 DEFAULT = "PTF-A3C default"
-#: The candidate for pinball's default (docs/TRANSFER.md, H21, finding 60): PTF-PPO's rate of
-#: termination steps, f on the budget clock, λ = 0.3 on the relative scale.
-PINBALL_CANDIDATE = "PTF-A3C H21"
-PINBALL_CANDIDATE_CHANGES = {"termination_batch": 512, "transfer_clock": "budget",
-                             "imitation_coef": 0.3}
+#: The relative scale with the primitive options: pinball's PTF-PPO default, and its PTF-A3C
+#: default until round 10 (docs/TRANSFER.md, findings 38, 53, 54).
+FORMER_DEFAULT = "PTF-A3C relative with primitives"
 DEFAULT_PANEL = ("A3C vs this project's default PTF-A3C", ("A3C", DEFAULT))
 DEFAULT_CLAIMS = ("(this project's default) PTF-A3C's AUC and final return are at or above A3C's",)
+
+
+PINBALL_RELATIVE = {**PTF_A3C, "transfer_scale": "relative",
+                    "sources": sources_with_primitives("pinball")}
 
 
 def _three_pairs(name, paper, title, task, domain, optimum=None, claims_extra=(), notes="",
@@ -151,7 +154,7 @@ PINBALL_EXTRAS = dict(
                    "PTF-A3C t in updates": {**PTF_A3C, "transfer_clock": "updates"},
                    **AUTHORS_PRESET,
                    # PTF-A3C's pinball default on PTF-PPO (docs/TRANSFER.md, finding 54).
-                   "PTF-PPO default": {**default_method("pinball"), **PTF_PPO}},
+                   "PTF-PPO default": {**PINBALL_RELATIVE, **PTF_PPO}},
     extra_panels=(("A3C vs PTF-A3C with the authors' λ = 0.01, or t in updates",
                    ("A3C", "PTF-A3C", "PTF-A3C λ=0.01", "PTF-A3C t in updates")),
                   AUTHORS_PANEL,
@@ -325,21 +328,21 @@ ROUND10 = ("PTF-A3C relative with primitives β batch 512 budget clock",
 
 
 def _round10(name: str, task: str) -> Figure:
-    """A3C, pinball's default and round 10's hypotheses at fig8/fig9's budget (1M env steps):
-    a figure of its own, as the 500k hypothesis figures keep their budget."""
+    """A3C, pinball's former default and round 10's hypotheses at fig8/fig9's budget (1M env
+    steps): a figure of its own, as the 500k hypothesis figures keep their budget. H21 is the
+    default now; fig8 and fig9 share its runs."""
     hypotheses = _hypotheses("h-" + task, task, 500_000).methods
-    methods = {"A3C": A3C, DEFAULT: default_method("pinball"),
+    methods = {"A3C": A3C, FORMER_DEFAULT: PINBALL_RELATIVE,
                **{m: hypotheses[m] for m in ROUND10}}
     return Figure(
         name=name, paper="extra", task=task,
         title=f"Round 10 on {task}: PTF-PPO's rate of termination steps, f on the budget clock, "
               "and the relative scale's share (docs/TRANSFER.md, H20–H22)",
         methods=methods,
-        panels=(("A3C, the default, H20 (λ = 1), H21 (λ = 0.3), H22 (λ = 0.1)",
-                 tuple(methods)),),
-        budget=1_000_000, seeds=4,
-        claims=("(H21, the candidate for pinball's default) PTF-A3C's AUC and final return are "
-                "at or above A3C's",))
+        panels=(("A3C, the former default, H20 (λ = 1), H21 (λ = 0.3, the default now), "
+                 "H22 (λ = 0.1)", tuple(methods)),),
+        budget=1_000_000, seeds=10,
+        claims=("(H21, pinball's default) PTF-A3C's AUC and final return are at or above A3C's",))
 
 
 def _hypotheses(name: str, task: str, budget: int) -> Figure:
@@ -423,7 +426,7 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
         # updates while L_H's pull does not (PTF-PPO's minibatches are 128 steps). A smaller
         # share, and H22 a smaller one still.
         methods["PTF-A3C relative λ=0.3 with primitives β batch 512 budget clock"] = {
-            **methods["PTF-A3C relative with primitives"], **PINBALL_CANDIDATE_CHANGES}
+            **methods["PTF-A3C relative with primitives"], **PINBALL_PTF_A3C}
         methods["PTF-A3C relative λ=0.1 with primitives β batch 512 budget clock"] = {
             **methods["PTF-A3C relative with primitives β batch 512 budget clock"],
             "imitation_coef": 0.1}
@@ -660,9 +663,9 @@ FIGURES: dict[str, Figure] = {f.name: f for f in [
         methods={"A3C": A3C, DEFAULT: default_method("pinball")}, panels=(DEFAULT_PANEL,),
         budget=5_000_000, seeds=3,
         claims=("After its imitation phase PTF-A3C reaches A3C's level within 5M env steps",),
-        notes="The authors trained pinball for 20,000 episodes (up to 10M env steps). f(t) "
-              "counts finished episodes and halves after 3,000 of them (1.5M env steps at "
-              "500-step episodes): the runs show where the curves go once it has decayed. "
+        notes="The authors trained pinball for 20,000 episodes (up to 10M env steps). The "
+              "default's f runs on the budget clock and halves at half of it (2.5M env steps "
+              "here): the runs show where the curves go once it has decayed. "
               "`python -m experiments plot "
               f"{fig}-long --metric f` draws it.")
       for fig, task, goal in (("fig8", "pinball-g", "g"), ("fig9", "pinball-gprime", "g′"))),
@@ -671,14 +674,13 @@ FIGURES: dict[str, Figure] = {f.name: f for f in [
         title="The README's main job: `python launch.py --workers 2 --env pinball`, against "
               "`--algo a3c`",
         methods={"A3C": A3C, "PTF-A3C": PTF_A3C, DEFAULT: default_method("pinball"),
-                 PINBALL_CANDIDATE: {**default_method("pinball"), **PINBALL_CANDIDATE_CHANGES}},
-        panels=(("A3C vs the default PTF-A3C (the relative scale with the primitive options)",
-                 ("A3C", DEFAULT)),
+                 FORMER_DEFAULT: PINBALL_RELATIVE},
+        panels=(("A3C vs the default PTF-A3C", ("A3C", DEFAULT)),
                 ("A3C vs the paper's PTF-A3C (`--preset paper`)",
                  ("A3C", "PTF-A3C")),
-                ("A3C vs the candidate for pinball's default (H21: `--termination-batch 512 "
-                 "--transfer-clock budget --imitation-coef 0.3` on the default)",
-                 ("A3C", DEFAULT, PINBALL_CANDIDATE))),
+                ("A3C vs the default before round 10 (the relative scale with the primitive "
+                 "options; the default adds `--termination-batch 512 --transfer-clock budget "
+                 "--imitation-coef 0.3`)", ("A3C", FORMER_DEFAULT, DEFAULT))),
         budget=2_000_000, seeds=10, workers=2, metric="success_rate",
         claims=("Within the default budget PTF-A3C's success rate rises above A3C's",),
         notes="The main job's settings: task pinball-gprime, 2 workers, 2M env steps (the "
