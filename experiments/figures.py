@@ -93,8 +93,8 @@ def sources_with_primitives(domain: str) -> list[str]:
 def default_method(domain: str) -> dict:
     """PTF-A3C as ``launch.py`` runs it with no flags (``--preset default``, a3c_ptf/presets.py),
     spelled as the runs that measured it spelled it, so that the runner shares them: π as an
-    option on the grid, the relative scale with the primitive options on pinball, the authors'
-    preset on reacher. ``tests/test_experiments.py`` holds each to what launch.py resolves (and
+    option on the grid, on pinball the relative scale with the primitive options and round 10's
+    H21 (the runs of ``h10-pinball-*``), the authors' preset on reacher. ``tests/test_experiments.py`` holds each to what launch.py resolves (and
     fig8's "PTF-PPO default", pinball's PTF-PPO)."""
     if domain == "reacher":
         return {**PTF_A3C, "preset": "authors"}
