@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import os
+import shlex
 import signal
 import sys
 from pathlib import Path
@@ -128,7 +129,7 @@ def _status(reports) -> int:
 def cmd_run(args) -> int:
     from experiments.runner import run_figure
 
-    command = "python -m experiments " + " ".join(sys.argv[1:])
+    command = "python -m experiments " + shlex.join(sys.argv[1:])  # quoted: a method may have spaces
     reports = []
     for f in _figures(args.figures):
         f = _restrict(f, args.methods)
@@ -163,7 +164,7 @@ def cmd_scaling(args) -> int:
 
     fig = scaling.scaling_figure(args.workers, args.budget or scaling.BUDGET["grid"],
                                  args.seeds or 1, args.task)
-    command = "python -m experiments " + " ".join(sys.argv[1:])
+    command = "python -m experiments " + shlex.join(sys.argv[1:])  # quoted: a method may have spaces
     r = run_figure(fig, args.out, fig.seeds, fig.budget, None, 1, args.cores, args.log_every,
                    args.checkpoint_every, args.restart, args.dry_run, command=command,
                    first_seed=args.first_seed)

@@ -27,9 +27,11 @@ VERDICT = re.compile(r"\*\*Verdict:\*\* (.*) <!-- verdict:(\S+) -->\s*$")
 
 
 def sweep_command(records, budget: int, default: str) -> str:
-    """The recorded command of the sweep at ``budget`` with the most seeds, else ``default``."""
+    """The recorded command of the sweep at ``budget`` with the most seeds, from seed 1 where
+    one was (a ``--first-seed`` share of a split sweep reruns only its share), else ``default``."""
     at_budget = [r for r in records if r.get("command") and int(r["budget"]) == budget]
-    return max(at_budget, key=lambda r: r.get("seeds", 0))["command"] if at_budget else default
+    return max(at_budget, key=lambda r: (r.get("first_seed", 1) == 1, r.get("seeds", 0)))[
+        "command"] if at_budget else default
 
 
 def regenerate_command(figure: Figure, records=(), budget: int = 0) -> str:

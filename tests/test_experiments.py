@@ -444,6 +444,21 @@ def test_regenerate_command_is_the_recorded_sweep_behind_the_numbers():
     assert regenerate_command(fig, records, 1000) == "python -m experiments run t --seeds 5" + tail
     assert regenerate_command(fig, records, 500).startswith("python -m experiments run t "
                                                             "--seeds 9 --budget 500 && ")
+    split = [{"budget": 1000, "seeds": 5, "first_seed": 6,
+              "command": "python -m experiments run t --first-seed 6 --seeds 10"}] + records
+    assert regenerate_command(fig, split, 1000) == "python -m experiments run t --seeds 5" + tail
+
+
+def test_the_recorded_command_quotes_a_method_with_spaces(tmp_path, monkeypatch):
+    argv = ["run", "fig6", "--seeds", "1", "--methods", "PTF-A3C default", "--dry-run",
+            "--out", str(tmp_path)]
+    seen = {}
+    monkeypatch.setattr(runner, "run_figure", lambda *a, **k: seen.update(k) or
+                        runner.SweepReport("fig6", 0, 0, [], 0.0, {}))
+    monkeypatch.setattr("sys.argv", ["experiments"] + argv)
+    assert cli(argv) == 0
+    assert seen["command"].endswith("--methods 'PTF-A3C default' --dry-run --out " +
+                                    str(tmp_path))
 
 
 def test_scaling_measures_throughput_time_to_threshold_and_learner_rate(tmp_path):
