@@ -118,8 +118,8 @@ class Config:
     f_decay: float = _f(0.001, "c in f(t) = (1 + tanh(3 - c t)) / 2", "ptf")
     transfer_clock: str = _f("episodes", "what t in f(t) counts: finished episodes (authors), "
                              "updates, or budget (env steps scaled to 0…6000 over --total-steps: with "
-                             "c = 0.001 f halves at half the budget; ptf-a3c on pinball: budget, by "
-                             "--preset default)", "ptf", choices=TRANSFER_CLOCKS)
+                             "c = 0.001 f halves at half the budget; ptf-a3c on pinball: budget, "
+                             "by --preset default)", "ptf", choices=TRANSFER_CLOCKS)
     transfer_scale: str = _f("absolute", "absolute: λ·f·∇L_H as Alg. 1 l. 18 writes it; "
                              "relative: the transfer gradient is λ·mean f(β,t) × the policy "
                              "gradient's norm (a share independent of the reward scale); "

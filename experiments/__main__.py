@@ -126,10 +126,15 @@ def _status(reports) -> int:
     return 0 if all(r.ok for r in reports) else 1
 
 
+def _command() -> str:
+    """The command line as typed, quoted (a method name may have spaces), for the sweep record."""
+    return "python -m experiments " + shlex.join(sys.argv[1:])
+
+
 def cmd_run(args) -> int:
     from experiments.runner import run_figure
 
-    command = "python -m experiments " + shlex.join(sys.argv[1:])  # quoted: a method may have spaces
+    command = _command()
     reports = []
     for f in _figures(args.figures):
         f = _restrict(f, args.methods)
@@ -164,7 +169,7 @@ def cmd_scaling(args) -> int:
 
     fig = scaling.scaling_figure(args.workers, args.budget or scaling.BUDGET["grid"],
                                  args.seeds or 1, args.task)
-    command = "python -m experiments " + shlex.join(sys.argv[1:])  # quoted: a method may have spaces
+    command = _command()
     r = run_figure(fig, args.out, fig.seeds, fig.budget, None, 1, args.cores, args.log_every,
                    args.checkpoint_every, args.restart, args.dry_run, command=command,
                    first_seed=args.first_seed)

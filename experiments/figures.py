@@ -94,8 +94,9 @@ def default_method(domain: str) -> dict:
     """PTF-A3C as ``launch.py`` runs it with no flags (``--preset default``, a3c_ptf/presets.py),
     spelled as the runs that measured it spelled it, so that the runner shares them: π as an
     option on the grid, on pinball the relative scale with the primitive options and round 10's
-    H21 (the runs of ``h10-pinball-*``), the authors' preset on reacher. ``tests/test_experiments.py`` holds each to what launch.py resolves (and
-    fig8's "PTF-PPO default", pinball's PTF-PPO)."""
+    H21 (the runs of ``h10-pinball-*``), the authors' preset on reacher.
+    ``tests/test_experiments.py`` holds each to what launch.py resolves (and fig8's "PTF-PPO
+    default", pinball's PTF-PPO)."""
     if domain == "reacher":
         return {**PTF_A3C, "preset": "authors"}
     if domain == "pinball":

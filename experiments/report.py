@@ -18,7 +18,8 @@ from experiments.figures import DEFAULT, FIGURES, Figure
 from experiments.plots import plot_figure, plot_scaling
 from experiments.runner import available_cores, fmt_duration
 from experiments.stats import (CONFIDENCE, FINAL_FRACTION, GRID_POINTS, SMOOTH_WINDOW,
-                               THRESHOLD_FRACTION, Estimate, steps_to_value, summarize)
+                               THRESHOLD_FRACTION, steps_estimate, steps_to_value,
+                               summarize)
 
 RESULTS_MD = ROOT / "docs" / "RESULTS.md"
 PENDING = "_pending — holds / does not hold / mixed, with the numbers_"
@@ -134,15 +135,13 @@ def steps_to_a3c_final_text(figure: Figure, summaries: dict, budget: int) -> str
     if a3c is None or default is None or not a3c.seeds or not default.seeds:
         return ""
     value = a3c.final.value
-    found = {}
-    for m, s in (("A3C", a3c), (DEFAULT, default)):
-        steps = steps_to_value(s, value)
-        found[m] = (Estimate.of([budget if v is None else v for v in steps]),
-                    sum(v is not None for v in steps), len(steps))
-    (a, ra, na), (d, rd, nd) = found["A3C"], found[DEFAULT]
+    steps = {m: steps_to_value(s, value) for m, s in (("A3C", a3c), (DEFAULT, default))}
+    est = {m: steps_estimate(v, budget) for m, v in steps.items()}
+    got = {m: f"{sum(x is not None for x in v)}/{len(v)}" for m, v in steps.items()}
+    a, d = est["A3C"], est[DEFAULT]
     return (f"Steps to A3C's final value ({value:.3f}) on the smoothed curves (a seed that "
-            f"never reaches it counts at the budget): A3C {_steps(a)} ({ra}/{na} seeds), "
-            f"{DEFAULT} {_steps(d)} ({rd}/{nd}), {d.value / a.value:.2f}× A3C's.")
+            f"never reaches it counts at the budget): A3C {_steps(a)} ({got['A3C']} seeds), "
+            f"{DEFAULT} {_steps(d)} ({got[DEFAULT]}), {d.value / a.value:.2f}× A3C's.")
 
 
 def resolution_text(summaries: dict) -> str:

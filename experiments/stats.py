@@ -254,6 +254,11 @@ def steps_to_value(summary: "MethodSummary", value: float, window: int = SMOOTH_
     return [steps_to_threshold(summary.grid, smooth(c, window), value) for c in summary.curves]
 
 
+def steps_estimate(steps: list[float | None], budget: float) -> "Estimate":
+    """The mean steps over seeds, a seed that never got there counted at the budget."""
+    return Estimate.of([budget if v is None else v for v in steps])
+
+
 def summarize(runs: dict[str, dict[int, tuple]], budget: float, optimum: float | None = None,
               window: int = SMOOTH_WINDOW, points: int = GRID_POINTS,
               other_scale: tuple[str, ...] = ()):
@@ -293,6 +298,6 @@ def summarize(runs: dict[str, dict[int, tuple]], budget: float, optimum: float |
     initial = min((float(s.mean[0]) for s in finite), default=0.0)
     thr = threshold(target, initial)
     for s in out.values():
-        s.steps = [steps_to_threshold(grid, smooth(c, window), thr) for c in s.curves]
-        s.steps_est = Estimate.of([budget if v is None else v for v in s.steps])
+        s.steps = steps_to_value(s, thr, window)
+        s.steps_est = steps_estimate(s.steps, budget)
     return out, thr
