@@ -322,10 +322,12 @@ HYPOTHESES = {
 }
 
 
-#: Round 10 of docs/TRANSFER.md (H20–H22), run at the figures' 1M steps.
+#: Rounds 10 and 11 of docs/TRANSFER.md (H20–H24), run at the figures' 1M steps.
 ROUND10 = ("PTF-A3C relative with primitives β batch 512 budget clock",
            "PTF-A3C relative λ=0.3 with primitives β batch 512 budget clock",
            "PTF-A3C relative λ=0.1 with primitives β batch 512 budget clock")
+ROUND11 = ("PTF-A3C relative λ=0.3 with primitives β batch 512 quarter clock",
+           "PTF-A3C relative λ=0.3 with primitives β batch 512 eighth clock")
 
 
 def _round10(name: str, task: str) -> Figure:
@@ -334,14 +336,16 @@ def _round10(name: str, task: str) -> Figure:
     default now; fig8 and fig9 share its runs."""
     hypotheses = _hypotheses("h-" + task, task, 500_000).methods
     methods = {"A3C": A3C, FORMER_DEFAULT: PINBALL_RELATIVE,
-               **{m: hypotheses[m] for m in ROUND10}}
+               **{m: hypotheses[m] for m in ROUND10 + ROUND11}}
     return Figure(
         name=name, paper="extra", task=task,
-        title=f"Round 10 on {task}: PTF-PPO's rate of termination steps, f on the budget clock, "
-              "and the relative scale's share (docs/TRANSFER.md, H20–H22)",
+        title=f"Rounds 10–11 on {task}: PTF-PPO's rate of termination steps, f on the budget "
+              "clock, the relative scale's share, f sooner (docs/TRANSFER.md, H20–H24)",
         methods=methods,
         panels=(("A3C, the former default, H20 (λ = 1), H21 (λ = 0.3, the default now), "
-                 "H22 (λ = 0.1)", tuple(methods)),),
+                 "H22 (λ = 0.1)", ("A3C", FORMER_DEFAULT) + ROUND10),
+                ("round 11: H21 with f halving at a quarter (H23) and an eighth (H24) of the "
+                 "budget", ("A3C", ROUND10[1]) + ROUND11)),
         budget=1_000_000, seeds=10,
         claims=("(H21, pinball's default) PTF-A3C's AUC and final return are at or above A3C's",))
 
@@ -431,6 +435,14 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
         methods["PTF-A3C relative λ=0.1 with primitives β batch 512 budget clock"] = {
             **methods["PTF-A3C relative with primitives β batch 512 budget clock"],
             "imitation_coef": 0.1}
+        # Round 11: H21's return is flat while f(β_o, t) is on (0.12–0.15 from 300k to 500k
+        # steps on g) and climbs past A3C's once f has faded (500k–800k). H23 and H24 let f
+        # halve at a quarter and at an eighth of the budget, to see whether the climb comes
+        # sooner with it.
+        for clock, decay in (("quarter", 0.002), ("eighth", 0.004)):
+            methods[f"PTF-A3C relative λ=0.3 with primitives β batch 512 {clock} clock"] = {
+                **methods["PTF-A3C relative λ=0.3 with primitives β batch 512 budget clock"],
+                "f_decay": decay}
         methods["PTF-A3C capped at 1 with primitives"] = {
             **methods["PTF-A3C capped with primitives"], "transfer_cap": 1.0}
         methods["PTF-A3C literal mask with primitives"] = {
