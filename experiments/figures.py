@@ -347,7 +347,9 @@ def _round10(name: str, task: str) -> Figure:
                 ("round 11: H21 with f halving at a quarter (H23) and an eighth (H24) of the "
                  "budget", ("A3C", ROUND10[1]) + ROUND11)),
         budget=1_000_000, seeds=10,
-        claims=("(H21, pinball's default) PTF-A3C's AUC and final return are at or above A3C's",))
+        claims=("(H21, pinball's default) PTF-A3C's AUC and final return are at or above A3C's",)
+        + (("(round 11) With f halving sooner (H23, H24) PTF-A3C reaches A3C's final return "
+            "sooner than H21",) if task == "pinball-g" else ()))
 
 
 def _hypotheses(name: str, task: str, budget: int) -> Figure:
