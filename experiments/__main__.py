@@ -136,11 +136,11 @@ def cmd_run(args) -> int:
 
     command = _command()
     reports = []
-    for f in _figures(args.figures):
-        f = _restrict(f, args.methods)
+    for whole in _figures(args.figures):
+        f = _restrict(whole, args.methods)
         r = run_figure(f, args.out, args.seeds, args.budget, args.workers_per_run, args.jobs,
                        args.cores, args.log_every, args.checkpoint_every, args.restart,
-                       args.dry_run, command=command, first_seed=args.first_seed)
+                       args.dry_run, command=command, first_seed=args.first_seed, whole=whole)
         reports.append(r)
         if r.count("interrupted"):
             break

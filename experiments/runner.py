@@ -447,8 +447,12 @@ def run_figure(figure: Figure, out: Path, seeds: int | None = None, budget: int 
                workers: int | None = None, jobs: int | None = None, cores: int | None = None,
                log_every: float = 2.0, checkpoint_every: float = 60.0, restart: bool = False,
                dry_run: bool = False, log: Callable = print, command: str | None = None,
-               launcher: Callable = launch_subprocess, first_seed: int = 1) -> SweepReport:
-    """Plan, skip what is done, run the rest, record the sweep and write the combined CSV."""
+               launcher: Callable = launch_subprocess, first_seed: int = 1,
+               whole: Figure | None = None) -> SweepReport:
+    """Plan, skip what is done, run the rest, record the sweep and write the combined CSV.
+
+    ``whole``: the figure ``figure`` was restricted from (``--methods``), so that combined.csv
+    keeps every method's completed runs, not only the methods of this sweep."""
     out = Path(out)
     cores = available_cores() if cores is None else min(cores, available_cores())
     specs = plan(figure, out, seeds, budget, workers, log_every, checkpoint_every, first_seed)
@@ -502,7 +506,7 @@ def run_figure(figure: Figure, out: Path, seeds: int | None = None, budget: int 
         history = read_json(figure_dir(out, figure) / "sweeps.json") or []
         figure_dir(out, figure).mkdir(parents=True, exist_ok=True)
         write_json(figure_dir(out, figure) / "sweeps.json", history + [record])
-    write_combined_csv(figure, out, specs[0].budget)
+    write_combined_csv(whole or figure, out, specs[0].budget)
     report = SweepReport(figure.name, len(specs), skipped, outcomes, wall, record)
     log(f"{figure.name}: {record['ok']} ran, {record['reused']} reused, {skipped} were complete, "
         f"{record['failed']} failed, {record['interrupted']} interrupted; "

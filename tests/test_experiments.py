@@ -1,6 +1,7 @@
 """experiments/: statistics on hand-computed numbers, the runner's scheduling, skip, resume and
 reuse logic with a fake launcher, plots and report from synthetic runs, one tiny real sweep."""
 import csv
+import dataclasses
 import json
 import math
 import re
@@ -288,6 +289,22 @@ def test_first_seed_splits_a_sweep_and_a_first_seed_past_the_last_is_refused(tmp
     assert cli(["run", "fig3", "--seeds", "2", "--first-seed", "5", "--dry-run",
                 "--out", str(tmp_path)]) == 2
     assert "give a first seed from 1 to 2" in capsys.readouterr().err
+
+
+def test_a_sweep_of_some_methods_keeps_the_others_in_the_combined_csv(tmp_path, monkeypatch):
+    fig = _tiny()
+    runner.run_figure(fig, tmp_path, log=lambda *_: None, launcher=FakeLauncher())
+    part = dataclasses.replace(fig, methods={"A3C": fig.methods["A3C"]}, panels=())
+    runner.run_figure(part, tmp_path, seeds=3, log=lambda *_: None, launcher=FakeLauncher(),
+                      whole=fig)
+    with open(tmp_path / "t" / "combined.csv") as f:
+        rows = {(r["method"], r["seed"]) for r in csv.DictReader(f)}
+    assert rows == {("A3C", "1"), ("A3C", "2"), ("A3C", "3"), ("PTF-A3C", "1"), ("PTF-A3C", "2")}
+    seen = {}  # and `run --methods` hands the runner the whole figure
+    monkeypatch.setattr(runner, "run_figure", lambda f, *a, **k: seen.update(f=f, **k) or
+                        runner.SweepReport(f.name, 0, 0, [], 0.0, {}))
+    assert cli(["run", "fig3", "--methods", "A3C", "--dry-run", "--out", str(tmp_path)]) == 0
+    assert list(seen["f"].methods) == ["A3C"] and len(seen["whole"].methods) > 1
 
 
 def test_interrupted_runs_resume_and_complete_ones_are_skipped(tmp_path):
