@@ -344,7 +344,7 @@ def _round10(name: str, task: str) -> Figure:
         methods=methods,
         panels=(("A3C, the former default, H20 (λ = 1), H21 (λ = 0.3, the default now), "
                  "H22 (λ = 0.1)", ("A3C", FORMER_DEFAULT) + ROUND10),
-                ("round 11: H21 with f halving at a quarter (H23) and an eighth (H24) of the "
+                ("round 11: H21, and f halving at a quarter (H23) or an eighth (H24) of the "
                  "budget", ("A3C", ROUND10[1]) + ROUND11)),
         budget=1_000_000, seeds=10,
         claims=("(H21, pinball's default) PTF-A3C's AUC and final return are at or above A3C's",)

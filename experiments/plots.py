@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import textwrap
 from pathlib import Path
 
 import matplotlib
@@ -18,6 +19,8 @@ YLABEL = {"discounted_return": "average discounted return",
           "option_switch_frequency": "option switches per step",
           "success_rate": "success rate"}
 #: One colour per method name, the same in every panel and figure.
+#: Characters of a title line above one 4.6-inch panel at font size 10.
+PANEL_CHARS = 50
 PALETTE = ["#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2",
            "#7f7f7f", "#bcbd22", "#17becf"]
 
@@ -69,15 +72,15 @@ def plot_figure(figure: Figure, out: Path, budget: int | None = None,
                                 alpha=0.2, lw=0)
         if figure.optimum is not None and figure.metric == "discounted_return":
             ax.axhline(figure.optimum, color="k", ls="--", lw=1, label=f"optimum {figure.optimum}")
-        ax.set_title(title, fontsize=10)
+        ax.set_title(_wrap(title, PANEL_CHARS), fontsize=10)
         ax.set_xlabel("env steps")
         ax.set_xlim(0, budget)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8, loc="best")
         ax.ticklabel_format(axis="x", style="sci", scilimits=(0, 0))
     axes[0][0].set_ylabel(YLABEL.get(figure.metric, figure.metric))
-    fig.suptitle(f"{figure.paper if figure.paper != 'extra' else figure.name}: {figure.title}",
-                 fontsize=10)
+    fig.suptitle(_wrap(f"{figure.paper if figure.paper != 'extra' else figure.name}: "
+                       f"{figure.title}", PANEL_CHARS * n), fontsize=10)
     fig.tight_layout()
     image_dir = Path(image_dir)
     image_dir.mkdir(parents=True, exist_ok=True)
@@ -85,6 +88,11 @@ def plot_figure(figure: Figure, out: Path, budget: int | None = None,
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def _wrap(text: str, width: int) -> str:
+    """A title broken into lines that fit above its panels (long ones ran into each other)."""
+    return "\n".join(textwrap.wrap(text, width)) or text
 
 
 def plot_scaling(rows: list[dict], cores: int, image_dir: Path = IMAGE_DIR,
