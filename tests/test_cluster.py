@@ -319,9 +319,20 @@ def test_pushes_beyond_the_in_flight_bound_are_dropped_and_counted(local_ray):
 
 # --- a real two-node cluster on this machine ------------------------------------------------
 def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+    return _free_ports(1)[0]
+
+
+def _free_ports(n: int) -> list[int]:
+    """``n`` distinct free ports: all held open at once, as ports picked one by one can repeat
+    (Ray refused a head whose client server and dashboard agent had drawn the same one)."""
+    sockets = [socket.socket() for _ in range(n)]
+    try:
+        for s in sockets:
+            s.bind(("127.0.0.1", 0))
+        return [s.getsockname()[1] for s in sockets]
+    finally:
+        for s in sockets:
+            s.close()
 
 
 def _cluster_pids(temp_dir: str, port: int) -> set[int]:
@@ -371,7 +382,7 @@ def test_a_run_on_a_two_node_cluster_places_workers_on_both_nodes(tmp_path):
     _need_ray()
     ray.shutdown()  # a local instance of the tests above
     ray_cli = str(Path(sys.executable).with_name("ray"))
-    port = _free_port()
+    port, dashboard, client, agent, node_agent = _free_ports(5)
     # A private, short temp dir (Ray's socket paths must stay short): it marks every process of
     # this cluster, so the test can stop exactly those.
     temp_dir = tempfile.mkdtemp(prefix="rayt", dir="/tmp")
@@ -389,11 +400,11 @@ def test_a_run_on_a_two_node_cluster_places_workers_on_both_nodes(tmp_path):
         # Free ports where Ray has fixed defaults, so another Ray on this machine does not clash.
         _run([ray_cli, "start", "--head", f"--port={port}", "--num-cpus=2",
               "--include-dashboard=false", "--disable-usage-stats", f"--temp-dir={temp_dir}",
-              f"--dashboard-port={_free_port()}", f"--ray-client-server-port={_free_port()}",
-              f"--dashboard-agent-listen-port={_free_port()}"], env=loopback)
+              f"--dashboard-port={dashboard}", f"--ray-client-server-port={client}",
+              f"--dashboard-agent-listen-port={agent}"], env=loopback)
         _run([sys.executable, "-m", "cluster.node", "start", f"--address=127.0.0.1:{port}",
               "--num-cpus=2", f"--temp-dir={temp_dir}",
-              f"--dashboard-agent-listen-port={_free_port()}"], env=node_env, cwd=ROOT)
+              f"--dashboard-agent-listen-port={node_agent}"], env=node_env, cwd=ROOT)
         # The driver is its own process, as `python launch.py --backend ray` would be.
         _run([sys.executable, "-c", driver, json.dumps(cfg.to_dict())], env=loopback, cwd=ROOT,
              timeout=300)
