@@ -18,9 +18,9 @@ from experiments.stats import smooth, summarize  # noqa: E402
 YLABEL = {"discounted_return": "average discounted return",
           "option_switch_frequency": "option switches per step",
           "success_rate": "success rate"}
-#: One colour per method name, the same in every panel and figure.
 #: Characters of a title line above one 4.6-inch panel at font size 10.
 PANEL_CHARS = 50
+#: One colour per method name, the same in every panel and figure.
 PALETTE = ["#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2",
            "#7f7f7f", "#bcbd22", "#17becf"]
 
