@@ -322,12 +322,14 @@ HYPOTHESES = {
 }
 
 
-#: Rounds 10 and 11 of docs/TRANSFER.md (H20–H24), run at the figures' 1M steps.
+#: Rounds 10 to 12 of docs/TRANSFER.md (H20–H26), run at the figures' 1M steps.
 ROUND10 = ("PTF-A3C relative with primitives β batch 512 budget clock",
            "PTF-A3C relative λ=0.3 with primitives β batch 512 budget clock",
            "PTF-A3C relative λ=0.1 with primitives β batch 512 budget clock")
 ROUND11 = ("PTF-A3C relative λ=0.3 with primitives β batch 512 quarter clock",
            "PTF-A3C relative λ=0.3 with primitives β batch 512 eighth clock")
+ROUND12 = ("PTF-A3C relative λ=0.3 with primitives β batch 512 budget clock mean only",
+           "PTF-A3C relative λ=1 with primitives β batch 512 budget clock mean only")
 
 
 def _round10(name: str, task: str) -> Figure:
@@ -336,20 +338,25 @@ def _round10(name: str, task: str) -> Figure:
     default now; fig8 and fig9 share its runs."""
     hypotheses = _hypotheses("h-" + task, task, 500_000).methods
     methods = {"A3C": A3C, FORMER_DEFAULT: PINBALL_RELATIVE,
-               **{m: hypotheses[m] for m in ROUND10 + ROUND11}}
+               **{m: hypotheses[m] for m in ROUND10 + ROUND11 + ROUND12}}
     return Figure(
         name=name, paper="extra", task=task,
-        title=f"Rounds 10–11 on {task}: PTF-PPO's rate of termination steps, f on the budget "
-              "clock, the relative scale's share, f sooner (docs/TRANSFER.md, H20–H24)",
+        title=f"Rounds 10–12 on {task}: PTF-PPO's rate of termination steps, f on the budget "
+              "clock, the relative scale's share, f sooner, the mean only "
+              "(docs/TRANSFER.md, H20–H26)",
         methods=methods,
         panels=(("A3C, the former default, H20 (λ = 1), H21 (λ = 0.3, the default now), "
                  "H22 (λ = 0.1)", ("A3C", FORMER_DEFAULT) + ROUND10),
                 ("round 11: H21, and f halving at a quarter (H23) or an eighth (H24) of the "
-                 "budget", ("A3C", ROUND10[1]) + ROUND11)),
+                 "budget", ("A3C", ROUND10[1]) + ROUND11),
+                ("round 12: H21, and imitating the mean only at λ = 0.3 (H25) or 1 (H26)",
+                 ("A3C", ROUND10[1]) + ROUND12)),
         budget=1_000_000, seeds=10,
         claims=("(H21, pinball's default) PTF-A3C's AUC and final return are at or above A3C's",)
         + (("(round 11) With f halving sooner (H23, H24) PTF-A3C reaches A3C's final return "
-            "sooner than H21",) if task == "pinball-g" else ()))
+            "sooner than H21",
+            "(round 12) Imitating the mean only (H25, H26) PTF-A3C reaches A3C's final return "
+            "sooner than H21") if task == "pinball-g" else ()))
 
 
 def _hypotheses(name: str, task: str, budget: int) -> Figure:
@@ -445,6 +452,16 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
             methods[f"PTF-A3C relative λ=0.3 with primitives β batch 512 {clock} clock"] = {
                 **methods["PTF-A3C relative λ=0.3 with primitives β batch 512 budget clock"],
                 "f_decay": decay}
+        # Round 12: while f is on, H21's π is wider than A3C's (σ ≈ 1.0 against 0.65 over the
+        # first 250k steps on g′). The cross-entropy's optimum for π's σ is
+        # √(σ_o² + (μ_o − μ)²), so imitating options whose means differ widens π to cover them,
+        # and π's actions stray from the option it imitates. H25 imitates the mean only (σ
+        # left to the policy gradient), H26 the same with the full share λ = 1.
+        for coef in (0.3, 1):
+            methods[f"PTF-A3C relative λ={coef} with primitives β batch 512 budget clock "
+                    "mean only"] = {
+                **methods["PTF-A3C relative λ=0.3 with primitives β batch 512 budget clock"],
+                "imitation_coef": float(coef), "imitate_mean_only": True}
         methods["PTF-A3C capped at 1 with primitives"] = {
             **methods["PTF-A3C capped with primitives"], "transfer_cap": 1.0}
         methods["PTF-A3C literal mask with primitives"] = {
