@@ -355,7 +355,7 @@ def _round10(name: str, task: str) -> Figure:
         claims=("(H21, pinball's default) PTF-A3C's AUC and final return are at or above A3C's",)
         + (("(round 11) With f halving sooner (H23, H24) PTF-A3C reaches A3C's final return "
             "sooner than H21",
-            "(round 12) Imitating the mean only (H25, H26) PTF-A3C reaches A3C's final return "
+            "(round 12) Imitating the mean only (H25, H26), PTF-A3C reaches A3C's final return "
             "sooner than H21") if task == "pinball-g" else ()))
 
 
