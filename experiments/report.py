@@ -27,18 +27,24 @@ SCALING_DEFAULT = "python -m experiments scaling --workers 1 2 4 8"
 VERDICT = re.compile(r"\*\*Verdict:\*\* (.*) <!-- verdict:(\S+) -->\s*$")
 
 
-def sweep_command(records, budget: int, default: str) -> str:
+def sweep_command(records, budget: int, default: str, seeds: int = 0) -> str:
     """The recorded command of the sweep at ``budget`` with the most seeds, from seed 1 where
-    one was (a ``--first-seed`` share of a split sweep reruns only its share), else ``default``."""
-    at_budget = [r for r in records if r.get("command") and int(r["budget"]) == budget]
-    return max(at_budget, key=lambda r: (r.get("first_seed", 1) == 1, r.get("seeds", 0)))[
-        "command"] if at_budget else default
+    one was (a ``--first-seed`` share of a split sweep reruns only its share), else ``default``.
+    A sweep of some methods (``--methods``) reruns only those, and one of fewer than ``seeds``
+    seeds only some of them, so neither stands for the figure."""
+    whole = [r for r in records if r.get("command") and int(r["budget"]) == budget
+             and "--methods" not in r["command"] and int(r.get("seeds", 0)) >= seeds]
+    return max(whole, key=lambda r: (r.get("first_seed", 1) == 1, r.get("seeds", 0)))[
+        "command"] if whole else default
 
 
 def regenerate_command(figure: Figure, records=(), budget: int = 0) -> str:
     """One line that reruns the sweep behind the numbers shown, then plots and reports."""
-    default = f"python -m experiments run {figure.name} --seeds {figure.seeds}"
-    return (f"{sweep_command(records, budget, default)} && "
+    seeds = max([int(r.get("seeds", 0)) for r in records
+                 if int(r.get("budget", 0)) == budget] + [figure.seeds])
+    default = f"python -m experiments run {figure.name} --seeds {seeds}" + (
+        f" --budget {budget}" if budget and budget != figure.budget else "")
+    return (f"{sweep_command(records, budget, default, seeds)} && "
             f"python -m experiments plot {figure.name} && python -m experiments report")
 
 
