@@ -39,7 +39,8 @@ def sweep_command(records, budget: int, default: str, seeds: int = 0) -> str:
 
 
 def regenerate_command(figure: Figure, records=(), budget: int = 0) -> str:
-    """One line that reruns the sweep behind the numbers shown, then plots and reports."""
+    """One line that makes every run behind the numbers shown (the runner keeps the completed
+    ones), then plots and reports."""
     seeds = max([int(r.get("seeds", 0)) for r in records
                  if int(r.get("budget", 0)) == budget] + [figure.seeds])
     default = f"python -m experiments run {figure.name} --seeds {seeds}" + (
