@@ -696,10 +696,11 @@ FIGURES: dict[str, Figure] = {f.name: f for f in [
         budget=5_000_000, seeds=3,
         claims=("After its imitation phase PTF-A3C reaches A3C's level within 5M env steps",),
         notes="The authors trained pinball for 20,000 episodes (up to 10M env steps). The "
-              "default's f runs on the budget clock and halves at half of it (2.5M env steps "
-              "here): the runs show where the curves go once it has decayed. "
-              "`python -m experiments plot "
-              f"{fig}-long --metric f` draws it.")
+              "default's f(t) runs on the budget clock and halves at half of it (2.5M env "
+              "steps here), but on g′ the weight f(β_o, t) = f(t)(1 − β) is below 0.05 from "
+              "1.75M steps on, as β of the active option runs to 0.95–0.98 (docs/TRANSFER.md, "
+              "finding 65): the runs show where the curves go once imitation has ended. "
+              f"`python -m experiments plot {fig}-long --metric transfer_weight` draws it.")
       for fig, task, goal in (("fig8", "pinball-g", "g"), ("fig9", "pinball-gprime", "g′"))),
     Figure(
         name="main-job", paper="extra", task="pinball-gprime",
