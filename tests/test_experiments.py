@@ -464,10 +464,13 @@ def test_regenerate_command_is_the_recorded_sweep_behind_the_numbers():
     split = [{"budget": 1000, "seeds": 5, "first_seed": 6,
               "command": "python -m experiments run t --first-seed 6 --seeds 10"}] + records
     assert regenerate_command(fig, split, 1000) == "python -m experiments run t --seeds 5" + tail
+    # A sweep of some methods, or a whole one of fewer seeds than were run, reruns only part.
     some = [{"budget": 2000, "seeds": 3, "command": "python -m experiments run t --seeds 3 "
-                                                    "--budget 2000 --methods A3C"}]
-    assert regenerate_command(fig, some, 2000) == ("python -m experiments run t --seeds "
-                                                   f"{max(3, fig.seeds)} --budget 2000" + tail)
+                                                    "--budget 2000 --methods A3C"},
+            {"budget": 2000, "seeds": 1, "command": "python -m experiments run t --seeds 1 "
+                                                    "--budget 2000"}]
+    assert regenerate_command(fig, some, 2000) == ("python -m experiments run t --seeds 3 "
+                                                   "--budget 2000" + tail)
 
 
 def test_the_recorded_command_quotes_a_method_with_spaces(tmp_path, monkeypatch):
