@@ -332,6 +332,28 @@ ROUND12 = ("PTF-A3C relative λ=0.3 with primitives β batch 512 budget clock me
            "PTF-A3C relative λ=1 with primitives β batch 512 budget clock mean only")
 
 
+#: Round 13 of docs/TRANSFER.md: A3C's fall on the long view (finding 65), where π's σ is at its
+#: lowest and the actor's gradient norm runs to 10–1,000× its usual 0.1–0.4 under the clip of 10.
+FALL = {"A3C clip 1": {**A3C, "max_grad_norm": 1.0},
+        "A3C entropy 1e-3": {**A3C, "entropy_coef": 1e-3}}
+
+
+def _round13() -> Figure:
+    """A3C on pinball-g′ to 5M env steps, as in fig9-long (whose A3C runs it shares), with a
+    tighter gradient clip or a larger entropy bonus: does either keep A3C from falling?"""
+    return Figure(
+        name="h13-pinball-gprime", paper="extra", task="pinball-gprime",
+        title="Round 13 on pinball-g′ to 5M env steps: A3C's fall, with the actor's gradient "
+              "clipped at 1 or an entropy bonus of 1e-3 (docs/TRANSFER.md)",
+        methods={"A3C": A3C, **FALL},
+        panels=(("A3C (ρ = 1e-4, clip 10), clip 1, ρ = 1e-3", ("A3C", *FALL)),),
+        budget=5_000_000, seeds=3,
+        claims=("(round 13) With the gradient clipped at 1, A3C does not fall after 2M steps",
+                "(round 13) With an entropy bonus of 1e-3, A3C does not fall after 2M steps"),
+        notes="The A3C runs are fig9-long's. The clip bounds the actor's and the critic's "
+              "gradient norms each (`--max-grad-norm`); ρ is `--entropy-coef`.")
+
+
 def _round10(name: str, task: str) -> Figure:
     """A3C, pinball's former default and round 10's hypotheses at fig8/fig9's budget (1M env
     steps): a figure of its own, as the 500k hypothesis figures keep their budget. H21 is the
@@ -758,6 +780,7 @@ FIGURES: dict[str, Figure] = {f.name: f for f in [
     _hypotheses("h-pinball-g", "pinball-g", 500_000),
     _round10("h10-pinball-g", "pinball-g"),
     _round10("h10-pinball-gprime", "pinball-gprime"),
+    _round13(),
     _hypotheses("h-grid-gprime", "grid-gprime", 300_000),
     _hypotheses("h-grid-Wprime-gprime", "grid-Wprime-gprime", 300_000),
     _hypotheses("h-grid-g", "grid-g", 300_000),
