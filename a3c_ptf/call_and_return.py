@@ -152,6 +152,7 @@ class SourceStack:
         first = actors[0]
         self.discrete, self.act_fn = first.discrete, ACTIVATIONS[first.activation].torch
         self.std_max = getattr(first, "std_max", 0.0)
+        self.std_min = getattr(first, "std_min", 0.0)
         heads = ("logits_head",) if first.discrete else ("mean_head", "std_head")
 
         def stack(get):
@@ -179,13 +180,13 @@ class SourceStack:
         out = [torch.baddbmm(b, h, w).transpose(0, 1) for w, b in self.heads]
         if self.discrete:
             return (torch.softmax(out[0], dim=-1),)
-        return gaussian_head(out[0], out[1], self.std_max)
+        return gaussian_head(out[0], out[1], self.std_max, self.std_min)
 
 
 def _same_shape(a, b) -> bool:
     pa, pb = [p.shape for p in a.parameters()], [p.shape for p in b.parameters()]
     return (a.discrete == b.discrete and a.activation == b.activation and pa == pb
-            and getattr(a, "std_max", 0.0) == getattr(b, "std_max", 0.0))
+            and all(getattr(a, k, 0.0) == getattr(b, k, 0.0) for k in ("std_max", "std_min")))
 
 
 def active_source_params(stacked: tuple[torch.Tensor, ...], options: np.ndarray) -> tuple:

@@ -108,6 +108,8 @@ class Config:
     std_max: float = _f(0.0, "continuous actions: a smooth bound on π's σ, σ·M/(σ + M) "
                         "(0: none, the paper's softplus + 1e-5); actions are clipped into "
                         "[-1, 1], so a σ far above 1 only samples ±1", "a3c")
+    std_min: float = _f(0.0, "continuous actions: a floor on π's σ, softplus + this (0: the "
+                        "paper's 1e-5); the log-likelihood's gradient grows as 1/σ²", "a3c")
 
     # --- PTF (paper Sec. 4; Table 4 "PTF Hyperparameters") --------------------------------
     transfer_weight: str = _f("ptf", "ablation of Eq. (7): ptf = f(t)(1-β), time = f(t), "
@@ -286,7 +288,7 @@ class Config:
         for name in ("entropy_coef", "imitation_coef", "f_decay", "learning_starts",
                      "option_update_ratio", "epsilon_decay", "mask_k", "ppo_entropy_coef",
                      "policy_snapshot_every", "log_every_steps", "source_std_floor",
-                     "source_std_ceiling", "total_episodes", "std_max", "termination_batch"):
+                     "source_std_ceiling", "total_episodes", "std_max", "std_min", "termination_batch"):
             if getattr(self, name) < 0:
                 raise ValueError(f"--{name.replace('_', '-')} must be ≥ 0 "
                                  f"(got {getattr(self, name)})")
@@ -317,6 +319,9 @@ class Config:
         if self.source_std_ceiling and self.source_std_ceiling < self.source_std_floor:
             raise ValueError(f"--source-std-ceiling ({self.source_std_ceiling}) must be ≥ "
                              f"--source-std-floor ({self.source_std_floor}), or 0 for none")
+        if self.std_max and self.std_min >= self.std_max:
+            raise ValueError(f"--std-min ({self.std_min}) must be below --std-max "
+                             f"({self.std_max}), or either 0 for none")
         if not 0 < self.source_mean_limit <= 1:
             raise ValueError(f"--source-mean-limit must lie in (0, 1] (got {self.source_mean_limit})")
         if not 0 < self.clip < 1:

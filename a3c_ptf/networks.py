@@ -54,10 +54,11 @@ ACTIVATIONS: dict[str, Activation] = {
 }
 
 
-def gaussian_head(mean: Tensor, std: Tensor, std_max: float = 0.0) -> tuple[Tensor, Tensor]:
-    """(μ, σ) from the Gaussian's two linear heads: tanh, and softplus + MIN_STD, bounded
-    smoothly by ``std_max`` when it is set (:func:`bound_std`)."""
-    sigma = F.softplus(std) + MIN_STD
+def gaussian_head(mean: Tensor, std: Tensor, std_max: float = 0.0,
+                  std_min: float = 0.0) -> tuple[Tensor, Tensor]:
+    """(μ, σ) from the Gaussian's two linear heads: tanh, and softplus + ``std_min`` (MIN_STD
+    when it is 0), bounded smoothly by ``std_max`` when it is set (:func:`bound_std`)."""
+    sigma = F.softplus(std) + (std_min or MIN_STD)
     return torch.tanh(mean), (bound_std(sigma, std_max) if std_max else sigma)
 
 
@@ -71,9 +72,9 @@ def bound_std(sigma, std_max: float):
     return sigma * std_max / (sigma + std_max)
 
 
-def numpy_std(std: np.ndarray, std_max: float = 0.0) -> np.ndarray:
+def numpy_std(std: np.ndarray, std_max: float = 0.0, std_min: float = 0.0) -> np.ndarray:
     """:func:`gaussian_head`'s σ in numpy."""
-    sigma = np.logaddexp(0.0, std) + MIN_STD  # softplus
+    sigma = np.logaddexp(0.0, std) + (std_min or MIN_STD)  # softplus
     return bound_std(sigma, std_max) if std_max else sigma
 
 
@@ -187,9 +188,11 @@ class Actor(nn.Module):
         hidden: tuple[int, ...] = (64, 64),
         activation: str = "relu",
         std_max: float = 0.0,
+        std_min: float = 0.0,
     ) -> None:
         super().__init__()
         self.std_max = float(std_max)  # the Gaussian's σ bound (0: none; gaussian_head)
+        self.std_min = float(std_min)  # its floor (0: MIN_STD, the paper's)
         if isinstance(action_space, gymnasium.spaces.Discrete):
             self.discrete = True
             self.action_dim = int(action_space.n)
@@ -216,7 +219,7 @@ class Actor(nn.Module):
         h = self.trunk(obs)
         if self.discrete:
             return (self.logits_head(h),)
-        return gaussian_head(self.mean_head(h), self.std_head(h), self.std_max)
+        return gaussian_head(self.mean_head(h), self.std_head(h), self.std_max, self.std_min)
 
     def forward(self, obs: Tensor) -> Distribution:
         """π(·|s) for a batch [B, obs_dim]: Categorical or per-dimension Normal."""
@@ -255,7 +258,7 @@ class Actor(nn.Module):
             return int(torch.multinomial(probs, 1, generator=generator))
         mean, std = gaussian_head(F.linear(h, self.mean_head.weight, self.mean_head.bias),
                                   F.linear(h, self.std_head.weight, self.std_head.bias),
-                                  self.std_max)
+                                  self.std_max, self.std_min)
         noise = torch.randn(mean.shape, generator=generator)
         return (mean + std * noise).numpy()
 
@@ -272,8 +275,8 @@ class Actor(nn.Module):
                 c = np.cumsum(np.exp(z - z.max()))
                 return int(np.searchsorted(c, rng.random() * c[-1], side="right"))
         else:
-            std_max = self.std_max
-            std = (lambda z: numpy_std(z, std_max)) if std_max else numpy_std
+            std_max, std_min = self.std_max, self.std_min
+            std = (lambda z: numpy_std(z, std_max, std_min)) if std_max or std_min else numpy_std
             f = NumpyForward(self._linears, self.activation,
                              {"mean": (self.mean_head, np.tanh), "std": (self.std_head, std)})
 
@@ -347,7 +350,7 @@ def build_models(config, observation_space, action_space) -> tuple[Actor, Critic
     hidden = (config.hidden,) * config.hidden_layers
     n = int(math.prod(observation_space.shape))
     return (Actor(n, action_space, hidden=hidden, activation=config.activation,
-                  std_max=config.std_max),
+                  std_max=config.std_max, std_min=config.std_min),
             Critic(n, hidden=hidden, activation=config.activation))
 
 

@@ -27,7 +27,7 @@ PAPER = {
     "termination_batch": 0,
     "learning_starts": 1000, "hidden": 64, "hidden_layers": 2, "option_hidden": 32,
     "option_layers": 2, "activation": "relu", "log_prob_of": "sampled", "reward": None,
-    "option_q_tanh": False, "option_separate_adam": False, "std_max": 0.0,
+    "option_q_tanh": False, "option_separate_adam": False, "std_max": 0.0, "std_min": 0.0,
 }
 
 #: The authors' settings shared by every domain (PTF-A3C).
@@ -37,7 +37,7 @@ _AUTHORS_COMMON = {
     "learning_starts": 10_000, "termination_updates": "transition", "option_hidden": 20,
     "option_layers": 1, "hidden_layers": 1, "activation": "relu6", "source_std_floor": 0.0,
     "source_std_ceiling": 0.0, "imitate_std": True, "imitate_mean_only": False, "source_mean_limit": 1.0,
-    "transfer_gate": "none", "option_q_tanh": True, "std_max": 0.0,
+    "transfer_gate": "none", "option_q_tanh": True, "std_max": 0.0, "std_min": 0.0,
     "option_separate_adam": True,
 }
 _AUTHORS = {

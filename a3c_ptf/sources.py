@@ -117,11 +117,13 @@ class SourcePolicy:
 def save_source(path, actor: Actor, observation_space, action_space, *, task: str,
                 hidden: int | tuple[int, ...], activation: str, **extra) -> Path:
     """Write ``actor`` as a source-policy file (atomically); ``hidden``: the layers' widths
-    (an int: two layers of it). An actor with a σ bound (``--std-max``) records it."""
+    (an int: two layers of it). An actor with a σ bound or floor (``--std-max``,
+    ``--std-min``) records it."""
     hidden = [hidden, hidden] if isinstance(hidden, int) else [int(h) for h in hidden]
     architecture = {"hidden": hidden, "activation": activation}
-    if getattr(actor, "std_max", 0.0):
-        architecture["std_max"] = float(actor.std_max)
+    for bound in ("std_max", "std_min"):
+        if getattr(actor, bound, 0.0):
+            architecture[bound] = float(getattr(actor, bound))
     obj = {
         "format": FORMAT,
         "task": task,
@@ -158,8 +160,10 @@ def load_source(path, env: gym.Env | None = None) -> SourcePolicy:
     elif arch.get("activation") not in tuple(ACTIVATIONS):
         problems.append(f"architecture activation {arch.get('activation')!r:.40} is not one of "
                         f"{', '.join(ACTIVATIONS)}")
-    elif not _valid_std_max(arch.get("std_max", 0.0)):
-        problems.append(f"architecture std_max {arch.get('std_max')!r:.40} is not a number ≥ 0")
+    else:
+        problems += [f"architecture {bound} {arch.get(bound)!r:.40} is not a number ≥ 0"
+                     for bound in ("std_max", "std_min")
+                     if not _valid_std_bound(arch.get(bound, 0.0))]
     if not isinstance(obj.get("task", ""), str):
         problems.append("task is not a name")
     why = next((p for p in problems if p), None)
@@ -176,7 +180,8 @@ def load_source(path, env: gym.Env | None = None) -> SourcePolicy:
 
     def make():
         return Actor(int(math.prod(obs_space.shape)), act_space, hidden=tuple(arch["hidden"]),
-                     activation=arch["activation"], std_max=float(arch.get("std_max", 0.0)))
+                     activation=arch["activation"], std_max=float(arch.get("std_max", 0.0)),
+                     std_min=float(arch.get("std_min", 0.0)))
 
     check_fits(make, obj["actor"], path, "actor")
     actor = make()
@@ -187,7 +192,7 @@ def load_source(path, env: gym.Env | None = None) -> SourcePolicy:
     return SourcePolicy(actor, {k: v for k, v in obj.items() if k != "actor"}, path)
 
 
-def _valid_std_max(value) -> bool:
+def _valid_std_bound(value) -> bool:
     return (isinstance(value, (int, float)) and not isinstance(value, bool)
             and math.isfinite(value) and value >= 0)
 

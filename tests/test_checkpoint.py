@@ -162,9 +162,12 @@ def test_a_source_files_std_bound_must_be_a_number(tmp_path):
                 pinball.action_space, task="pinball-G1", hidden=64, activation="relu")
     assert load_source(path, pinball).actor.std_max == 1.0
     obj = torch.load(path, weights_only=True)
-    for bad in ("1", -1.0, float("nan"), True):
-        obj["architecture"]["std_max"] = bad
-        torch.save(obj, path)
-        with pytest.raises(LoadError, match="std_max") as e:
-            load_source(path, pinball)
-        assert "\n" not in str(e.value)
+    for bound in ("std_max", "std_min"):
+        for bad in ("1", -1.0, float("nan"), True):
+            good = dict(obj["architecture"])
+            obj["architecture"][bound] = bad
+            torch.save(obj, path)
+            with pytest.raises(LoadError, match=bound) as e:
+                load_source(path, pinball)
+            assert "\n" not in str(e.value)
+            obj["architecture"] = good

@@ -54,6 +54,9 @@ BAD = [
      "--source-std-ceiling (0.1) must be ≥ --source-std-floor (0.2), or 0 for none"),
     (["--source-std-ceiling", "-1"], "--source-std-ceiling must be ≥ 0"),
     (["--std-max", "-1"], "--std-max must be ≥ 0"),
+    (["--std-min", "-0.1"], "--std-min must be ≥ 0"),
+    (["--std-min", "0.5", "--std-max", "0.5"],
+     "--std-min (0.5) must be below --std-max (0.5), or either 0 for none"),
 ]
 
 

@@ -292,3 +292,54 @@ def test_the_std_bound_is_smooth_and_holds_in_torch_numpy_and_the_source_stack(t
     for i, src in enumerate(sources):
         np.testing.assert_allclose(std[:, i], src.actor(obs).stddev, rtol=1e-5)
     assert float(std.max()) < 0.5
+
+
+def test_the_std_floor_holds_in_torch_numpy_and_the_source_stack(tmp_path):
+    """--std-min F: σ = softplus + F in forward, act and the numpy sampler (so never below F,
+    and the softplus's gradient unchanged); a source file keeps its floor and the stacked
+    sources apply it."""
+    from a3c_ptf.call_and_return import SourceStack
+    from a3c_ptf.networks import numpy_std
+    from a3c_ptf.sources import SourcePolicy, load_source, save_source
+    from envs.tasks import make_task
+
+    torch.manual_seed(7)
+    box = Box(-1, 1, (2,), np.float32)
+    free, floored = Actor(4, box), Actor(4, box, std_min=0.1)
+    floored.load_state_dict(free.state_dict())
+    obs = torch.tensor([[0.3, -0.2, 0.5, 0.1], [1.0, 2.0, -1.0, 0.0]])
+    s = free(obs).stddev.detach()
+    np.testing.assert_allclose(floored(obs).stddev.detach(), s - 1e-5 + 0.1, rtol=1e-6)
+    with torch.no_grad():
+        free.std_head.bias.fill_(-50.0)
+        floored.std_head.bias.fill_(-50.0)
+    assert float(free(obs).stddev.detach().max()) < 1e-4
+    np.testing.assert_allclose(floored(obs).stddev.detach(), 0.1, rtol=1e-5)
+    z = np.array([-50.0, 0.0, 3.0])
+    np.testing.assert_allclose(numpy_std(z, std_min=0.1), np.logaddexp(0, z) + 0.1, rtol=1e-6)
+    sample, rng = floored.numpy_sampler(), np.random.default_rng(8)
+    draws = np.stack([sample(obs[0].numpy(), rng) for _ in range(20000)])
+    np.testing.assert_allclose(draws.std(0), 0.1, rtol=0.03)
+    gen = torch.Generator().manual_seed(9)
+    acts = np.stack([floored.act(obs[0].numpy(), gen) for _ in range(5000)])
+    np.testing.assert_allclose(acts.std(0), 0.1, rtol=0.05)
+
+    env = make_task("pinball-g")
+    paths = []
+    for i in range(2):
+        torch.manual_seed(20 + i)
+        actor = Actor(4, env.action_space, std_min=0.2)
+        with torch.no_grad():
+            actor.std_head.bias.fill_(-50.0)
+        paths.append(save_source(tmp_path / f"s{i}.pt", actor, env.observation_space,
+                                 env.action_space, task="pinball-G1", hidden=64,
+                                 activation="relu"))
+    sources = [load_source(p, env) for p in paths]
+    assert [s.actor.std_min for s in sources] == [0.2, 0.2]
+    stack = SourceStack(sources)
+    assert stack.stacked
+    _, std = stack(obs)
+    np.testing.assert_allclose(std, 0.2, rtol=1e-5)
+    # A floor is part of the shape: sources with different floors are not stacked together.
+    unfloored = SourcePolicy(Actor(4, env.action_space), sources[1].meta)
+    assert not SourceStack([sources[0], unfloored]).stacked
