@@ -335,23 +335,28 @@ ROUND12 = ("PTF-A3C relative λ=0.3 with primitives β batch 512 budget clock me
 #: Round 13 of docs/TRANSFER.md: A3C's fall on the long view (finding 65), where π's σ is at its
 #: lowest and the actor's gradient norm runs to 10–1,000× its usual 0.1–0.4 under the clip of 10.
 FALL = {"A3C clip 1": {**A3C, "max_grad_norm": 1.0},
-        "A3C entropy 1e-3": {**A3C, "entropy_coef": 1e-3}}
+        "A3C entropy 1e-3": {**A3C, "entropy_coef": 1e-3},
+        "A3C σ ≥ 0.1": {**A3C, "std_min": 0.1}}
 
 
 def _round13() -> Figure:
     """A3C on pinball-g′ to 5M env steps, as in fig9-long (whose A3C runs it shares), with a
-    tighter gradient clip or a larger entropy bonus: does either keep A3C from falling?"""
+    tighter gradient clip, a larger entropy bonus or a floor on π's σ: does any keep A3C from
+    falling?"""
     return Figure(
         name="h13-pinball-gprime", paper="extra", task="pinball-gprime",
-        title="Round 13 on pinball-g′ to 5M env steps: A3C's fall, with the actor's gradient "
-              "clipped at 1 or an entropy bonus of 1e-3 (docs/TRANSFER.md)",
+        title="Round 13 on pinball-g′ to 5M env steps: A3C's fall, with the gradient clipped "
+              "at 1, an entropy bonus of 1e-3 or a floor of 0.1 on π's σ (docs/TRANSFER.md)",
         methods={"A3C": A3C, **FALL},
-        panels=(("A3C (ρ = 1e-4, clip 10), clip 1, ρ = 1e-3", ("A3C", *FALL)),),
+        panels=(("A3C (ρ = 1e-4, clip 10, σ ≥ 1e-5), clip 1, ρ = 1e-3, σ ≥ 0.1",
+                 ("A3C", *FALL)),),
         budget=5_000_000, seeds=3,
         claims=("(round 13) With the gradient clipped at 1, A3C does not fall after 2M steps",
-                "(round 13) With an entropy bonus of 1e-3, A3C does not fall after 2M steps"),
+                "(round 13) With an entropy bonus of 1e-3, A3C does not fall after 2M steps",
+                "(round 13) With π's σ at least 0.1, A3C does not fall after 2M steps"),
         notes="The A3C runs are fig9-long's. The clip bounds the actor's and the critic's "
-              "gradient norms each (`--max-grad-norm`); ρ is `--entropy-coef`.")
+              "gradient norms each (`--max-grad-norm`); ρ is `--entropy-coef`; the floor is "
+              "`--std-min` (σ = softplus + 0.1).")
 
 
 def _round10(name: str, task: str) -> Figure:
