@@ -77,6 +77,22 @@ class RunSpec:
         return self.workers + (1 if self.uses_options else 0)
 
     @property
+    def budget_scheduled(self) -> bool:
+        """Whether the budget sets one of the run's schedules (f or ε on the budget clock): then
+        a longer run is another experiment, not a longer one, and covers no shorter run."""
+        from a3c_ptf.presets import preset_values
+        o = self.overrides
+        algo = o.get("algo", "ptf-a3c")
+        resolved = {**preset_values(o.get("preset", "default"), self.task.split("-")[0], algo), **o}
+        return any(resolved.get(k) == "budget" for k in ("transfer_clock", "epsilon_clock"))
+
+    def covered_by(self, done: dict) -> bool:
+        """Whether a completed run (its ``done.json``) of this run's key covers this run's budget."""
+        if done.get("env_steps", 0) < self.budget:
+            return False
+        return not self.budget_scheduled or done.get("budget") == self.budget
+
+    @property
     def key(self) -> dict:
         """What makes two runs the same experiment (the budget may differ: longer covers shorter).
 
@@ -176,11 +192,10 @@ def decide(spec: RunSpec, index: list[tuple[Path, dict]], restart: bool = False)
     asked = read_json(d / "spec.json")
     stale = (done is not None and done.get("key") != spec.key) or \
             (asked is not None and asked.get("key") != spec.key)
-    if not stale and done is not None and done.get("env_steps", 0) >= spec.budget:
+    if not stale and done is not None and spec.covered_by(done):
         return "skip", None, False
     for other, other_done in index:
-        if other != d and other_done.get("key") == spec.key and \
-                other_done.get("env_steps", 0) >= spec.budget:
+        if other != d and other_done.get("key") == spec.key and spec.covered_by(other_done):
             return "reuse", other, stale
     if not stale and not restart and (d / "checkpoint.pt").exists():
         return "resume", None, False

@@ -398,6 +398,27 @@ def test_identical_runs_of_another_figure_are_reused(tmp_path):
     assert done["figure"] == "second" and "first" in done["reused_from"]
 
 
+def test_a_longer_run_covers_a_shorter_one_unless_the_budget_sets_a_schedule(tmp_path):
+    """A3C's first 1,000 steps of a 2,000-step run are a 1,000-step run; with f or ε on the
+    budget clock they are not (f halves at half the budget), so those runs are made afresh."""
+    methods = {"A3C": {"algo": "a3c"},
+               "PTF f budget": {"algo": "ptf-a3c", "transfer_clock": "budget"},
+               "PTF ε budget": {"algo": "ptf-a3c", "epsilon_clock": "budget"}}
+    fake = FakeLauncher()
+    runner.run_figure(_tiny("long", methods=methods, budget=2000, seeds=1), tmp_path,
+                      log=lambda *_: None, launcher=fake)
+    fake.calls.clear()
+    short = _tiny("short", methods=methods, budget=1000, seeds=1)
+    r = runner.run_figure(short, tmp_path, log=lambda *_: None, launcher=fake)
+    assert r.count("reused") == 1
+    assert sorted(c[0] for c in fake.calls) == ["PTF f budget", "PTF ε budget"]
+    assert read_json(run_dir(tmp_path, short, "A3C", 1) / "done.json")["reused_from"]
+    # Run again, each is complete as it stands: the short runs are skipped, not redone.
+    fake.calls.clear()
+    runner.run_figure(short, tmp_path, log=lambda *_: None, launcher=fake)
+    assert fake.calls == []
+
+
 # --- plots and report from synthetic runs --------------------------------------------------
 def _synthetic(tmp_path, fig, slopes):
     """Three seeds per method of straight-line curves, finalized as the runner would."""
