@@ -359,6 +359,26 @@ def _round13() -> Figure:
               "`--std-min` (σ = softplus + 0.1).")
 
 
+def _round14(name: str, task: str) -> Figure:
+    """Round 13's larger entropy bonus at fig8/fig9's budget (1M env steps), on A3C and on the
+    default: does it bring the climb sooner, and is that transfer or the bonus? A3C's and the
+    default's own runs are fig8's/fig9's."""
+    default = default_method("pinball")
+    return Figure(
+        name=name, paper="extra", task=task,
+        title=f"Round 14 on {task}: A3C and the default PTF-A3C with an entropy bonus of 1e-3 "
+              "(docs/TRANSFER.md)",
+        methods={"A3C": A3C, "A3C entropy 1e-3": {**A3C, "entropy_coef": 1e-3},
+                 DEFAULT: default, f"{DEFAULT} entropy 1e-3": {**default, "entropy_coef": 1e-3}},
+        panels=(("A3C and the default, ρ = 1e-4 (the paper's) and 1e-3",
+                 ("A3C", "A3C entropy 1e-3", DEFAULT, f"{DEFAULT} entropy 1e-3")),),
+        budget=1_000_000, seeds=3,
+        claims=("(round 14) With ρ = 1e-3 the default PTF-A3C reaches A3C's final return "
+                "(ρ = 1e-4) in ≤ 0.6× A3C's env steps",
+                "(round 14) With ρ = 1e-3 on both, the default PTF-A3C's AUC and final return are "
+                "at or above A3C's"))
+
+
 def _round10(name: str, task: str) -> Figure:
     """A3C, pinball's former default and round 10's hypotheses at fig8/fig9's budget (1M env
     steps): a figure of its own, as the 500k hypothesis figures keep their budget. H21 is the
@@ -786,6 +806,7 @@ FIGURES: dict[str, Figure] = {f.name: f for f in [
     _round10("h10-pinball-g", "pinball-g"),
     _round10("h10-pinball-gprime", "pinball-gprime"),
     _round13(),
+    _round14("h14-pinball-g", "pinball-g"),
     _hypotheses("h-grid-gprime", "grid-gprime", 300_000),
     _hypotheses("h-grid-Wprime-gprime", "grid-Wprime-gprime", 300_000),
     _hypotheses("h-grid-g", "grid-g", 300_000),
