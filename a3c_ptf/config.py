@@ -288,7 +288,8 @@ class Config:
         for name in ("entropy_coef", "imitation_coef", "f_decay", "learning_starts",
                      "option_update_ratio", "epsilon_decay", "mask_k", "ppo_entropy_coef",
                      "policy_snapshot_every", "log_every_steps", "source_std_floor",
-                     "source_std_ceiling", "total_episodes", "std_max", "std_min", "termination_batch"):
+                     "source_std_ceiling", "total_episodes", "std_max", "std_min",
+                     "termination_batch"):
             if getattr(self, name) < 0:
                 raise ValueError(f"--{name.replace('_', '-')} must be ≥ 0 "
                                  f"(got {getattr(self, name)})")
