@@ -148,7 +148,8 @@ def test_the_compiled_value_step_makes_the_numpy_steps_updates():
     b = learner.buffer.sample(cfg.option_batch, learner.rng)
     args = (b["obs"], b["rewards"], b["next_obs"], b["terminated"], b["masks"], cfg.gamma)
     compiled = bench.CompiledValueStep(steps, cfg.option_batch)
+    start = compiled.flat.copy()
     for _ in range(20):
         assert compiled(*args) == pytest.approx(steps.value_step(*args), rel=1e-5, abs=1e-7)
     assert np.abs(compiled.flat - steps.adam.flat).max() < 1e-5
-    assert not np.array_equal(compiled.flat, compiled.target)  # it did step
+    assert np.abs(compiled.flat - start).max() > 1e-4  # it did step, as far as Adam goes
