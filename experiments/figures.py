@@ -379,6 +379,24 @@ def _round14(name: str, task: str) -> Figure:
                 "at or above A3C's"))
 
 
+def _round15(name: str, task: str) -> Figure:
+    """The default PTF-A3C on pinball with π itself as one more option (the grid's default),
+    at fig8's budget: where π's value beats every source's, nothing is imitated there. A3C's
+    and the default's own runs are fig8's."""
+    default = default_method("pinball")
+    return Figure(
+        name=name, paper="extra", task=task,
+        title=f"Round 15 on {task}: the default PTF-A3C with π as an option "
+              "(docs/TRANSFER.md)",
+        methods={"A3C": A3C, DEFAULT: default,
+                 f"{DEFAULT} self option": {**default, "self_option": True}},
+        panels=(("A3C, the default, the default with π as an option",
+                 ("A3C", DEFAULT, f"{DEFAULT} self option")),),
+        budget=1_000_000, seeds=3,
+        claims=("(round 15) With π as an option the default PTF-A3C reaches A3C's final "
+                "return in ≤ 0.6× A3C's env steps",))
+
+
 def _round10(name: str, task: str) -> Figure:
     """A3C, pinball's former default and round 10's hypotheses at fig8/fig9's budget (1M env
     steps): a figure of its own, as the 500k hypothesis figures keep their budget. H21 is the
@@ -807,6 +825,7 @@ FIGURES: dict[str, Figure] = {f.name: f for f in [
     _round10("h10-pinball-gprime", "pinball-gprime"),
     _round13(),
     _round14("h14-pinball-g", "pinball-g"),
+    _round15("h15-pinball-g", "pinball-g"),
     _hypotheses("h-grid-gprime", "grid-gprime", 300_000),
     _hypotheses("h-grid-Wprime-gprime", "grid-Wprime-gprime", 300_000),
     _hypotheses("h-grid-g", "grid-g", 300_000),
