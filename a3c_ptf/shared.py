@@ -96,9 +96,16 @@ class SharedAdam(torch.optim.Adam):
                         value.share_memory_()
 
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
-        """Load a checkpoint INTO the existing shared tensors, so already started workers see it too."""
+        """Load a checkpoint INTO the existing shared tensors, so already started workers see it too.
+
+        The moments and step counts come from the checkpoint, the hyperparameters (lr, betas,
+        eps) stay this optimizer's, i.e. the run's config: ``--resume RUN --lr X`` steps at X.
+        """
         previous = {p: dict(s) for p, s in self.state.items()}
+        hyper = [{k: v for k, v in g.items() if k != "params"} for g in self.param_groups]
         super().load_state_dict(state_dict)
+        for group, own in zip(self.param_groups, hyper, strict=True):
+            group.update(own)
         for p, state in self.state.items():
             old = previous.get(p, {})
             for key, value in list(state.items()):

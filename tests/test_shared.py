@@ -81,7 +81,7 @@ def test_state_dict_round_trip_keeps_the_shared_tensors():
     opt_b = SharedAdam(b.parameters(), lr=1e-3)
     before = {id(t) for p in b.parameters() for t in opt_b.state[p].values()}
     opt_b.load_state_dict(loaded)
-    assert opt_b.param_groups[0]["lr"] == 1e-2
+    assert opt_b.param_groups[0]["lr"] == 1e-3  # the run's own: `--resume RUN --lr X` steps at X
     for pa, pb in zip(a.parameters(), b.parameters()):
         for key in ("step", "exp_avg", "exp_avg_sq"):
             assert torch.equal(opt_a.state[pa][key], opt_b.state[pb][key])
