@@ -25,6 +25,7 @@ ACTIVATIONS = ("relu", "relu6", "tanh")
 BACKENDS = ("local", "ray")
 PRESETS = ("default", "paper", "authors")
 LOG_PROB_OF = ("sampled", "clipped")
+LR_ANNEALS = ("none", "linear")
 
 
 def _f(default, help: str, group: str, **meta):
@@ -94,6 +95,10 @@ class Config:
     # --- A3C (paper Alg. 1; Table 2 "A3C Hyperparameters") --------------------------------
     gamma: float = _f(0.99, "discount factor", "a3c")
     lr: float = _f(3e-4, "Adam learning rate of the actor and critic", "a3c")
+    lr_anneal: str = _f("none", "linear: the learning rate falls in a straight line to 0 at "
+                        "the budget's end, lr·(1 − share spent), as Mnih et al. (2016) annealed "
+                        "A3C's; none: constant (the paper's). A3C, PPO and their PTF variants",
+                        "a3c", choices=LR_ANNEALS)
     entropy_coef: float = _f(1e-4, "entropy bonus ρ", "a3c")
     t_max: int = _f(32, "steps per rollout before an update (authors' code)", "a3c")
     max_grad_norm: float = _f(10.0, "gradient-norm clip, of the actor and of the critic each",
@@ -247,6 +252,20 @@ class Config:
         return counter(Counter.ENV_STEPS) >= self.total_steps or \
             (self.total_episodes > 0 and counter(Counter.EPISODES) >= self.total_episodes)
 
+    def budget_share(self, counter) -> float:
+        """The share of the budget spent, 0 … 1: of the steps, or of the episodes where that
+        budget is set and further along."""
+        share = counter(Counter.ENV_STEPS) / max(self.total_steps, 1)
+        if self.total_episodes > 0:
+            share = max(share, counter(Counter.EPISODES) / self.total_episodes)
+        return min(share, 1.0)
+
+    def learning_rate(self, counter) -> float:
+        """The actor's and critic's Adam learning rate now (``--lr-anneal``)."""
+        if self.lr_anneal == "linear":
+            return self.lr * (1.0 - self.budget_share(counter))
+        return self.lr
+
     @property
     def uses_options(self) -> bool:
         return self.algo in ("ptf-a3c", "ptf-ppo", "caps")
@@ -341,7 +360,7 @@ class Config:
                               ("transfer_clock", TRANSFER_CLOCKS), ("activation", ACTIVATIONS),
                               ("transfer_scale", TRANSFER_SCALES), ("preset", PRESETS),
                               ("transfer_gate", TRANSFER_GATES),
-                              ("log_prob_of", LOG_PROB_OF),
+                              ("log_prob_of", LOG_PROB_OF), ("lr_anneal", LR_ANNEALS),
                               ("epsilon_clock", ("episodes", "budget")),
                               ("mask_active", MASK_ACTIVE),
                               ("termination_updates", TERMINATION_UPDATES)):

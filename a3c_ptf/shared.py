@@ -134,6 +134,19 @@ def hand_over_gradients(local: Params, shared: Params) -> None:
         shared_p.grad = local_p.grad
 
 
+def set_learning_rate(optimizer: torch.optim.Optimizer, config, counter) -> None:
+    """Before a step: ``--lr-anneal``'s learning rate at the run's global counts (``counter``).
+
+    Each process holds its own ``param_groups``, so every worker sets it for its own steps; a
+    resumed optimizer's saved rate is overwritten too. Nothing is touched with ``none``.
+    """
+    if config.lr_anneal == "none":
+        return
+    lr = config.learning_rate(counter)
+    for group in optimizer.param_groups:
+        group["lr"] = lr
+
+
 @torch.no_grad()
 def copy_parameters_(dst: Params, src: Params) -> None:
     """In place ``dst ← src`` parameter by parameter (Alg. 1 l. 4: θ′ = θ); cheap in hot loops."""

@@ -22,7 +22,7 @@ import torch
 from a3c_ptf import contract
 from a3c_ptf.config import Config
 from a3c_ptf.networks import OptionNetwork, build_option_network
-from a3c_ptf.shared import SharedAdam
+from a3c_ptf.shared import SharedAdam, set_learning_rate
 from cluster.seams import flat_parameters, load_flat_
 from workers.common import SharedCounters, build_models
 
@@ -68,6 +68,7 @@ class ParameterServer:
         # SharedAdam in one process is plain Adam, with the same state-dict layout as the local
         # backend's, so a checkpoint resumes on either backend.
         self.optimizer = SharedAdam(self.params, lr=cfg.lr)
+        self.config = cfg
         self.counters = initial_counters()
         state = state or {}
         if "actor" in state:
@@ -94,6 +95,7 @@ class ParameterServer:
                 n = p.numel()
                 p.grad = None if i in missing else flat[offset:offset + n].view_as(p)
                 offset += n
+            set_learning_rate(self.optimizer, self.config, self.counters.__getitem__)
             self.optimizer.step()
             self.applied += 1
         for k, v in counts.items():

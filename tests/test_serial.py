@@ -98,3 +98,23 @@ def test_the_worker_profile_ablation_runs_with_ptfs_parts_made_free():
     assert n >= 200 and spent > 0 and stats is None
     n, spent, stats = bench.profile_worker("ptf-a3c", "grid-gprime", 100, warmup=0)
     assert stats is not None and n >= 100
+
+
+def _saved_lr(run_dir) -> float:
+    from a3c_ptf.checkpoint import load_checkpoint
+
+    checkpoint, _ = load_checkpoint(run_dir)
+    return checkpoint["optimizer"]["param_groups"][0]["lr"]
+
+
+def test_the_annealed_rate_reaches_the_optimizer_and_a_resume_takes_a_new_one(tmp_path):
+    """--lr-anneal linear sets the rate of every step (its last one is within a rollout of the
+    budget's end: ≤ 32 of 2,000 steps left); --resume with --lr steps at the new rate, not at
+    the one saved in the checkpoint's optimizer."""
+    run = _train(tmp_path, "annealed", "--algo", "a3c", "--total-steps", "2000",
+                 "--lr", "3e-4", "--lr-anneal", "linear")
+    assert 0.0 <= _saved_lr(run) <= 3e-4 * 32 / 2000
+    code = launch.main(["--serial", "--resume", str(run), "--total-steps", "3000",
+                        "--lr", "1e-4", "--lr-anneal", "none"])
+    assert code == 0
+    assert _saved_lr(run) == 1e-4

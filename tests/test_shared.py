@@ -7,7 +7,9 @@ import torch
 import torch.multiprocessing as mp
 from torch import nn
 
-from a3c_ptf.shared import ParameterStore, SharedAdam, copy_parameters_, hand_over_gradients
+from a3c_ptf.config import Config
+from a3c_ptf.shared import (ParameterStore, SharedAdam, copy_parameters_, hand_over_gradients,
+                             set_learning_rate)
 
 
 def _linear(weight: list[float], bias: float) -> nn.Linear:
@@ -88,6 +90,27 @@ def test_state_dict_round_trip_keeps_the_shared_tensors():
             assert opt_b.state[pb][key].is_shared()
             assert id(opt_b.state[pb][key]) in before  # loaded in place: running workers see it
     assert float(opt_b.state[b.weight]["step"]) == 1.0
+
+
+@pytest.mark.parametrize("counts, lr", [({"env_steps": 0, "episodes": 0}, 4e-4),
+                                        ({"env_steps": 250, "episodes": 1}, 3e-4),
+                                        ({"env_steps": 500, "episodes": 2}, 2e-4),
+                                        ({"env_steps": 600, "episodes": 9}, 0.0),
+                                        ({"env_steps": 2000, "episodes": 9}, 0.0)])
+def test_the_linear_anneal_falls_to_zero_at_the_budget_whichever_comes_first(counts, lr):
+    """--lr-anneal linear: lr·(1 − share of the budget spent), the episodes' share where that
+    budget is set and further along (9 of 9 episodes spends it at 600 of 1,000 steps)."""
+    opt = SharedAdam(nn.Linear(2, 1).parameters(), lr=4e-4)
+    cfg = Config(lr=4e-4, lr_anneal="linear", total_steps=1000, total_episodes=9)
+    set_learning_rate(opt, cfg, counts.__getitem__)
+    assert opt.param_groups[0]["lr"] == pytest.approx(lr, abs=1e-12)
+    assert cfg.learning_rate(counts.__getitem__) == pytest.approx(lr, abs=1e-12)
+
+
+def test_without_the_anneal_the_learning_rate_is_left_alone():
+    opt = SharedAdam(nn.Linear(2, 1).parameters(), lr=1e-3)
+    set_learning_rate(opt, Config(lr=4e-4), {"env_steps": 500, "episodes": 0}.__getitem__)
+    assert opt.param_groups[0]["lr"] == 1e-3
 
 
 def test_hand_over_gradients_do_not_pile_up():

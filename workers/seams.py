@@ -13,7 +13,7 @@ import queue
 from torch import nn
 
 from a3c_ptf.contract import Counter, Kind
-from a3c_ptf.shared import copy_parameters_, hand_over_gradients
+from a3c_ptf.shared import copy_parameters_, hand_over_gradients, set_learning_rate
 from workers.common import RunContext, process_alive, supervisor_of
 
 
@@ -44,6 +44,7 @@ class LocalSeams:
         p = self._params
         hand_over_gradients(p(actor), p(self.ctx.actor))
         hand_over_gradients(p(critic), p(self.ctx.critic))
+        set_learning_rate(self.ctx.optimizer, self.ctx.config, self.counter)
         self.ctx.optimizer.step()
 
     # --- transitions ------------------------------------------------------------------
