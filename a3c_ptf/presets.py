@@ -28,6 +28,7 @@ PAPER = {
     "learning_starts": 1000, "hidden": 64, "hidden_layers": 2, "option_hidden": 32,
     "option_layers": 2, "activation": "relu", "log_prob_of": "sampled", "reward": None,
     "option_q_tanh": False, "option_separate_adam": False, "std_max": 0.0, "std_min": 0.0,
+    "lr_anneal": "none",
 }
 
 #: The authors' settings shared by every domain (PTF-A3C).
@@ -38,7 +39,7 @@ _AUTHORS_COMMON = {
     "option_layers": 1, "hidden_layers": 1, "activation": "relu6", "source_std_floor": 0.0,
     "source_std_ceiling": 0.0, "imitate_std": True, "imitate_mean_only": False, "source_mean_limit": 1.0,
     "transfer_gate": "none", "option_q_tanh": True, "std_max": 0.0, "std_min": 0.0,
-    "option_separate_adam": True,
+    "option_separate_adam": True, "lr_anneal": "none",
 }
 _AUTHORS = {
     "grid": {"imitation_coef": 0.001, "ppo_imitation_coef": 1.0, "option_lr": 1e-3,
