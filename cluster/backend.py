@@ -290,7 +290,7 @@ class RayRun(RunBase):
                                       quiet=self.quiet)
             self._start_actors()
             self.board.write_config(self.source_paths)
-            self.say(f"run folder {self.run_dir}  (tensorboard --logdir {self.config.logdir}); "
+            self.say(f"run folder {self.run_dir}  (tensorboard --logdir {self.run_dir.parent}); "
                      f"Ray: {len(self.ray.nodes())} node(s), "
                      f"{self.ray.cluster_resources().get('CPU', 0):g} CPUs")
             if not self.fatal:

@@ -118,3 +118,14 @@ def test_the_annealed_rate_reaches_the_optimizer_and_a_resume_takes_a_new_one(tm
                         "--lr", "1e-4", "--lr-anneal", "none"])
     assert code == 0
     assert _saved_lr(run) == 1e-4
+
+
+def test_a_moved_run_resumes_in_its_new_folder_and_names_it_for_tensorboard(tmp_path, capsys):
+    run = _train(tmp_path / "first", "moved", "--algo", "a3c", "--total-steps", "1000")
+    (tmp_path / "second").mkdir()
+    moved = run.rename(tmp_path / "second" / "moved")
+    capsys.readouterr()
+    assert launch.main(["--serial", "--resume", str(moved), "--total-steps", "2000"]) == 0
+    out = capsys.readouterr().out
+    assert f"tensorboard --logdir {tmp_path / 'second'})" in out  # not the saved --logdir
+    assert int(_rows(moved)[-1]["env_steps"]) >= 2000 and not (tmp_path / "first" / "moved").exists()

@@ -282,7 +282,7 @@ class Supervisor(RunBase):
         try:
             self.start_children()
             self.board.write_config(self.source_paths)
-            self.say(f"run folder {self.run_dir}  (tensorboard --logdir {self.config.logdir})")
+            self.say(f"run folder {self.run_dir}  (tensorboard --logdir {self.run_dir.parent})")
             self.drive()
         finally:
             try:
