@@ -397,6 +397,28 @@ def _round15(name: str, task: str) -> Figure:
                 "return in ≤ 0.6× A3C's env steps",))
 
 
+def _round16(name: str, task: str) -> Figure:
+    """The long view (fig8-long, whose runs it shares) with the learning rate annealed to 0 at
+    the 5M-step budget, on the default PTF-A3C and on A3C: does it keep the default from
+    falling after its lead? Resumed from before their falls, the default's runs held with it
+    (docs/TRANSFER.md, round 16)."""
+    default = default_method("pinball")
+    anneal = {"lr_anneal": "linear"}
+    return Figure(
+        name=name, paper="extra", task=task,
+        title=f"Round 16 on {task} to 5M env steps: A3C and the default PTF-A3C with the "
+              "learning rate annealed to 0 (docs/TRANSFER.md)",
+        methods={"A3C": A3C, DEFAULT: default, "A3C lr anneal": {**A3C, **anneal},
+                 f"{DEFAULT} lr anneal": {**default, **anneal}},
+        panels=(("A3C and the default, a constant learning rate (the paper's) and one annealed "
+                 "to 0", ("A3C", DEFAULT, "A3C lr anneal", f"{DEFAULT} lr anneal")),),
+        budget=5_000_000, seeds=3,
+        claims=("(round 16) With the learning rate annealed, the default PTF-A3C does not fall "
+                "after 2M steps, and its final return is at or above A3C's",),
+        notes="A3C's and the default's runs (a constant learning rate) are fig8-long's. "
+              "`--lr-anneal linear`: lr·(1 − env steps / budget).")
+
+
 def _round10(name: str, task: str) -> Figure:
     """A3C, pinball's former default and round 10's hypotheses at fig8/fig9's budget (1M env
     steps): a figure of its own, as the 500k hypothesis figures keep their budget. H21 is the
@@ -826,6 +848,7 @@ FIGURES: dict[str, Figure] = {f.name: f for f in [
     _round13(),
     _round14("h14-pinball-g", "pinball-g"),
     _round15("h15-pinball-g", "pinball-g"),
+    _round16("h16-pinball-g-long", "pinball-g"),
     _hypotheses("h-grid-gprime", "grid-gprime", 300_000),
     _hypotheses("h-grid-Wprime-gprime", "grid-Wprime-gprime", 300_000),
     _hypotheses("h-grid-g", "grid-g", 300_000),
