@@ -419,6 +419,39 @@ def _round16(name: str, task: str) -> Figure:
               "`--lr-anneal linear`: lr·(1 − env steps / budget).")
 
 
+def _round17(name: str, task: str) -> Figure:
+    """The default PTF-A3C and A3C at fig8's budget with the learning rate annealed to 0
+    (round 16's fix for the long view), at the paper's rate and at larger ones, as Mnih et al.
+    (2016) ran A3C: does a larger annealed rate bring the climb sooner? A3C's and the default's
+    own runs (a constant 3e-4) are fig8's."""
+    default = default_method("pinball")
+
+    def anneal(method: dict, lr: float) -> dict:
+        return {**method, "lr_anneal": "linear", "lr": lr}
+
+    methods = {"A3C": A3C, DEFAULT: default,
+               f"{DEFAULT} lr anneal": anneal(default, 3e-4),
+               f"{DEFAULT} lr 6e-4 anneal": anneal(default, 6e-4),
+               f"{DEFAULT} lr 1e-3 anneal": anneal(default, 1e-3),
+               "A3C lr 6e-4 anneal": anneal(A3C, 6e-4),
+               "A3C lr 1e-3 anneal": anneal(A3C, 1e-3)}
+    return Figure(
+        name=name, paper="extra", task=task,
+        title=f"Round 17 on {task}: A3C and the default PTF-A3C with the learning rate "
+              "annealed to 0, at 3e-4 and larger (docs/TRANSFER.md)",
+        methods=methods,
+        panels=(("A3C and the default at 3e-4, constant and annealed",
+                 ("A3C", DEFAULT, f"{DEFAULT} lr anneal")),
+                ("larger annealed rates",
+                 ("A3C", DEFAULT, f"{DEFAULT} lr 6e-4 anneal", f"{DEFAULT} lr 1e-3 anneal",
+                  "A3C lr 6e-4 anneal", "A3C lr 1e-3 anneal"))),
+        budget=1_000_000, seeds=3,
+        claims=("(round 17) With a larger learning rate annealed to 0 the default PTF-A3C "
+                "reaches A3C's final return in ≤ 0.6× A3C's env steps",),
+        notes="A3C's and the default's runs (a constant 3e-4) are fig8's. `--lr-anneal "
+              "linear`: lr·(1 − env steps / budget).")
+
+
 def _round10(name: str, task: str) -> Figure:
     """A3C, pinball's former default and round 10's hypotheses at fig8/fig9's budget (1M env
     steps): a figure of its own, as the 500k hypothesis figures keep their budget. H21 is the
@@ -849,6 +882,7 @@ FIGURES: dict[str, Figure] = {f.name: f for f in [
     _round14("h14-pinball-g", "pinball-g"),
     _round15("h15-pinball-g", "pinball-g"),
     _round16("h16-pinball-g-long", "pinball-g"),
+    _round17("h17-pinball-g", "pinball-g"),
     _hypotheses("h-grid-gprime", "grid-gprime", 300_000),
     _hypotheses("h-grid-Wprime-gprime", "grid-Wprime-gprime", 300_000),
     _hypotheses("h-grid-g", "grid-g", 300_000),
