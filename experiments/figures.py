@@ -433,6 +433,8 @@ def _round17(name: str, task: str) -> Figure:
                f"{DEFAULT} lr anneal": anneal(default, 3e-4),
                f"{DEFAULT} lr 6e-4 anneal": anneal(default, 6e-4),
                f"{DEFAULT} lr 1e-3 anneal": anneal(default, 1e-3),
+               f"{DEFAULT} lr 2e-3 anneal": anneal(default, 2e-3),
+               f"{DEFAULT} lr 1e-3": {**default, "lr": 1e-3},
                "A3C lr 6e-4 anneal": anneal(A3C, 6e-4),
                "A3C lr 1e-3 anneal": anneal(A3C, 1e-3)}
     return Figure(
@@ -444,7 +446,10 @@ def _round17(name: str, task: str) -> Figure:
                  ("A3C", DEFAULT, f"{DEFAULT} lr anneal")),
                 ("larger annealed rates",
                  ("A3C", DEFAULT, f"{DEFAULT} lr 6e-4 anneal", f"{DEFAULT} lr 1e-3 anneal",
-                  "A3C lr 6e-4 anneal", "A3C lr 1e-3 anneal"))),
+                  f"{DEFAULT} lr 2e-3 anneal")),
+                ("A3C at the larger annealed rates; the default at 1e-3, constant and annealed",
+                 ("A3C", "A3C lr 6e-4 anneal", "A3C lr 1e-3 anneal", f"{DEFAULT} lr 1e-3",
+                  f"{DEFAULT} lr 1e-3 anneal"))),
         budget=1_000_000, seeds=3,
         claims=("(round 17) With a larger learning rate annealed to 0 the default PTF-A3C "
                 "reaches A3C's final return in ≤ 0.6× A3C's env steps",),
@@ -883,6 +888,7 @@ FIGURES: dict[str, Figure] = {f.name: f for f in [
     _round15("h15-pinball-g", "pinball-g"),
     _round16("h16-pinball-g-long", "pinball-g"),
     _round17("h17-pinball-g", "pinball-g"),
+    _round17("h17-pinball-gprime", "pinball-gprime"),
     _hypotheses("h-grid-gprime", "grid-gprime", 300_000),
     _hypotheses("h-grid-Wprime-gprime", "grid-Wprime-gprime", 300_000),
     _hypotheses("h-grid-g", "grid-g", 300_000),
