@@ -423,8 +423,9 @@ def _round17(name: str, task: str) -> Figure:
     """The default PTF-A3C and A3C at fig8's budget with the learning rate annealed to 0
     (round 16's fix for the long view), at the paper's rate and at larger ones, as Mnih et al.
     (2016) ran A3C: does a larger annealed rate bring the climb sooner? A3C's and the default's
-    own runs (a constant 3e-4) are fig8's."""
+    own runs (a constant 3e-4) are fig8's on pinball-g and fig9's on pinball-g′."""
     default = default_method("pinball")
+    shared_with = "fig8" if task == "pinball-g" else "fig9"
 
     def anneal(method: dict, lr: float) -> dict:
         return {**method, "lr_anneal": "linear", "lr": lr}
@@ -453,8 +454,8 @@ def _round17(name: str, task: str) -> Figure:
         budget=1_000_000, seeds=3,
         claims=("(round 17) With a larger learning rate annealed to 0 the default PTF-A3C "
                 "reaches A3C's final return in ≤ 0.6× A3C's env steps",),
-        notes="A3C's and the default's runs (a constant 3e-4) are fig8's. `--lr-anneal "
-              "linear`: lr·(1 − env steps / budget).")
+        notes=f"A3C's and the default's runs (a constant 3e-4) are {shared_with}'s. "
+              "`--lr-anneal linear`: lr·(1 − env steps / budget).")
 
 
 def _round10(name: str, task: str) -> Figure:
