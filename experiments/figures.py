@@ -458,6 +458,26 @@ def _round17(name: str, task: str) -> Figure:
               "`--lr-anneal linear`: lr·(1 − env steps / budget).")
 
 
+def _round17_main_job() -> Figure:
+    """Round 17's larger annealed rate at the main job's settings (2 workers, 2M env steps on
+    pinball-g′): does it hold with two Hogwild workers pushing to the shared actor and critic?
+    A3C's and the default's runs are main-job's."""
+    default = default_method("pinball")
+    return Figure(
+        name="h17-main-job", paper="extra", task="pinball-gprime",
+        title="Round 17 at the main job's settings: the default PTF-A3C with lr 1e-3 annealed "
+              "to 0, 2 workers (docs/TRANSFER.md)",
+        methods={"A3C": A3C, DEFAULT: default,
+                 f"{DEFAULT} lr 1e-3 anneal": {**default, "lr_anneal": "linear", "lr": 1e-3}},
+        panels=(("A3C, the default, the default with lr 1e-3 annealed",
+                 ("A3C", DEFAULT, f"{DEFAULT} lr 1e-3 anneal")),),
+        budget=2_000_000, seeds=10, workers=2, metric="success_rate",
+        claims=("(round 17) With lr 1e-3 annealed to 0, within the main job's budget PTF-A3C's "
+                "success rate rises above A3C's",),
+        notes="The main job's settings: task pinball-gprime, 2 workers, 2M env steps. A3C's and "
+              "the default's runs (a constant 3e-4) are main-job's.")
+
+
 def _round10(name: str, task: str) -> Figure:
     """A3C, pinball's former default and round 10's hypotheses at fig8/fig9's budget (1M env
     steps): a figure of its own, as the 500k hypothesis figures keep their budget. H21 is the
@@ -890,6 +910,7 @@ FIGURES: dict[str, Figure] = {f.name: f for f in [
     _round16("h16-pinball-g-long", "pinball-g"),
     _round17("h17-pinball-g", "pinball-g"),
     _round17("h17-pinball-gprime", "pinball-gprime"),
+    _round17_main_job(),
     _hypotheses("h-grid-gprime", "grid-gprime", 300_000),
     _hypotheses("h-grid-Wprime-gprime", "grid-Wprime-gprime", 300_000),
     _hypotheses("h-grid-g", "grid-g", 300_000),
