@@ -136,19 +136,24 @@ def threshold_text(figure: Figure, summaries: dict, thr: float) -> str:
 
 
 def steps_to_a3c_final_text(figure: Figure, summaries: dict, budget: int) -> str:
-    """How soon the default reaches where A3C ends (issue 14's pinball-g line: ≤ 0.6× A3C's
-    env steps): on each seed's smoothed curve, the first step at A3C's mean final value."""
-    a3c, default = summaries.get("A3C"), summaries.get(DEFAULT)
-    if a3c is None or default is None or not a3c.seeds or not default.seeds:
+    """How soon the default, and each variant of it the figure runs (a method named "PTF-A3C
+    default …"), reaches where A3C ends (issue 14's pinball-g line: ≤ 0.6× A3C's env steps): on
+    each seed's smoothed curve, the first step at A3C's mean final value."""
+    a3c = summaries.get("A3C")
+    ours = [m for m, s in summaries.items()
+            if (m == DEFAULT or m.startswith(DEFAULT + " ")) and s.seeds]
+    if a3c is None or not a3c.seeds or not ours:
         return ""
     value = a3c.final.value
-    steps = {m: steps_to_value(s, value) for m, s in (("A3C", a3c), (DEFAULT, default))}
+    steps = {m: steps_to_value(summaries[m], value) for m in ("A3C", *ours)}
     est = {m: steps_estimate(v, budget) for m, v in steps.items()}
     got = {m: f"{sum(x is not None for x in v)}/{len(v)}" for m, v in steps.items()}
-    a, d = est["A3C"], est[DEFAULT]
+    a = est["A3C"]
+    theirs = ", ".join(f"{m} {_steps(est[m])} ({got[m]}), {est[m].value / a.value:.3f}× A3C's"
+                       for m in ours)
     return (f"Steps to A3C's final value ({value:.3f}) on the smoothed curves (a seed that "
-            f"never reaches it counts at the budget): A3C {_steps(a)} ({got['A3C']} seeds), "
-            f"{DEFAULT} {_steps(d)} ({got[DEFAULT]}), {d.value / a.value:.2f}× A3C's.")
+            f"never reaches it counts at the budget): A3C {_steps(a)} ({got['A3C']} seeds); "
+            f"{theirs}.")
 
 
 def resolution_text(summaries: dict) -> str:

@@ -456,16 +456,21 @@ def test_plot_and_report_from_synthetic_runs(tmp_path):
 
 
 def test_the_report_gives_the_defaults_steps_to_a3cs_final_value(tmp_path):
-    """Twice A3C's slope reaches A3C's final value in about half its steps."""
-    fig = _tiny(methods={"A3C": {"algo": "a3c"}, "PTF-A3C default": {"algo": "ptf-a3c"}},
+    """Twice A3C's slope reaches A3C's final value in about half its steps, four times in about
+    a quarter; each variant of the default is listed, the paper's PTF-A3C is not."""
+    fig = _tiny(methods={"A3C": {"algo": "a3c"}, "PTF-A3C default": {"algo": "ptf-a3c"},
+                         "PTF-A3C default lr 1e-3": {"algo": "ptf-a3c", "lr": 1e-3},
+                         "PTF-A3C": {"algo": "ptf-a3c", "preset": "paper"}},
                 budget=1000)
-    _synthetic(tmp_path, fig, {"A3C": 3.0, "PTF-A3C default": 6.0})
+    _synthetic(tmp_path, fig, {"A3C": 3.0, "PTF-A3C default": 6.0,
+                               "PTF-A3C default lr 1e-3": 12.0, "PTF-A3C": 6.0})
     text = report.figure_section(fig, tmp_path, {}, doc=tmp_path / "R.md",
                                  image_dir=tmp_path / "img")
     line = next(t for t in text.splitlines() if t.startswith("Steps to A3C's final value"))
-    ratio = float(re.search(r"(\d+\.\d+)× A3C's", line).group(1))
-    assert 0.4 < ratio < 0.6, line
-    assert "PTF-A3C default" in line and "(3/3)" in line
+    ratios = [float(r) for r in re.findall(r"(\d+\.\d{3})× A3C's", line)]
+    assert len(ratios) == 2, line  # the default and its variant; not the paper's PTF-A3C
+    assert 0.4 < ratios[0] < 0.6 and 0.15 < ratios[1] < 0.35, line
+    assert "PTF-A3C default lr 1e-3" in line
     alone = _tiny(methods={"A3C": {"algo": "a3c"}}, budget=1000)
     assert "Steps to A3C's final" not in report.figure_section(
         alone, tmp_path, {}, doc=tmp_path / "R.md", image_dir=tmp_path / "img")
