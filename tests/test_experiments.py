@@ -39,6 +39,19 @@ def test_steps_to_threshold_interpolates_between_points():
     assert stats.steps_to_threshold(x, [0.0, 4.0, 0.0, 4.0], 2.0) == pytest.approx(5.0)
 
 
+def test_a_noisy_first_row_above_the_value_does_not_count_as_reaching_it():
+    """A run's first progress row averages its first few episodes: one lucky row at the start
+    must not count as reaching a value that the curve reaches only later."""
+    grid = stats.step_grid(1000, 100)
+    rising = np.clip(grid / 1000 - 0.2, 0, None)  # reaches 0.5 at 700
+    lucky = rising.copy()
+    lucky[0] = 0.9  # 17 episodes' mean in the first row
+    runs = {"m": {1: (grid, rising), 2: (grid, lucky)}}
+    summary = stats.summarize(runs, 1000, optimum=0.5 / 0.9)[0]["m"]
+    assert summary.steps[0] == pytest.approx(summary.steps[1], abs=1)
+    assert 650 < summary.steps[1] < 750
+
+
 def test_auc_of_a_linear_curve_and_final_and_initial_values():
     x = np.linspace(0, 100, 11)
     assert stats.auc(x, x / 100, 100) == pytest.approx(0.5)
