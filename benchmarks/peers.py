@@ -32,8 +32,8 @@ sys.path.insert(0, str(ROOT))
 import numpy as np  # noqa: E402
 
 from a3c_ptf.config import Config  # noqa: E402
-from experiments.stats import (GRID_POINTS, read_progress, resample, smooth,  # noqa: E402
-                               sps_after_warmup, step_grid, steps_to_threshold, wall_at_step)
+from experiments.stats import (GRID_POINTS, first_step_at, read_progress,  # noqa: E402
+                               resample, sps_after_warmup, step_grid, wall_at_step)
 
 TASK = "grid-gprime"
 GAMMA = 0.99
@@ -48,7 +48,7 @@ def read_run(path: Path) -> dict:
     ok = np.isfinite(x) & np.isfinite(y)
     budget = float(x[-1])
     grid = step_grid(budget)
-    steps = steps_to_threshold(grid, smooth(resample(x[ok], y[ok], grid)), THRESHOLD)
+    steps = first_step_at(grid, resample(x[ok], y[ok], grid), THRESHOLD)
     return {"sps": sps_after_warmup(progress), "steps": steps,
             "wall": math.nan if steps is None else wall_at_step(progress, steps)}
 

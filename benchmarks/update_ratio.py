@@ -27,9 +27,8 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from experiments.figures import GRID_OPTIMUM  # noqa: E402
-from experiments.stats import (GRID_POINTS, curve, read_progress, resample, smooth,  # noqa: E402
-                               sps_after_warmup, step_grid, steps_to_threshold, threshold,
-                               wall_at_step)
+from experiments.stats import (GRID_POINTS, curve, first_step_at, read_progress,  # noqa: E402
+                               resample, sps_after_warmup, step_grid, threshold, wall_at_step)
 
 BUDGET = 300_000
 
@@ -51,7 +50,7 @@ def one_run(task: str, workers: int, ratio: float | None, seed: int,
     grid = step_grid(BUDGET)
     x, y = curve(progress)
     optimum = GRID_OPTIMUM["W_prime" if "Wprime" in task else "W"]
-    steps = steps_to_threshold(grid, smooth(resample(x, y, grid)), threshold(optimum))
+    steps = first_step_at(grid, resample(x, y, grid), threshold(optimum))
     if steps is None:
         return np.nan, np.nan, sps_after_warmup(progress)
     return float(steps), wall_at_step(progress, steps), sps_after_warmup(progress)

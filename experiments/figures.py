@@ -419,6 +419,11 @@ def _round16(name: str, task: str) -> Figure:
               "`--lr-anneal linear`: lr·(1 − env steps / budget).")
 
 
+def _annealed(method: dict, lr: float) -> dict:
+    """``method`` with its learning rate ``lr`` annealed linearly to 0 (``--lr-anneal``)."""
+    return {**method, "lr_anneal": "linear", "lr": lr}
+
+
 def _round17(name: str, task: str) -> Figure:
     """The default PTF-A3C and A3C at fig8's budget with the learning rate annealed to 0
     (round 16's fix for the long view), at the paper's rate and at larger ones, as Mnih et al.
@@ -426,18 +431,14 @@ def _round17(name: str, task: str) -> Figure:
     own runs (a constant 3e-4) are fig8's on pinball-g and fig9's on pinball-g′."""
     default = default_method("pinball")
     shared_with = "fig8" if task == "pinball-g" else "fig9"
-
-    def anneal(method: dict, lr: float) -> dict:
-        return {**method, "lr_anneal": "linear", "lr": lr}
-
     methods = {"A3C": A3C, DEFAULT: default,
-               f"{DEFAULT} lr anneal": anneal(default, 3e-4),
-               f"{DEFAULT} lr 6e-4 anneal": anneal(default, 6e-4),
-               f"{DEFAULT} lr 1e-3 anneal": anneal(default, 1e-3),
-               f"{DEFAULT} lr 2e-3 anneal": anneal(default, 2e-3),
+               f"{DEFAULT} lr anneal": _annealed(default, 3e-4),
+               f"{DEFAULT} lr 6e-4 anneal": _annealed(default, 6e-4),
+               f"{DEFAULT} lr 1e-3 anneal": _annealed(default, 1e-3),
+               f"{DEFAULT} lr 2e-3 anneal": _annealed(default, 2e-3),
                f"{DEFAULT} lr 1e-3": {**default, "lr": 1e-3},
-               "A3C lr 6e-4 anneal": anneal(A3C, 6e-4),
-               "A3C lr 1e-3 anneal": anneal(A3C, 1e-3)}
+               "A3C lr 6e-4 anneal": _annealed(A3C, 6e-4),
+               "A3C lr 1e-3 anneal": _annealed(A3C, 1e-3)}
     return Figure(
         name=name, paper="extra", task=task,
         title=f"Round 17 on {task}: A3C and the default PTF-A3C with the learning rate "
@@ -468,7 +469,7 @@ def _round17_main_job() -> Figure:
         title="Round 17 at the main job's settings: the default PTF-A3C with lr 1e-3 annealed "
               "to 0, 2 workers (docs/TRANSFER.md)",
         methods={"A3C": A3C, DEFAULT: default,
-                 f"{DEFAULT} lr 1e-3 anneal": {**default, "lr_anneal": "linear", "lr": 1e-3}},
+                 f"{DEFAULT} lr 1e-3 anneal": _annealed(default, 1e-3)},
         panels=(("A3C, the default, the default with lr 1e-3 annealed",
                  ("A3C", DEFAULT, f"{DEFAULT} lr 1e-3 anneal")),),
         budget=2_000_000, seeds=10, workers=2, metric="success_rate",

@@ -15,8 +15,8 @@ import numpy as np
 
 from experiments.data import completed, figure_dir, load_progress
 from experiments.figures import A3C, BUDGET, GRID_OPTIMUM, PTF_A3C, Figure
-from experiments.stats import (curve, resample, smooth, sps_after_warmup, step_grid,
-                               steps_to_threshold, threshold, wall_at_step)
+from experiments.stats import (curve, first_step_at, resample, sps_after_warmup, step_grid,
+                               threshold, wall_at_step)
 
 DEFAULT_WORKERS = (1, 2, 4, 8)
 ALGOS = {"A3C": A3C, "PTF-A3C": PTF_A3C}
@@ -64,7 +64,7 @@ def measure(figure: Figure, out: Path, budget: int) -> list[dict]:
             for seed, progress in runs.items():
                 sps.append(sps_after_warmup(progress))
                 x, y = curve(progress)
-                steps = steps_to_threshold(grid, smooth(resample(x, y, grid)), thr)
+                steps = first_step_at(grid, resample(x, y, grid), thr)
                 walls.append(math.nan if steps is None else wall_at_step(progress, steps))
                 needed.append(math.nan if steps is None else float(steps))
                 counters = dones[method][seed].get("counters", {})

@@ -249,16 +249,20 @@ class MethodSummary:
         return sum(s is not None for s in self.steps)
 
 
-def steps_to_value(summary: "MethodSummary", value: float, window: int = SMOOTH_WINDOW):
-    """Per seed, the first env step where the smoothed curve reaches ``value`` (None: never).
+def first_step_at(grid, curve, value: float, window: int = SMOOTH_WINDOW) -> float | None:
+    """The first env step where ``curve`` (on ``grid``), smoothed, reaches ``value`` (None: never).
 
     The first ``window // 2`` grid points are left out: there the start cuts the window short,
     so the "smoothed" value is a run's first few episodes alone, which can lie above a low
     value (on pinball a first row of 17 episodes at 0.246 counted as reaching 0.229 at step 0).
     """
     skip = max(window, 1) // 2
-    return [steps_to_threshold(summary.grid[skip:], smooth(c, window)[skip:], value)
-            for c in summary.curves]
+    return steps_to_threshold(grid[skip:], smooth(curve, window)[skip:], value)
+
+
+def steps_to_value(summary: "MethodSummary", value: float, window: int = SMOOTH_WINDOW):
+    """Per seed, :func:`first_step_at` on the seed's curve."""
+    return [first_step_at(summary.grid, c, value, window) for c in summary.curves]
 
 
 def steps_estimate(steps: list[float | None], budget: float) -> "Estimate":

@@ -50,6 +50,8 @@ def test_a_noisy_first_row_above_the_value_does_not_count_as_reaching_it():
     summary = stats.summarize(runs, 1000, optimum=0.5 / 0.9)[0]["m"]
     assert summary.steps[0] == pytest.approx(summary.steps[1], abs=1)
     assert 650 < summary.steps[1] < 750
+    # The scaling study and the benchmarks read a single curve the same way.
+    assert stats.first_step_at(grid, lucky, 0.5) == pytest.approx(summary.steps[1])
 
 
 def test_auc_of_a_linear_curve_and_final_and_initial_values():
