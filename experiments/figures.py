@@ -114,6 +114,12 @@ DEFAULT_CLAIMS = ("(this project's default) PTF-A3C's AUC and final return are a
 
 PINBALL_RELATIVE = {**PTF_A3C, "transfer_scale": "relative",
                     "sources": sources_with_primitives("pinball")}
+#: Pinball's default PTF-A3C of rounds 10 to 17 (docs/TRANSFER.md, finding 62): the relative
+#: scale with the primitive options, one Eq. (5) step per 512 transitions, f on the budget clock,
+#: λ = 0.3, the paper's constant learning rate. Spelled out, not taken from the presets, so that
+#: the rounds and the long view that measured it keep their runs when the default moves on.
+ROUND10_DEFAULT = {**PINBALL_RELATIVE, "termination_batch": 512, "transfer_clock": "budget",
+                   "imitation_coef": 0.3}
 
 
 def _three_pairs(name, paper, title, task, domain, optimum=None, claims_extra=(), notes="",
@@ -363,7 +369,7 @@ def _round14(name: str, task: str) -> Figure:
     """Round 13's larger entropy bonus at fig8/fig9's budget (1M env steps), on A3C and on the
     default: does it bring the climb sooner, and is that transfer or the bonus? A3C's and the
     default's own runs are fig8's/fig9's."""
-    default = default_method("pinball")
+    default = ROUND10_DEFAULT
     return Figure(
         name=name, paper="extra", task=task,
         title=f"Round 14 on {task}: A3C and the default PTF-A3C with an entropy bonus of 1e-3 "
@@ -383,7 +389,7 @@ def _round15(name: str, task: str) -> Figure:
     """The default PTF-A3C on pinball with π itself as one more option (the grid's default),
     at fig8's budget: where π's value beats every source's, nothing is imitated there. A3C's
     and the default's own runs are fig8's."""
-    default = default_method("pinball")
+    default = ROUND10_DEFAULT
     return Figure(
         name=name, paper="extra", task=task,
         title=f"Round 15 on {task}: the default PTF-A3C with π as an option "
@@ -402,7 +408,7 @@ def _round16(name: str, task: str) -> Figure:
     the 5M-step budget, on the default PTF-A3C and on A3C: does it keep the default from
     falling after its lead? Resumed from before their falls, the default's runs held with it
     (docs/TRANSFER.md, round 16)."""
-    default = default_method("pinball")
+    default = ROUND10_DEFAULT
     anneal = {"lr_anneal": "linear"}
     return Figure(
         name=name, paper="extra", task=task,
@@ -429,7 +435,7 @@ def _round17(name: str, task: str) -> Figure:
     (round 16's fix for the long view), at the paper's rate and at larger ones, as Mnih et al.
     (2016) ran A3C: does a larger annealed rate bring the climb sooner? A3C's and the default's
     own runs (a constant 3e-4) are fig8's on pinball-g and fig9's on pinball-g′."""
-    default = default_method("pinball")
+    default = ROUND10_DEFAULT
     shared_with = "fig8" if task == "pinball-g" else "fig9"
     methods = {"A3C": A3C, DEFAULT: default,
                f"{DEFAULT} lr anneal": _annealed(default, 3e-4),
@@ -463,17 +469,18 @@ def _round17_main_job() -> Figure:
     """Round 17's larger annealed rate at the main job's settings (2 workers, 2M env steps on
     pinball-g′): does it hold with two Hogwild workers pushing to the shared actor and critic?
     A3C's and the default's runs are main-job's."""
-    default = default_method("pinball")
+    default = ROUND10_DEFAULT
     return Figure(
         name="h17-main-job", paper="extra", task="pinball-gprime",
-        title="Round 17 at the main job's settings: the default PTF-A3C with lr 1e-3 annealed "
-              "to 0, 2 workers (docs/TRANSFER.md)",
+        title="Round 17 at the main job's settings: the default PTF-A3C with a larger "
+              "learning rate annealed to 0, 2 workers (docs/TRANSFER.md)",
         methods={"A3C": A3C, DEFAULT: default,
-                 f"{DEFAULT} lr 1e-3 anneal": _annealed(default, 1e-3)},
-        panels=(("A3C, the default, the default with lr 1e-3 annealed",
-                 ("A3C", DEFAULT, f"{DEFAULT} lr 1e-3 anneal")),),
+                 f"{DEFAULT} lr 1e-3 anneal": _annealed(default, 1e-3),
+                 f"{DEFAULT} lr 2e-3 anneal": _annealed(default, 2e-3)},
+        panels=(("A3C, the default, the default with lr 1e-3 or 2e-3 annealed",
+                 ("A3C", DEFAULT, f"{DEFAULT} lr 1e-3 anneal", f"{DEFAULT} lr 2e-3 anneal")),),
         budget=2_000_000, seeds=10, workers=2, metric="success_rate",
-        claims=("(round 17) With lr 1e-3 annealed to 0, within the main job's budget PTF-A3C's "
+        claims=("(round 17) With lr 2e-3 annealed to 0, within the main job's budget PTF-A3C's "
                 "success rate rises above A3C's",),
         notes="The main job's settings: task pinball-gprime, 2 workers, 2M env steps. A3C's and "
               "the default's runs (a constant 3e-4) are main-job's.")
@@ -839,7 +846,7 @@ FIGURES: dict[str, Figure] = {f.name: f for f in [
         name=f"{fig}-long", paper="extra", task=task,
         title=f"The long view: A3C and the default PTF-A3C on task {goal}, pinball, to 5M env "
               "steps",
-        methods={"A3C": A3C, DEFAULT: default_method("pinball")}, panels=(DEFAULT_PANEL,),
+        methods={"A3C": A3C, DEFAULT: ROUND10_DEFAULT}, panels=(DEFAULT_PANEL,),
         budget=5_000_000, seeds=3,
         claims=("After its imitation phase PTF-A3C reaches A3C's level within 5M env steps",),
         notes="The authors trained pinball for 20,000 episodes (up to 10M env steps). The "
