@@ -94,10 +94,12 @@ class Config:
 
     # --- A3C (paper Alg. 1; Table 2 "A3C Hyperparameters") --------------------------------
     gamma: float = _f(0.99, "discount factor", "a3c")
-    lr: float = _f(3e-4, "Adam learning rate of the actor and critic", "a3c")
+    lr: float = _f(3e-4, "Adam learning rate of the actor and critic (ptf-a3c on pinball: 2e-3, "
+                   "by --preset default)", "a3c")
     lr_anneal: str = _f("none", "linear: the learning rate falls in a straight line to 0 at "
                         "the budget's end, lr·(1 − share spent), as Mnih et al. (2016) annealed "
-                        "A3C's; none: constant (the paper's). A3C, PPO and their PTF variants",
+                        "A3C's; none: constant (the paper's). A3C, PPO and their PTF variants "
+                        "(ptf-a3c on pinball: linear, by --preset default)",
                         "a3c", choices=LR_ANNEALS)
     entropy_coef: float = _f(1e-4, "entropy bonus ρ", "a3c")
     t_max: int = _f(32, "steps per rollout before an update (authors' code)", "a3c")

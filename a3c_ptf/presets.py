@@ -9,8 +9,9 @@ and the preset's name, are what the run records (its checkpoint, the TensorBoard
 - ``default``: the paper's, and for PTF-A3C on the three domains (PTF-PPO on pinball) the
   configuration that transferred best in this project's experiments (docs/TRANSFER.md, "The
   default"): π itself as an option on the grid, the relative scale with the primitive policies
-  among the options on pinball (for PTF-A3C with λ = 0.3, f on the budget clock and one
-  termination step per 512 transitions), the authors' configuration on reacher.
+  among the options on pinball (for PTF-A3C with λ = 0.3, f on the budget clock, one
+  termination step per 512 transitions and the learning rate 2e-3 annealed to 0), the authors'
+  configuration on reacher.
 - ``authors``: the authors' published commands and code, per domain, as far as each setting can
   be expressed here (docs/PRESETS.md lists each, and what is left out).
 """
@@ -59,10 +60,13 @@ _AUTHORS = {
 _BUDGETS = ("total_episodes", "total_steps")
 
 
-#: What round 10 added to PTF-A3C's pinball default (docs/TRANSFER.md, H21, finding 62): one
-#: Eq. (5) step per 512 transitions (PTF-PPO's rate), so that β of the active option does not
-#: run to 1 and close f(β_o, t); f on the budget clock; a smaller share of the relative scale.
-PINBALL_PTF_A3C = {"termination_batch": 512, "transfer_clock": "budget", "imitation_coef": 0.3}
+#: What rounds 10 and 17 added to PTF-A3C's pinball default (docs/TRANSFER.md, findings 62 and
+#: 72): one Eq. (5) step per 512 transitions (PTF-PPO's rate), so that β of the active option
+#: does not run to 1 and close f(β_o, t); f on the budget clock; a smaller share of the relative
+#: scale; and a learning rate of 2e-3 falling linearly to 0 at the budget's end, under which π
+#: climbs sooner while the sources still hold it and keeps what it reached once they fade.
+PINBALL_PTF_A3C = {"termination_batch": 512, "transfer_clock": "budget", "imitation_coef": 0.3,
+                   "lr": 2e-3, "lr_anneal": "linear"}
 
 
 def _default_ptf(domain: str | None, algo: str) -> dict:

@@ -93,8 +93,9 @@ def sources_with_primitives(domain: str) -> list[str]:
 def default_method(domain: str) -> dict:
     """PTF-A3C as ``launch.py`` runs it with no flags (``--preset default``, a3c_ptf/presets.py),
     spelled as the runs that measured it spelled it, so that the runner shares them: π as an
-    option on the grid, on pinball the relative scale with the primitive options and round 10's
-    H21 (the runs of ``h10-pinball-*``), the authors' preset on reacher.
+    option on the grid, on pinball the relative scale with the primitive options, round 10's
+    H21 and round 17's learning rate 2e-3 annealed to 0 (the runs of ``h17-*`` "lr 2e-3
+    anneal"), the authors' preset on reacher.
     ``tests/test_experiments.py`` holds each to what launch.py resolves (and fig8's "PTF-PPO
     default", pinball's PTF-PPO)."""
     if domain == "reacher":
@@ -120,6 +121,11 @@ PINBALL_RELATIVE = {**PTF_A3C, "transfer_scale": "relative",
 #: the rounds and the long view that measured it keep their runs when the default moves on.
 ROUND10_DEFAULT = {**PINBALL_RELATIVE, "termination_batch": 512, "transfer_clock": "budget",
                    "imitation_coef": 0.3}
+#: Its label where a figure shows it beside the default that replaced it (round 17: the learning
+#: rate 2e-3 annealed to 0).
+PINBALL_R10 = "PTF-A3C default of rounds 10–17"
+R10_PANEL = ("A3C vs the default, and the default of rounds 10–17 (the paper's constant lr 3e-4)",
+             ("A3C", PINBALL_R10, DEFAULT))
 
 
 def _three_pairs(name, paper, title, task, domain, optimum=None, claims_extra=(), notes="",
@@ -161,12 +167,14 @@ PINBALL_EXTRAS = dict(
                    "PTF-A3C t in updates": {**PTF_A3C, "transfer_clock": "updates"},
                    **AUTHORS_PRESET,
                    # PTF-A3C's pinball default on PTF-PPO (docs/TRANSFER.md, finding 54).
-                   "PTF-PPO default": {**PINBALL_RELATIVE, **PTF_PPO}},
+                   "PTF-PPO default": {**PINBALL_RELATIVE, **PTF_PPO},
+                   PINBALL_R10: ROUND10_DEFAULT},
     extra_panels=(("A3C vs PTF-A3C with the authors' λ = 0.01, or t in updates",
                    ("A3C", "PTF-A3C", "PTF-A3C λ=0.01", "PTF-A3C t in updates")),
                   AUTHORS_PANEL,
                   ("PPO vs this project's default PTF-PPO (on pinball: the relative scale, the "
-                   "primitive options)", ("PPO", "PTF-PPO", "PTF-PPO default"))),
+                   "primitive options)", ("PPO", "PTF-PPO", "PTF-PPO default")),
+                  R10_PANEL),
     notes="Extra panel: PTF-A3C with the authors' λ = 0.01, and with t counted in updates "
           "(the paper's λ = 1 and t in episodes elsewhere).")
 
@@ -594,7 +602,8 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
         # updates while L_H's pull does not (PTF-PPO's minibatches are 128 steps). A smaller
         # share, and H22 a smaller one still.
         methods["PTF-A3C relative λ=0.3 with primitives β batch 512 budget clock"] = {
-            **methods["PTF-A3C relative with primitives"], **PINBALL_PTF_A3C}
+            **methods["PTF-A3C relative with primitives"], "termination_batch": 512,
+            "transfer_clock": "budget", "imitation_coef": 0.3}
         methods["PTF-A3C relative λ=0.1 with primitives β batch 512 budget clock"] = {
             **methods["PTF-A3C relative with primitives β batch 512 budget clock"],
             "imitation_coef": 0.1}
@@ -861,13 +870,14 @@ FIGURES: dict[str, Figure] = {f.name: f for f in [
         title="The README's main job: `python launch.py --workers 2 --env pinball`, against "
               "`--algo a3c`",
         methods={"A3C": A3C, "PTF-A3C": PTF_A3C, DEFAULT: default_method("pinball"),
-                 FORMER_DEFAULT: PINBALL_RELATIVE},
+                 FORMER_DEFAULT: PINBALL_RELATIVE, PINBALL_R10: ROUND10_DEFAULT},
         panels=(("A3C vs the default PTF-A3C", ("A3C", DEFAULT)),
                 ("A3C vs the paper's PTF-A3C (`--preset paper`)",
                  ("A3C", "PTF-A3C")),
-                ("A3C vs the default before round 10 (the relative scale with the primitive "
-                 "options; the default adds `--termination-batch 512 --transfer-clock budget "
-                 "--imitation-coef 0.3`)", ("A3C", FORMER_DEFAULT, DEFAULT))),
+                ("A3C vs the defaults before round 10 (the relative scale with the primitive "
+                 "options) and of rounds 10–17 (adds `--termination-batch 512 --transfer-clock "
+                 "budget --imitation-coef 0.3`; the default adds `--lr 2e-3 --lr-anneal "
+                 "linear`)", ("A3C", FORMER_DEFAULT, PINBALL_R10, DEFAULT))),
         budget=2_000_000, seeds=10, workers=2, metric="success_rate",
         claims=("Within the default budget PTF-A3C's success rate rises above A3C's",),
         notes="The main job's settings: task pinball-gprime, 2 workers, 2M env steps (the "

@@ -44,7 +44,7 @@ def test_the_paper_preset_is_the_papers_text_and_the_config_fields_defaults():
 def test_the_default_is_the_papers_but_for_ptf_a3c_on_the_three_domains():
     """docs/TRANSFER.md, "The default": the self option on the grid, the relative scale with the
     primitive options on pinball (for PTF-A3C λ = 0.3, the budget clock, a termination batch of
-    512), the authors' configuration (not its budget) on reacher."""
+    512, lr 2e-3 annealed to 0), the authors' configuration (not its budget) on reacher."""
     for algo in ("a3c", "ppo", "ptf-ppo", "caps"):
         for domain in ("grid", "pinball", "reacher", None):
             if (algo, domain) != ("ptf-ppo", "pinball"):
@@ -58,8 +58,9 @@ def test_the_default_is_the_papers_but_for_ptf_a3c_on_the_three_domains():
     assert preset_values("default", "grid", "ptf-a3c") == {"self_option": True}
     main_job = _config("--workers", "2", "--env", "pinball")
     assert (main_job.algo, main_job.transfer_scale, main_job.imitation_coef,
-            main_job.transfer_clock, main_job.termination_batch) == \
-        ("ptf-a3c", "relative", 0.3, "budget", 512)
+            main_job.transfer_clock, main_job.termination_batch, main_job.lr,
+            main_job.lr_anneal) == ("ptf-a3c", "relative", 0.3, "budget", 512, 2e-3, "linear")
+    assert _config("--task", "pinball-g", "--lr", "3e-4").lr == 3e-4  # a flag still wins
     names = [Path(s).name for s in main_job.sources]
     assert names == ["pinball-G1.pt", "pinball-G2.pt", "pinball-G3.pt", "pinball-x+.pt",
                      "pinball-y+.pt", "pinball-x-.pt", "pinball-y-.pt", "pinball-null.pt"]
