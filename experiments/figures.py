@@ -124,6 +124,10 @@ ROUND10_DEFAULT = {**PINBALL_RELATIVE, "termination_batch": 512, "transfer_clock
 #: Its label where a figure shows it beside the default that replaced it (round 17: the learning
 #: rate 2e-3 annealed to 0).
 PINBALL_R10 = "PTF-A3C default of rounds 10–17"
+#: What "PTF-A3C default" means in the figures that measured the default of rounds 10–17.
+R10_NOTE = ("\"PTF-A3C default\" here is the default of rounds 10–17, at the paper's constant "
+            "learning rate 3e-4; the default since round 17 anneals 2e-3 to 0 (docs/TRANSFER.md, "
+            "finding 73).")
 R10_PANEL = ("A3C vs the default, and the default of rounds 10–17 (the paper's constant lr 3e-4)",
              ("A3C", PINBALL_R10, DEFAULT))
 
@@ -390,7 +394,8 @@ def _round14(name: str, task: str) -> Figure:
         claims=("(round 14) With ρ = 1e-3 the default PTF-A3C reaches A3C's final return "
                 "(ρ = 1e-4) in ≤ 0.6× A3C's env steps",
                 "(round 14) With ρ = 1e-3 on both, the default PTF-A3C's AUC and final return are "
-                "at or above A3C's"))
+                "at or above A3C's"),
+        notes=R10_NOTE)
 
 
 def _round15(name: str, task: str) -> Figure:
@@ -408,7 +413,8 @@ def _round15(name: str, task: str) -> Figure:
                  ("A3C", DEFAULT, f"{DEFAULT} self option")),),
         budget=1_000_000, seeds=3,
         claims=("(round 15) With π as an option the default PTF-A3C reaches A3C's final "
-                "return in ≤ 0.6× A3C's env steps",))
+                "return in ≤ 0.6× A3C's env steps",),
+        notes=R10_NOTE)
 
 
 def _round16(name: str, task: str) -> Figure:
@@ -429,7 +435,8 @@ def _round16(name: str, task: str) -> Figure:
         budget=5_000_000, seeds=3,
         claims=("(round 16) With the learning rate annealed, the default PTF-A3C does not fall "
                 "after 2M steps, and its final return is at or above A3C's",),
-        notes="A3C's and the default's runs (a constant learning rate) are fig8-long's. "
+        notes=f"{R10_NOTE} A3C's and the default's runs (a constant learning rate) are "
+              "fig8-long's. "
               "`--lr-anneal linear`: lr·(1 − env steps / budget).")
 
 
@@ -469,8 +476,9 @@ def _round17(name: str, task: str) -> Figure:
         budget=1_000_000, seeds=3,
         claims=("(round 17) With a larger learning rate annealed to 0 the default PTF-A3C "
                 "reaches A3C's final return in ≤ 0.6× A3C's env steps",),
-        notes=f"A3C's and the default's runs (a constant 3e-4) are {shared_with}'s. "
-              "`--lr-anneal linear`: lr·(1 − env steps / budget).")
+        notes=f"{R10_NOTE} A3C's and the default's runs (a constant 3e-4) are "
+              f"{shared_with}'s (\"{PINBALL_R10}\" there). \"{DEFAULT} lr 2e-3 anneal\" is "
+              "the default since round 17. `--lr-anneal linear`: lr·(1 − env steps / budget).")
 
 
 def _round17_main_job() -> Figure:
@@ -490,8 +498,10 @@ def _round17_main_job() -> Figure:
         budget=2_000_000, seeds=10, workers=2, metric="success_rate",
         claims=("(round 17) With lr 2e-3 annealed to 0, within the main job's budget PTF-A3C's "
                 "success rate rises above A3C's",),
-        notes="The main job's settings: task pinball-gprime, 2 workers, 2M env steps. A3C's and "
-              "the default's runs (a constant 3e-4) are main-job's.")
+        notes=f"{R10_NOTE} The main job's settings: task pinball-gprime, 2 workers, 2M env "
+              f"steps. A3C's and the default's runs (a constant 3e-4) are main-job's "
+              f"(\"{PINBALL_R10}\" there); \"{DEFAULT} lr 2e-3 anneal\" is the default since "
+              "round 17, and main-job's \"PTF-A3C default\" shares its runs.")
 
 
 def _round10(name: str, task: str) -> Figure:
@@ -863,7 +873,8 @@ FIGURES: dict[str, Figure] = {f.name: f for f in [
               "steps here), but on g′ the weight f(β_o, t) = f(t)(1 − β) is below 0.05 from "
               "1.75M steps on, as β of the active option runs to 0.95–0.98 (docs/TRANSFER.md, "
               "finding 65): the runs show where the curves go once imitation has ended. "
-              f"`python -m experiments plot {fig}-long --metric transfer_weight` draws it.")
+              f"`python -m experiments plot {fig}-long --metric transfer_weight` draws it. "
+              + R10_NOTE)
       for fig, task, goal in (("fig8", "pinball-g", "g"), ("fig9", "pinball-gprime", "g′"))),
     Figure(
         name="main-job", paper="extra", task="pinball-gprime",
