@@ -60,11 +60,11 @@ _AUTHORS = {
 _BUDGETS = ("total_episodes", "total_steps")
 
 
-#: What rounds 10 and 17 added to PTF-A3C's pinball default (docs/TRANSFER.md, findings 62 and
-#: 72): one Eq. (5) step per 512 transitions (PTF-PPO's rate), so that β of the active option
-#: does not run to 1 and close f(β_o, t); f on the budget clock; a smaller share of the relative
-#: scale; and a learning rate of 2e-3 falling linearly to 0 at the budget's end, under which π
-#: climbs sooner while the sources still hold it and keeps what it reached once they fade.
+#: What rounds 10 and 17 added to PTF-A3C's pinball default (docs/TRANSFER.md, findings 62, 72
+#: and 73): one Eq. (5) step per 512 transitions (PTF-PPO's rate), so that β of the active
+#: option does not run to 1 and close f(β_o, t); f on the budget clock; a smaller share of the
+#: relative scale; and a learning rate of 2e-3 falling linearly to 0 at the budget's end, with
+#: which the default climbs sooner and ends higher on both pinball tasks (A3C does worse at it).
 PINBALL_PTF_A3C = {"termination_batch": 512, "transfer_clock": "budget", "imitation_coef": 0.3,
                    "lr": 2e-3, "lr_anneal": "linear"}
 
