@@ -64,7 +64,8 @@ _BUDGETS = ("total_episodes", "total_steps")
 #: and 73): one Eq. (5) step per 512 transitions (PTF-PPO's rate), so that β of the active
 #: option does not run to 1 and close f(β_o, t); f on the budget clock; a smaller share of the
 #: relative scale; and a learning rate of 2e-3 falling linearly to 0 at the budget's end, with
-#: which the default climbs sooner and ends higher on both pinball tasks (A3C does worse at it).
+#: which the default climbs sooner and ends higher on both pinball tasks (A3C annealed from
+#: 6e-4 or 1e-3 does worse than at the paper's constant 3e-4).
 PINBALL_PTF_A3C = {"termination_batch": 512, "transfer_clock": "budget", "imitation_coef": 0.3,
                    "lr": 2e-3, "lr_anneal": "linear"}
 

@@ -119,8 +119,8 @@ PINBALL_RELATIVE = {**PTF_A3C, "transfer_scale": "relative",
 #: scale with the primitive options, one Eq. (5) step per 512 transitions, f on the budget clock,
 #: λ = 0.3, the paper's constant learning rate. Spelled out, not taken from the presets, so that
 #: the rounds and the long view that measured it keep their runs when the default moves on.
-ROUND10_DEFAULT = {**PINBALL_RELATIVE, "termination_batch": 512, "transfer_clock": "budget",
-                   "imitation_coef": 0.3}
+ROUND10_ADDS = {"termination_batch": 512, "transfer_clock": "budget", "imitation_coef": 0.3}
+ROUND10_DEFAULT = {**PINBALL_RELATIVE, **ROUND10_ADDS}
 #: Its label where a figure shows it beside the default that replaced it (round 17: the learning
 #: rate 2e-3 annealed to 0).
 PINBALL_R10 = "PTF-A3C default of rounds 10–17"
@@ -612,8 +612,7 @@ def _hypotheses(name: str, task: str, budget: int) -> Figure:
         # updates while L_H's pull does not (PTF-PPO's minibatches are 128 steps). A smaller
         # share, and H22 a smaller one still.
         methods["PTF-A3C relative λ=0.3 with primitives β batch 512 budget clock"] = {
-            **methods["PTF-A3C relative with primitives"], "termination_batch": 512,
-            "transfer_clock": "budget", "imitation_coef": 0.3}
+            **methods["PTF-A3C relative with primitives"], **ROUND10_ADDS}
         methods["PTF-A3C relative λ=0.1 with primitives β batch 512 budget clock"] = {
             **methods["PTF-A3C relative with primitives β batch 512 budget clock"],
             "imitation_coef": 0.1}
