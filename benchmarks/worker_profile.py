@@ -2,7 +2,7 @@
 """Where a worker's time goes: cProfile of the A3C and the PTF-A3C worker on one task.
 
   python benchmarks/worker_profile.py [--task grid-gprime] [--steps 30000] [--top 25]
-                                     [--plain] [--cache PART ...]
+                                     [--plain] [--cache PART ...] [--preset paper]
 
 Each algorithm's worker is built as ``--serial`` builds it (workers/serial.py: the run
 context, the worker class, its seams), and its ``rollout_and_update`` (Alg. 1: the rollout, the
@@ -15,7 +15,8 @@ slows Python calls, so it is below a run's), then the top entries by own time, i
 env steps, and a few cumulative ones that group a worker's phases. ``--plain`` times the same
 rollouts without the profiler and prints PTF-A3C's steps/s as a multiple of A3C's;
 ``--cache push sources options`` makes those PTF parts free (an ablation: what the worker would
-make without them).
+make without them). ``--preset default`` builds the runs as ``launch.py`` builds them with no
+flags (on pinball: eight options, the relative scale); the paper's preset is the default here.
 """
 from __future__ import annotations
 
@@ -31,7 +32,8 @@ from pathlib import Path
 os.environ.setdefault("MUJOCO_GL", "egl")
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from a3c_ptf.config import Config  # noqa: E402
+from a3c_ptf.config import PRESETS  # noqa: E402
+from a3c_ptf.presets import resolve  # noqa: E402
 from a3c_ptf.contract import Counter  # noqa: E402
 from workers.serial import SerialRun  # noqa: E402
 
@@ -75,12 +77,13 @@ def cache_parts(worker, parts) -> None:
 
 
 def profile_worker(algo: str, task: str, steps: int, seed: int = 1, plain: bool = False,
-                   cached=(), warmup: int = WARMUP):
+                   cached=(), warmup: int = WARMUP, preset: str = "paper"):
     """(env steps, seconds, pstats.Stats or None) of ``steps`` env steps of one worker, the first
     ``warmup`` steps not counted; ``plain``: timed without the profiler."""
     with tempfile.TemporaryDirectory() as d:
-        cfg = Config(algo=algo, task=task, workers=1, total_steps=10 ** 9, logdir=d,
-                     run_name="profile", seed=seed, serial=True, checkpoint_every=1e9)
+        cfg = resolve(dict(algo=algo, task=task, workers=1, total_steps=10 ** 9, logdir=d,
+                           run_name="profile", seed=seed, serial=True, checkpoint_every=1e9,
+                           preset=preset))
         run = SerialRun(cfg, quiet=True)
         run.start_children()
         worker, learner = run.worker, run.learner
@@ -144,13 +147,16 @@ def main() -> int:
                    help="time the rollouts without the profiler (its overhead is per call)")
     p.add_argument("--cache", nargs="*", default=[], choices=CACHEABLE, metavar="PART",
                    help=f"PTF parts made free, an ablation: any of {', '.join(CACHEABLE)}")
+    p.add_argument("--preset", default="paper", choices=PRESETS,
+                   help="the runs' --preset: paper (as this file's stored figures were measured) or "
+                        "default (what launch.py runs with no flags)")
     ns = p.parse_args()
     print(f"load average {' '.join(open('/proc/loadavg').read().split()[:3])} (start); "
           f"{ns.task}, {ns.steps:,} env steps per worker")
     per_step = {}
     for algo in ns.algos:
         n, spent, stats = profile_worker(algo, ns.task, ns.steps, plain=ns.plain,
-                                         cached=ns.cache)
+                                         cached=ns.cache, preset=ns.preset)
         per_step[algo] = spent / n
         report(algo, n, spent, stats, ns.top)
     if "a3c" in per_step and len(per_step) > 1:
