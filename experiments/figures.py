@@ -864,16 +864,18 @@ FIGURES: dict[str, Figure] = {f.name: f for f in [
         name=f"{fig}-long", paper="extra", task=task,
         title=f"The long view: A3C and the default PTF-A3C on task {goal}, pinball, to 5M env "
               "steps",
-        methods={"A3C": A3C, DEFAULT: ROUND10_DEFAULT}, panels=(DEFAULT_PANEL,),
-        budget=5_000_000, seeds=3,
+        methods={"A3C": A3C, DEFAULT: default_method("pinball"), PINBALL_R10: ROUND10_DEFAULT},
+        panels=(DEFAULT_PANEL, R10_PANEL), budget=5_000_000, seeds=3,
         claims=("After its imitation phase PTF-A3C reaches A3C's level within 5M env steps",),
         notes="The authors trained pinball for 20,000 episodes (up to 10M env steps). The "
               "default's f(t) runs on the budget clock and halves at half of it (2.5M env "
-              "steps here), but on g′ the weight f(β_o, t) = f(t)(1 − β) is below 0.05 from "
-              "1.75M steps on, as β of the active option runs to 0.95–0.98 (docs/TRANSFER.md, "
-              "finding 65): the runs show where the curves go once imitation has ended. "
-              f"`python -m experiments plot {fig}-long --metric transfer_weight` draws it. "
-              + R10_NOTE)
+              "steps here), and its learning rate falls linearly from 2e-3 to 0 over the "
+              "budget, so it is above 1e-3 for the first 2.5M steps. In the runs of the "
+              "default of rounds 10–17 (the paper's constant 3e-4) on g′, the weight "
+              "f(β_o, t) = f(t)(1 − β) is below 0.05 from 1.75M steps on, as β of the active "
+              "option runs to 0.95–0.98 (docs/TRANSFER.md, finding 65): the runs show where "
+              "the curves go once imitation has ended. "
+              f"`python -m experiments plot {fig}-long --metric transfer_weight` draws it.")
       for fig, task, goal in (("fig8", "pinball-g", "g"), ("fig9", "pinball-gprime", "g′"))),
     Figure(
         name="main-job", paper="extra", task="pinball-gprime",
