@@ -870,11 +870,11 @@ FIGURES: dict[str, Figure] = {f.name: f for f in [
         notes="The authors trained pinball for 20,000 episodes (up to 10M env steps). The "
               "default's f(t) runs on the budget clock and halves at half of it (2.5M env "
               "steps here), and its learning rate falls linearly from 2e-3 to 0 over the "
-              "budget, so it is above 1e-3 for the first 2.5M steps. In the runs of the "
-              "default of rounds 10–17 (the paper's constant 3e-4) on g′, the weight "
-              "f(β_o, t) = f(t)(1 − β) is below 0.05 from 1.75M steps on, as β of the active "
-              "option runs to 0.95–0.98 (docs/TRANSFER.md, finding 65): the runs show where "
-              "the curves go once imitation has ended. "
+              "budget, so it is above 1e-3 for the first 2.5M steps. The weight "
+              "f(β_o, t) = f(t)(1 − β) is below 0.05 from 1.75–2.5M steps on in every seed of "
+              "the default (docs/TRANSFER.md, finding 74) and from 1.5–1.75M in those of the "
+              "default of rounds 10–17, as β of the active option runs to 0.94–0.98 (findings "
+              "65, 66): the runs show where the curves go once imitation has ended. "
               f"`python -m experiments plot {fig}-long --metric transfer_weight` draws it.")
       for fig, task, goal in (("fig8", "pinball-g", "g"), ("fig9", "pinball-gprime", "g′"))),
     Figure(
