@@ -873,8 +873,8 @@ FIGURES: dict[str, Figure] = {f.name: f for f in [
               "budget, so it is above 1e-3 for the first 2.5M steps. The weight "
               "f(β_o, t) = f(t)(1 − β) is below 0.05 from 1.75–2.5M steps on in every seed of "
               "the default (docs/TRANSFER.md, finding 74) and from 1.5–1.75M in those of the "
-              "default of rounds 10–17, as β of the active option runs to 0.94–0.98 (findings "
-              "65, 66): the runs show where the curves go once imitation has ended. "
+              "default of rounds 10–17, with β of the active option at 0.90–0.98 in both "
+              "(findings 65, 66, 74): the runs show where the curves go once imitation has ended. "
               f"`python -m experiments plot {fig}-long --metric transfer_weight` draws it.")
       for fig, task, goal in (("fig8", "pinball-g", "g"), ("fig9", "pinball-gprime", "g′"))),
     Figure(
