@@ -326,6 +326,7 @@ def test_resume_after_kill_9_uses_the_last_complete_checkpoint_and_sigterm_gives
     newest.write_bytes(newest.read_bytes()[: newest.stat().st_size // 2])
     prev_state, _ = load_checkpoint(run.dir / "checkpoint.pt.prev")
     prev_steps = prev_state["counters"]["env_steps"]
+    rows_before = len(list(csv.DictReader((run.dir / "progress.csv").open())))
 
     resumed = Run(tmp_path, "--resume", str(run.dir), *common, name="run")
     try:
@@ -342,11 +343,10 @@ def test_resume_after_kill_9_uses_the_last_complete_checkpoint_and_sigterm_gives
     assert "skipping a checkpoint" in out and "not a readable checkpoint" in out
     state, path = load_checkpoint(run.dir)
     assert path.name == "checkpoint.pt" and state["counters"]["env_steps"] > prev_steps + 1000
-    # The resumed run's progress rows (its clock starts again at 0) go on from the checkpoint.
-    rows = [(float(r["wall_s"]), int(r["env_steps"]))
-            for r in csv.DictReader((run.dir / "progress.csv").open())]
-    restart = next(i for i in range(1, len(rows)) if rows[i][0] < rows[i - 1][0])
-    assert all(steps >= prev_steps for _, steps in rows[restart:])
+    # The resumed run appends its progress rows, and they go on from the checkpoint. (Its clock
+    # starts again at 0, but under load its first row can come later than the killed run's last.)
+    rows = [int(r["env_steps"]) for r in csv.DictReader((run.dir / "progress.csv").open())]
+    assert len(rows) > rows_before and all(steps >= prev_steps for steps in rows[rows_before:])
     assert not list(run.dir.glob("*.tmp"))
 
 
