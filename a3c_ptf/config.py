@@ -21,6 +21,7 @@ TRANSFER_SCALES = ("absolute", "relative", "capped")
 TRANSFER_GATES = ("none", "value")
 MASK_ACTIVE = ("always", "selected")
 TERMINATION_UPDATES = ("batch", "transition")
+OPTION_KERNELS = ("numba", "numpy")
 ACTIVATIONS = ("relu", "relu6", "tanh")
 BACKENDS = ("local", "ray")
 PRESETS = ("default", "paper", "authors")
@@ -193,6 +194,9 @@ class Config:
                                     "transition (Alg. 1 l. 19: one per step)", "ptf")
     option_queue_size: int = _f(256, "rollout batches the learner's queue holds; a full queue "
                                 "drops the batch (never blocks a worker)", "ptf")
+    option_kernel: str = _f("numba", "the option-value step (Alg. 2): numba, one compiled function "
+                            "for the paper's option network (others, and --double-max, take "
+                            "numpy's), or numpy", "ptf", choices=OPTION_KERNELS)
     learner_nice: int = _f(0, "niceness (0–19) of the option learner process; higher lets the "
                            "workers take the CPU first when there are no spare cores", "ptf")
     epsilon_start: float = _f(1.0, "ε of the policy over options at learning start", "ptf")
@@ -365,7 +369,8 @@ class Config:
                               ("log_prob_of", LOG_PROB_OF), ("lr_anneal", LR_ANNEALS),
                               ("epsilon_clock", ("episodes", "budget")),
                               ("mask_active", MASK_ACTIVE),
-                              ("termination_updates", TERMINATION_UPDATES)):
+                              ("termination_updates", TERMINATION_UPDATES),
+                              ("option_kernel", OPTION_KERNELS)):
             if getattr(self, name) not in allowed:
                 raise ValueError(f"--{name.replace('_', '-')} {getattr(self, name)!r} is "
                                  f"unknown; allowed: {', '.join(allowed)}")

@@ -373,7 +373,9 @@ class OptionSteps:
         self.segments = {"q": (0, ends[0]), "trunk": (ends[0], ends[n_trunk]),
                          "beta": (ends[n_trunk], ends[-1])}
         self.net = _Network(net, blocks, grads)
-        self.target = _Network(target, _linear_blocks(_layers(target), torch.zeros(sum(sizes))))
+        target_flat = torch.zeros(sum(sizes))
+        self.target = _Network(target, _linear_blocks(_layers(target), target_flat))
+        self.target_flat = target_flat.numpy()  # the compiled step's view (a3c_ptf/option_kernel.py)
         self.q_tanh = net.q_tanh
         self.adam = _FlatAdam(flat.numpy(), self.segments, lr, self._grad)
         # The authors' two optimizers: the trunk then has one set of moments per loss.

@@ -9,8 +9,11 @@ replay ring), with the task's observation size and one option per shipped source
 replay filled with ``--fill`` random transitions. Then, one process, one torch thread:
 
 - ``value_step``: one option-value update of Alg. 2 on a minibatch of ``option_batch`` (32),
-  the minibatch drawn beforehand, so this is the arithmetic alone;
-- ``sample + value_step``: the same with its draw from the replay, as ``update_values`` makes it;
+  the minibatch drawn beforehand, so this is the arithmetic alone: the learner's step (compiled,
+  ``a3c_ptf/option_kernel.py``, where the network is the paper's), and numpy's
+  (``a3c_ptf/option_steps.py``, what ``--option-kernel numpy`` runs) beside it;
+- ``sample + value_step``: the learner's step with its draw from the replay, as ``update_values``
+  makes it: the learner's rate;
 - ``ReplayBuffer.sample``: the draw alone;
 - ``termination_step``: one Eq. (5) step on a rollout batch of ``t_max`` (32) transitions, and
   on one transition;
@@ -107,14 +110,17 @@ def best_per_call(fn, calls: int, repeats: int) -> tuple[float, float]:
 
 def measure(task: str, updates: int, repeats: int, fill: int) -> list[tuple[str, tuple]]:
     """(what, (CPU, wall) seconds per update) for each measured thing of ``task``."""
-    learner = learner_for(task, fill)
+    learner = learner_for(task, fill)  # its compiled step loaded (from numba's cache) already
     cfg, steps, buffer, rng = learner.cfg, learner.steps, learner.buffer, learner.rng
     batch = buffer.sample(cfg.option_batch, rng)
     xi = cfg.xi_value
 
-    def value_step(b=batch):
-        steps.value_step(b["obs"], b["rewards"], b["next_obs"], b["terminated"], b["masks"],
-                         cfg.gamma, cfg.double_max)
+    learners_step = learner.compiled or steps.value_step
+    kind = "compiled" if learner.compiled else "numpy"
+
+    def value_step(b=batch, step=learners_step):
+        step(b["obs"], b["rewards"], b["next_obs"], b["terminated"], b["masks"], cfg.gamma,
+             cfg.double_max)
 
     def sample_and_value_step():
         value_step(buffer.sample(cfg.option_batch, rng))
@@ -127,8 +133,9 @@ def measure(task: str, updates: int, repeats: int, fill: int) -> list[tuple[str,
     learner_t.cfg = per_transition
     n, t = cfg.option_batch, cfg.t_max
     things = [  # (what, the call, calls per timing, updates per call)
-        (f"value_step (batch {n})", value_step, updates, 1),
+        (f"value_step (batch {n}), {kind}", value_step, updates, 1),
         ("sample + value_step", sample_and_value_step, updates, 1),
+        (f"value_step (batch {n}), numpy", lambda: value_step(step=steps.value_step), updates, 1),
         (f"ReplayBuffer.sample ({n})", lambda: buffer.sample(n, rng), updates, 1),
         (f"termination_step (batch {t})",
          lambda: steps.termination_step(rollout["next_obs"], options, xi), updates, 1),

@@ -279,7 +279,7 @@ class OptionLearnerActor:
             net.load_state_dict(option_state)
         self.obs_dim = obs_dim
         self.ctx = _LearnerContext(cfg, n_options, net, ps, sink, obs_dim, action_shape, discrete)
-        self.learner = OptionLearner(self.ctx)
+        self.learner = OptionLearner(self.ctx, compile_in_background=True)
 
     def push(self, batch: tuple) -> bool:
         try:

@@ -11,3 +11,19 @@ import torch  # noqa: E402
 import envs  # noqa: E402,F401  (registers the ptf/ ids before dm_control picks a GL backend)
 
 torch.set_num_threads(1)
+
+
+def pytest_sessionstart(session):
+    """numba's cache of the compiled option-value step filled once, before any run: else every
+    PTF run a test starts on a fresh checkout compiles it again in its learner (~7 s of a core)."""
+    try:
+        from a3c_ptf.option_kernel import CompiledValueStep
+    except ImportError:  # numba is in requirements.txt; tests/test_option_kernel.py skips
+        return
+    import copy
+
+    from a3c_ptf.networks import OptionNetwork
+    from a3c_ptf.option_steps import OptionSteps
+
+    net = OptionNetwork(4, 2)
+    CompiledValueStep(OptionSteps(net, copy.deepcopy(net), lr=1e-3)).warm_up(32, 2)

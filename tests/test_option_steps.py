@@ -111,45 +111,6 @@ def test_the_option_learner_microbenchmark_runs_and_times_every_line():
     bench = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(bench)
     lines = bench.measure("pinball-gprime", updates=3, repeats=1, fill=1000)
-    assert [what for what, _ in lines][:2] == ["value_step (batch 32)", "sample + value_step"]
-    assert len(lines) == 6 and all(cpu >= 0 and wall > 0 for _, (cpu, wall) in lines)
-
-
-def _compiled_learner_bench():
-    import importlib.util
-    from pathlib import Path
-
-    path = Path(__file__).resolve().parent.parent / "benchmarks" / "compiled_learner.py"
-    spec = importlib.util.spec_from_file_location("compiled_learner_bench", path)
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
-    return bench
-
-
-def test_the_compiled_learner_benchmark_times_numpys_step_and_its_matmuls():
-    """benchmarks/compiled_learner.py on a few calls: numpy's step and its matmuls get a
-    positive time, and the numba line says why it is empty where numba is not installed."""
-    bench = _compiled_learner_bench()
-    lines = bench.measure("pinball-gprime", updates=3, repeats=1)
-    assert [what for what, _, _ in lines] == ["numpy value_step", "its 14 matmuls alone",
-                                              "numba value_step"]
-    assert lines[0][1] > 0 and lines[1][1] > 0
-    if bench.njit is None:
-        assert lines[2][2] == "(numba not installed)"
-
-
-def test_the_compiled_value_step_makes_the_numpy_steps_updates():
-    """The numba step it times is the learner's step: after 20 identical steps from the same
-    parameters and Adam state, the parameters agree to float32 rounding, and so do the losses."""
-    pytest.importorskip("numba")
-    bench = _compiled_learner_bench()
-    learner = bench.learner_for("grid-gprime", 1000)
-    cfg, steps = learner.cfg, learner.steps
-    b = learner.buffer.sample(cfg.option_batch, learner.rng)
-    args = (b["obs"], b["rewards"], b["next_obs"], b["terminated"], b["masks"], cfg.gamma)
-    compiled = bench.CompiledValueStep(steps, cfg.option_batch)
-    start = compiled.flat.copy()
-    for _ in range(20):
-        assert compiled(*args) == pytest.approx(steps.value_step(*args), rel=1e-5, abs=1e-7)
-    assert np.abs(compiled.flat - steps.adam.flat).max() < 1e-5
-    assert np.abs(compiled.flat - start).max() > 1e-4  # it did step, as far as Adam goes
+    assert [what for what, _ in lines][:3] == ["value_step (batch 32), compiled",
+                                                "sample + value_step", "value_step (batch 32), numpy"]
+    assert len(lines) == 7 and all(cpu >= 0 and wall > 0 for _, (cpu, wall) in lines)

@@ -216,3 +216,6 @@ def test_a_30000_step_ptf_a3c_run_logs_every_option_tag_and_drops_no_batch(tmp_p
     assert option_tags <= set(tags), option_tags - set(tags)
     assert max(v for _, v in tags["option/batches_dropped"]) == 0
     assert max(v for _, v in tags["option/updates_per_s"]) > 0
+    # The compiled option-value step, loaded in the learner's background thread (numba's cache
+    # is warm by now: tests/test_option_kernel.py compiled it), took over from numpy's.
+    assert tags["option/compiled_step"][-1][1] == 1.0

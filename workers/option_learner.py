@@ -9,7 +9,9 @@ with a version counter. It never blocks a worker: a full queue makes the worker 
 Per arriving batch: the termination update of Eq. (5) on its non-terminal transitions. Then
 option-value updates of Alg. 2 on uniform minibatches, at most ``option_update_ratio`` per
 transition received since learning started (Alg. 1 l. 19 does one per step). The steps are numpy
-(``a3c_ptf/option_steps.py``): on 2 cores the learner's CPU comes out of the workers' share.
+(``a3c_ptf/option_steps.py``), the option-value step compiled by numba where the network is the
+paper's (``a3c_ptf/option_kernel.py``, ``--option-kernel``): on 2 cores the learner's CPU comes
+out of the workers' share.
 """
 from __future__ import annotations
 
@@ -17,6 +19,8 @@ import copy
 import os
 import queue
 import signal
+import sys
+import threading
 import time
 import traceback
 
@@ -119,7 +123,7 @@ def run_option_learner(ctx: RunContext, restart: int = 0) -> None:
         os.nice(ctx.config.learner_nice)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the supervisor's to handle
     try:
-        OptionLearner(ctx, restart).run()
+        OptionLearner(ctx, restart, compile_in_background=True).run()
     except KeyboardInterrupt:
         pass
     except Exception as e:
@@ -131,7 +135,7 @@ def run_option_learner(ctx: RunContext, restart: int = 0) -> None:
 class OptionLearner:
     """The option module's learning (Algorithm 2, Eq. (5)), sized by the run context's shapes."""
 
-    def __init__(self, ctx: RunContext, restart: int = 0):
+    def __init__(self, ctx: RunContext, restart: int = 0, compile_in_background: bool = False):
         self.ctx, self.cfg = ctx, ctx.config
         cfg = self.cfg
         seed = cfg.seed + 7919 + 1_000_003 * restart
@@ -159,6 +163,37 @@ class OptionLearner:
         self.received_at_report = 0
         self.held = []  # --termination-batch: (s′, o) of arrived transitions not yet stepped on
         self.n_held = 0
+        # The compiled option-value step, once loaded; until then (and where it does not apply)
+        # the numpy step. numba compiles on a fresh checkout for ~7 s and loads its cache in
+        # ~1 s: in a process, in a thread of its own while the numpy step learns; in --serial,
+        # before the first update, so that a seed's run is the same every time.
+        self.compiled = None
+        if cfg.option_kernel == "numba" and not cfg.double_max:
+            if compile_in_background:
+                threading.Thread(target=self._load_compiled, name="option-kernel",
+                                 daemon=True).start()
+            else:
+                self._load_compiled()
+
+    def _load_compiled(self) -> None:
+        try:
+            from a3c_ptf.option_kernel import CompiledValueStep
+        except ImportError as e:  # numba is in requirements.txt; a hand-made env may lack it
+            print(f"option learner: no compiled option-value step ({e}); the numpy step runs "
+                  f"(pip install -r requirements.txt, or --option-kernel numpy)",
+                  file=sys.stderr, flush=True)
+            return
+        if CompiledValueStep.supports(self.steps):
+            return  # another option network (e.g. the authors' preset): the numpy step
+        step = CompiledValueStep(self.steps)
+        try:
+            step.warm_up(self.cfg.option_batch, self.ctx.n_options)
+        except Exception as e:  # numba cannot compile here (e.g. no scipy for np.dot)
+            print(f"option learner: the compiled option-value step did not compile "
+                  f"({type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}); the numpy "
+                  f"step runs (--option-kernel numpy says so at once)", file=sys.stderr, flush=True)
+            return
+        self.compiled = step
 
     @property
     def learning(self) -> bool:
@@ -254,10 +289,11 @@ class OptionLearner:
         budget = self.cfg.option_update_ratio * (self.received - self.received_at_start)
         done = 0
         cfg = self.cfg
+        value_step = self.compiled or self.steps.value_step
         while done < max_updates and self.updates < budget:
             b = self.buffer.sample(cfg.option_batch, self.rng)
-            loss = self.steps.value_step(b["obs"], b["rewards"], b["next_obs"], b["terminated"],
-                                         b["masks"], cfg.gamma, cfg.double_max)
+            loss = value_step(b["obs"], b["rewards"], b["next_obs"], b["terminated"], b["masks"],
+                              cfg.gamma, cfg.double_max)
             self.changed = True
             self.updates += 1
             done += 1
@@ -291,6 +327,7 @@ class OptionLearner:
             "queue_backlog": backlog,
             "buffer_size": self.buffer.size,
             "version": self.ctx.option_store.version,
+            "compiled_step": float(self.compiled is not None),  # TensorBoard: option/compiled_step
         })
         self.stats = {"q_loss": 0.0, "termination_loss": 0.0, "n_q": 0, "n_term": 0}
         self.last_report, self.updates_at_report, self.received_at_report = now, self.updates, \

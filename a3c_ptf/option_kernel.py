@@ -1,0 +1,179 @@
+"""Algorithm 2's option-value step as one compiled (numba) function: the option learner's hot loop.
+
+``OptionSteps.value_step`` (a3c_ptf/option_steps.py) makes an update in ~45 numpy calls; at the
+paper's 2 × 32 option network each call costs more than its arithmetic. The same step as one
+numba function (Eq. (3) of the paper, Alg. 2 l. 5–6, the backward, torch's Adam) costs about
+0.7× (grid) and 0.45× (pinball) of the numpy step's time (docs/BENCHMARKS.md).
+
+It covers the paper's option network: two relu layers, a linear Q head (no tanh) and the plain
+max of Eq. (3) (no double max); ``CompiledValueStep.supports`` says why not for any other, and
+the learner then keeps the numpy step. It reads and writes the learner's own arrays (the flat
+parameters, the gradient row, Adam's moments and step counts), so the termination step, the
+target copies, publication and checkpoints see its updates as they see the numpy step's.
+``tests/test_option_kernel.py`` holds it to the numpy step over many steps.
+
+Importing this module imports numba. The first call compiles (~7 s on the dev machine, more
+under load); ``cache=True`` keeps the machine code in ``__pycache__`` beside this file, from
+which a later process loads it in well under a second.
+"""
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from a3c_ptf.networks import ACTIVATIONS
+
+
+@njit(cache=True, error_model="numpy")
+def _relu_into(z, h):
+    """h[:, :-1] = relu(z); h's last column (the ones of the bias row) untouched."""
+    for i in range(z.shape[0]):
+        for j in range(z.shape[1]):
+            h[i, j] = z[i, j] if z[i, j] > 0.0 else 0.0
+
+
+@njit(cache=True, error_model="numpy")
+def _relu_back(d, z):
+    """d ← d·relu′(z), in place."""
+    for i in range(d.shape[0]):
+        for j in range(d.shape[1]):
+            if z[i, j] <= 0.0:
+                d[i, j] = 0.0
+
+
+@njit(cache=True, error_model="numpy")
+def _adam(flat, grad, moments, lo, hi, t, lr, beta1, beta2, eps):
+    """torch's Adam on flat[lo:hi] at step count t, regrouped as _FlatAdam.step regroups it."""
+    root = np.sqrt(1.0 - beta2 ** t)
+    step = np.float32(lr * root / (1.0 - beta1 ** t))
+    floor = np.float32(eps * root)
+    gain1, gain2 = np.float32(1.0 - beta1), np.float32(1.0 - beta2)
+    b1, b2 = np.float32(beta1), np.float32(beta2)
+    first, second = moments[0], moments[1]
+    for k in range(lo, hi):
+        g = grad[k]
+        m = b1 * first[k] + gain1 * g
+        v = b2 * second[k] + gain2 * (g * g)
+        first[k] = m
+        second[k] = v
+        flat[k] -= m / (np.sqrt(v) + floor) * step
+
+
+@njit(cache=True, error_model="numpy")
+def value_step(flat, target, ends, x, tx, h1, h2, th1, th2, obs, next_obs, rewards, terminated,
+               masks, gamma, grad, moments, t_q, t_trunk, lr, beta1, beta2, eps):
+    """One Alg. 2 step on the flat parameters (OptionSteps' layout: Q head, layer 1, layer 2,
+    β head, each ``[in + 1, out]``); returns Σ m (y − Q)² / B before the step."""
+    b = obs.shape[0]
+    n_in, w1, w2 = x.shape[1] - 1, h1.shape[1] - 1, h2.shape[1] - 1
+    n = (ends[1] - ends[0]) // (w2 + 1)
+    w_q = flat[ends[0]:ends[1]].reshape((w2 + 1, n))
+    w_1 = flat[ends[1]:ends[2]].reshape((n_in + 1, w1))
+    w_2 = flat[ends[2]:ends[3]].reshape((w1 + 1, w2))
+    w_b = flat[ends[3]:ends[4]].reshape((w2 + 1, n))
+    t_q_head = target[ends[0]:ends[1]].reshape((w2 + 1, n))
+    t_1 = target[ends[1]:ends[2]].reshape((n_in + 1, w1))
+    t_2 = target[ends[2]:ends[3]].reshape((w1 + 1, w2))
+    x[:b, :-1] = obs
+    x[b:, :-1] = next_obs
+    tx[:, :-1] = next_obs
+    # The online network on s and s′ at once, the target network on s′ (Eq. (3)'s Q′).
+    z1 = np.dot(x, w_1)
+    _relu_into(z1, h1)
+    z2 = np.dot(h1, w_2)
+    _relu_into(z2, h2)
+    q = np.dot(h2, w_q)
+    logit_next = np.dot(h2[b:], w_b)
+    tz1 = np.dot(tx, t_1)
+    _relu_into(tz1, th1)
+    tz2 = np.dot(th1, t_2)
+    _relu_into(tz2, th2)
+    q_target = np.dot(th2, t_q_head)
+    d_q = np.empty((b, n), np.float32)
+    loss = 0.0
+    one, two_over_b = np.float32(1.0), np.float32(2.0 / b)
+    for i in range(b):
+        best = q_target[i, 0]
+        for o in range(1, n):
+            best = max(best, q_target[i, o])
+        discount = np.float32(gamma) * (one - terminated[i])
+        for o in range(n):
+            beta = one / (one + np.exp(-logit_next[i, o]))
+            # Eq. (3) and Alg. 2 l. 5: y = r + γ(1 − terminated)·(Q′ + β·(max Q′ − Q′)).
+            y = rewards[i] + discount * (q_target[i, o] + beta * (best - q_target[i, o]))
+            diff = q[i, o] - y
+            g = masks[i, o] * diff
+            loss += g * diff
+            d_q[i, o] = g * two_over_b
+    grad[ends[0]:ends[1]] = np.dot(h2[:b].T, d_q).ravel()
+    d2 = np.dot(d_q, w_q[:-1].T)
+    _relu_back(d2, z2[:b])
+    grad[ends[2]:ends[3]] = np.dot(h1[:b].T, d2).ravel()
+    d1 = np.dot(d2, w_2[:-1].T)
+    _relu_back(d1, z1[:b])
+    grad[ends[1]:ends[2]] = np.dot(x[:b].T, d1).ravel()
+    # Adam on the Q head and on the trunk, each with its own step count, as torch keeps them.
+    _adam(flat, grad, moments, ends[0], ends[1], t_q, lr, beta1, beta2, eps)
+    _adam(flat, grad, moments, ends[1], ends[3], t_trunk, lr, beta1, beta2, eps)
+    return loss / b
+
+
+class CompiledValueStep:
+    """``OptionSteps.value_step`` for the paper's option network, by :func:`value_step`, on the
+    ``OptionSteps``' own parameters and Adam state."""
+
+    def __init__(self, steps):
+        why = self.supports(steps)
+        if why:
+            raise ValueError(why)
+        net, adam = steps.net, steps.adam
+        blocks = [net.q_head, *net.layers, net.beta_head]
+        self.ends = np.cumsum([0] + [blk.size for blk in blocks]).astype(np.int64)
+        self.adam, self.flat, self.target = adam, adam.flat, steps.target_flat
+        self.grad, self.moments = steps.adam.grads[0], adam.moments
+        self.hyper = (float(adam.lr), float(adam.beta1), float(adam.beta2), float(adam.eps))
+        self.in_dim, self.widths = net.in_dim, net.widths
+        self._buffers: dict[int, tuple] = {}
+
+    @staticmethod
+    def supports(steps) -> str:
+        """Why the compiled step cannot stand in for ``steps.value_step`` ('' if it can)."""
+        net = steps.net
+        if len(net.layers) != 2 or net.act is not ACTIVATIONS["relu"].numpy or steps.q_tanh:
+            return ("the compiled option-value step covers the paper's option network only "
+                    "(two relu layers, a linear Q head)")
+        return ""
+
+    def buffers(self, batch: int) -> tuple:
+        """Each layer's input with its ones column, for the online (2·B rows) and target (B)."""
+        got = self._buffers.get(batch)
+        if got is None:
+            def ones(rows, width):
+                return np.ones((rows, width + 1), np.float32)
+            (w1, w2), d = self.widths, self.in_dim
+            got = self._buffers[batch] = (ones(2 * batch, d), ones(batch, d), ones(2 * batch, w1),
+                                          ones(2 * batch, w2), ones(batch, w1), ones(batch, w2))
+        return got
+
+    def __call__(self, obs, rewards, next_obs, terminated, masks, gamma: float,
+                 double_max: bool = False) -> float:
+        if double_max:
+            raise ValueError("the compiled option-value step has no double max (Eq. (3) with "
+                             "the online argmax); use the numpy step")
+        t = self.adam.t
+        t["q"] += 1
+        t["trunk"] += 1
+        return value_step(self.flat, self.target, self.ends, *self.buffers(len(rewards)), obs,
+                          next_obs, rewards, terminated, masks, float(gamma), self.grad,
+                          self.moments, t["q"], t["trunk"], *self.hyper)
+
+    def warm_up(self, batch: int, n_options: int) -> None:
+        """Compile (or load from numba's cache) on throwaway copies: nothing of the learner's
+        own state changes."""
+        d = self.in_dim
+        zeros = np.zeros
+        value_step(self.flat.copy(), self.target.copy(), self.ends, *(
+            b.copy() for b in self.buffers(batch)), zeros((batch, d), np.float32),
+            zeros((batch, d), np.float32), zeros(batch, np.float32), zeros(batch, np.float32),
+            zeros((batch, n_options), np.float32), 0.99, self.grad.copy(), self.moments.copy(),
+            1, 1, *self.hyper)
