@@ -189,9 +189,10 @@ class OptionLearner:
         try:
             step.warm_up(self.cfg.option_batch, self.ctx.n_options)
         except Exception as e:  # numba cannot compile here (e.g. no scipy for np.dot)
+            first = str(e).splitlines()[0] if str(e) else ""
             print(f"option learner: the compiled option-value step did not compile "
-                  f"({type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}); the numpy "
-                  f"step runs (--option-kernel numpy says so at once)", file=sys.stderr, flush=True)
+                  f"({type(e).__name__}: {first}); the numpy step runs (--option-kernel numpy "
+                  f"skips the try)", file=sys.stderr, flush=True)
             return
         self.compiled = step
 
