@@ -3,7 +3,7 @@
 ``OptionSteps.value_step`` (a3c_ptf/option_steps.py) makes an update in ~45 numpy calls; at the
 paper's 2 × 32 option network each call costs more than its arithmetic. The same step as one
 numba function (Eq. (3) of the paper, Alg. 2 l. 5–6, the backward, torch's Adam) costs about
-0.7× (grid) and 0.45× (pinball) of the numpy step's time (docs/BENCHMARKS.md).
+0.75× (grid) and 0.45× (pinball) of the numpy step's time (docs/BENCHMARKS.md).
 
 It covers the paper's option network: two relu layers, a linear Q head (no tanh) and the plain
 max of Eq. (3) (no double max); ``CompiledValueStep.supports`` says why not for any other, and
@@ -12,7 +12,7 @@ parameters, the gradient row, Adam's moments and step counts), so the terminatio
 target copies, publication and checkpoints see its updates as they see the numpy step's.
 ``tests/test_option_kernel.py`` holds it to the numpy step over many steps.
 
-Importing this module imports numba. The first call compiles (~7 s on the dev machine, more
+Importing this module imports numba. The first call compiles (~8 s on the dev machine, more
 under load); ``cache=True`` keeps the machine code in ``__pycache__`` beside this file, from
 which a later process loads it in well under a second.
 """

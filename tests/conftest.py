@@ -15,7 +15,7 @@ torch.set_num_threads(1)
 
 def pytest_sessionstart(session):
     """numba's cache of the compiled option-value step filled once, before any run: else every
-    PTF run a test starts on a fresh checkout compiles it again in its learner (~7 s of a core)."""
+    PTF run a test starts on a fresh checkout compiles it again in its learner (~8 s of a core)."""
     try:
         from a3c_ptf.option_kernel import CompiledValueStep
     except ImportError:  # numba is in requirements.txt; tests/test_option_kernel.py skips

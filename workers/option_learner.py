@@ -164,7 +164,7 @@ class OptionLearner:
         self.held = []  # --termination-batch: (s′, o) of arrived transitions not yet stepped on
         self.n_held = 0
         # The compiled option-value step, once loaded; until then (and where it does not apply)
-        # the numpy step. numba compiles on a fresh checkout for ~7 s and loads its cache in
+        # the numpy step. numba compiles on a fresh checkout for ~8 s and loads its cache in
         # ~1 s: in a process, in a thread of its own while the numpy step learns; in --serial,
         # before the first update, so that a seed's run is the same every time.
         self.compiled = None
