@@ -130,7 +130,7 @@ class CompiledValueStep:
         blocks = [net.q_head, *net.layers, net.beta_head]
         self.ends = np.cumsum([0] + [blk.size for blk in blocks]).astype(np.int64)
         self.adam, self.flat, self.target = adam, adam.flat, steps.target_flat
-        self.grad, self.moments = steps.adam.grads[0], adam.moments
+        self.grad, self.moments = adam.grads[0], adam.moments
         self.hyper = (float(adam.lr), float(adam.beta1), float(adam.beta2), float(adam.eps))
         self.in_dim, self.widths = net.in_dim, net.widths
         self._buffers: dict[int, tuple] = {}

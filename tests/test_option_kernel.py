@@ -8,17 +8,9 @@ import torch
 from a3c_ptf.config import Config
 from a3c_ptf.networks import OptionNetwork
 from a3c_ptf.option_steps import OptionSteps
-from tests.test_option_steps import B, N, OBS
+from tests.test_option_steps import B, N, OBS, _batch
 
 kernel = pytest.importorskip("a3c_ptf.option_kernel")  # numba: requirements.txt
-
-
-def _batch(rng, obs=OBS, n=N):
-    return {"obs": rng.random((B, obs), dtype=np.float32),
-            "next_obs": rng.random((B, obs), dtype=np.float32),
-            "rewards": rng.random(B, dtype=np.float32),
-            "terminated": (rng.random(B) < 0.2).astype(np.float32),
-            "masks": (rng.random((B, n)) < 0.5).astype(np.float32)}
 
 
 def _pair(hidden=(32, 32), activation="relu", q_tanh=False, obs=OBS, n=N):
@@ -32,8 +24,7 @@ def _pair(hidden=(32, 32), activation="relu", q_tanh=False, obs=OBS, n=N):
     with torch.no_grad():
         for p in target.parameters():
             p.add_(0.1 * torch.randn_like(p))
-    made = [OptionSteps(copy.deepcopy(net), copy.deepcopy(target), lr=1e-3) for _ in range(2)]
-    return made, (net, target)
+    return [OptionSteps(copy.deepcopy(net), copy.deepcopy(target), lr=1e-3) for _ in range(2)]
 
 
 @pytest.mark.parametrize("obs,n", [(OBS, N), (4, 8)])  # the grid's and pinball's shapes
@@ -41,7 +32,7 @@ def test_the_compiled_step_makes_the_numpy_steps_updates(obs, n):
     """300 steps, a target copy every 100 and an Eq. (5) step every third (the trunk's Adam count
     then runs ahead of the Q head's): the parameters, the moments and the step counts stay those
     of the numpy step, to float32 rounding, and so do the losses."""
-    (numpy_steps, compiled_steps), (net, target) = _pair(obs=obs, n=n)
+    numpy_steps, compiled_steps = _pair(obs=obs, n=n)
     compiled = kernel.CompiledValueStep(compiled_steps)
     rng = np.random.default_rng(4)
     start = compiled_steps.adam.flat.copy()
@@ -86,14 +77,14 @@ def test_the_compiled_step_writes_the_networks_own_parameters():
                                     {"hidden": (32, 32), "activation": "tanh"},
                                     {"hidden": (32, 32, 32)}])
 def test_other_option_networks_are_refused_with_the_reason(kwargs):
-    (_, steps), _ = _pair(**kwargs)
+    _, steps = _pair(**kwargs)
     assert "two relu layers" in kernel.CompiledValueStep.supports(steps)
     with pytest.raises(ValueError, match="two relu layers"):
         kernel.CompiledValueStep(steps)
 
 
 def test_the_double_max_is_refused():
-    (_, steps), _ = _pair()
+    _, steps = _pair()
     b = _batch(np.random.default_rng(6))
     with pytest.raises(ValueError, match="double max"):
         kernel.CompiledValueStep(steps)(b["obs"], b["rewards"], b["next_obs"], b["terminated"],

@@ -37,12 +37,12 @@ def _torch_termination_step(net, opt, next_obs, options, xi):
     return float(loss.detach())
 
 
-def _batch(rng):
-    return {"obs": rng.random((B, OBS), dtype=np.float32),
-            "next_obs": rng.random((B, OBS), dtype=np.float32),
+def _batch(rng, obs=OBS, n=N):
+    return {"obs": rng.random((B, obs), dtype=np.float32),
+            "next_obs": rng.random((B, obs), dtype=np.float32),
             "rewards": rng.random(B, dtype=np.float32),
             "terminated": (rng.random(B) < 0.2).astype(np.float32),
-            "masks": (rng.random((B, N)) < 0.5).astype(np.float32)}
+            "masks": (rng.random((B, n)) < 0.5).astype(np.float32)}
 
 
 @pytest.mark.parametrize("activation,double_max,xi,authors",
