@@ -12,18 +12,23 @@ import numpy as np
 import torch
 
 from a3c_ptf.contract import TRANSITION_FIELDS, Counter, Seams
-from a3c_ptf.networks import ACTIVATIONS, OptionNetwork, build_option_network, gaussian_head
+from a3c_ptf.networks import OptionNetwork, build_option_network, linears, numpy_std
 from a3c_ptf.options import (EpsilonSchedule, applicability_mask_continuous,
-                             applicability_mask_discrete, epsilon_greedy, sample_termination,
-                             sole_argmax)
+                             applicability_mask_discrete, as_numpy)
 from a3c_ptf.transfer import BUDGET_CLOCK
 
 
 class CallAndReturn:
-    """Call-and-return execution of the ε-greedy policy over options (Alg. 1 l. 6, 12)."""
+    """Call-and-return execution of the ε-greedy policy over options (Alg. 1 l. 6, 12).
+
+    Compiled (a3c_ptf/rollout_kernel.py, which says how the draws are made): the option
+    network's forward, the termination draws and the ε-greedy choices.
+    """
 
     def __init__(self, option_net: OptionNetwork, seams: Seams, epsilon: EpsilonSchedule,
                  rng: np.random.Generator, budget: tuple[int, int] | None = None):
+        from a3c_ptf import rollout_kernel  # numba: only the PTF processes import it
+
         self.net = option_net
         self.seams = seams  # option network versions and the global counters
         self.schedule = epsilon
@@ -40,7 +45,16 @@ class CallAndReturn:
         self.rollout_q: np.ndarray | None = None
         for p in self.net.parameters():
             p.requires_grad_(False)
-        self._forward = option_net.numpy_forward()  # once per step: numpy, not torch
+        self._kernel = rollout_kernel
+        # numpy views of the parameters (torch's [out, in] layout): pulls show through them
+        trunk = linears(option_net.trunk)
+        self._obs_dim = trunk[0].in_features
+        view = lambda t: t.detach().numpy()  # noqa: E731
+        self._arrays = (tuple(view(l.weight) for l in trunk), tuple(view(l.bias) for l in trunk),
+                        rollout_kernel.ACTIVATION_CODES[option_net.activation],
+                        view(option_net.q_head.weight), view(option_net.q_head.bias),
+                        view(option_net.beta_head.weight), view(option_net.beta_head.bias),
+                        option_net.q_tanh)
 
     def refresh(self) -> None:
         """Pull the learner's option network if it published a new version."""
@@ -59,12 +73,21 @@ class CallAndReturn:
             return self.schedule.value(max(0.0, BUDGET_CLOCK * since / max(total, 1)))
         return self.schedule.value(max(0, self.seams.counter(Counter.EPISODES) - start))
 
-    def _q_beta(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        return self._forward(obs)
+    def q_beta(self, states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(Q [B, n], β [B, n]) of the worker's option network on rows of states, in numpy."""
+        rows = np.ascontiguousarray(states, dtype=np.float32).reshape(-1, self._obs_dim)
+        return self._kernel.option_forward(rows, *self._arrays)
+
+    def _draws(self, points: int) -> np.ndarray:
+        """A row of uniforms ``(u_β, u_ε, u_o)`` per choice point (a3c_ptf/rollout_kernel.py)."""
+        return self.rng.random((points, 3))
+
+    def _choose(self, q: np.ndarray, draw: np.ndarray) -> int:
+        return int(self._kernel.epsilon_greedy(q, self.epsilon, draw[1], draw[2]))
 
     def begin_episode(self, obs: np.ndarray) -> int:
-        q, _ = self._q_beta(obs)
-        self.option = epsilon_greedy(q, self.epsilon, self.rng)
+        q, _ = self.q_beta(obs)
+        self.option = self._choose(q[0], self._draws(1)[0])
         self.episode_switches = 0
         self.episode_option_steps[:] = 0
         return self.option
@@ -74,9 +97,10 @@ class CallAndReturn:
 
     def after_step(self, next_obs: np.ndarray) -> int:
         """Sample termination from β(s′, o); choose again at s′ if it terminated."""
-        q, beta = self._q_beta(next_obs)
-        if sample_termination(beta[self.option], self.rng):
-            new = epsilon_greedy(q, self.epsilon, self.rng)
+        q, beta = self.q_beta(next_obs)
+        draw = self._draws(1)[0]
+        if draw[0] < beta[0, self.option]:
+            new = self._choose(q[0], draw)
             self.episode_switches += new != self.option
             self.option = new
         return self.option
@@ -85,31 +109,19 @@ class CallAndReturn:
         """Call-and-return over a finished rollout ``states = s_0 … s_T`` of one episode.
 
         PTF acts with π, never with the option, so the options of a rollout do not steer it and
-        can be played after it from one batched forward instead of one per step. Returns the
-        option active at each step ``o_0 … o_{T−1}`` and ``β(s_t, o_t)`` (Eq. (7)'s weight). After
-        the last step the option may terminate at ``s_T`` as usual, unless the episode ended there.
+        can be played after it, in one compiled call, with the draws :meth:`after_step` would
+        make step by step. Returns the option active at each step ``o_0 … o_{T−1}`` and
+        ``β(s_t, o_t)`` (Eq. (7)'s weight). After the last step the option may terminate at
+        ``s_T`` as usual, unless the episode ended there.
         """
-        q, beta = self._forward(states)
+        q, beta = self.q_beta(states)
         steps = len(states) - 1
-        options = [0] * steps
-        epsilon, rng, draw = self.epsilon, self.rng, self.rng.random
-        greedy = sole_argmax(q)  # every row's at once; the draws stay the same, in order
-        # Python floats and lists: a numpy scalar per step costs more than the draw
-        beta_rows = beta.tolist()
-        may_end = steps if not episode_ended else steps - 1  # not at s_T if the episode ended
-        option = self.option
-        for t in range(steps):
-            options[t] = option
-            # sample_termination's draw, inline: a call per step costs more than the draw
-            if t < may_end and draw() < beta_rows[t + 1][option]:
-                new = epsilon_greedy(q[t + 1], epsilon, rng, greedy[t + 1])
-                self.episode_switches += new != option
-                option = new
-        self.option = option
+        draws = self._draws(steps - 1 if episode_ended else steps)
+        options, active_beta, self.option, switches = self._kernel.play_options(
+            q, beta, draws, self.option, self.epsilon, steps, self.episode_option_steps)
+        self.episode_switches += switches
         self.rollout_q = q[:steps]
-        options = np.array(options, np.int64)
-        self.episode_option_steps += np.bincount(options, minlength=self.n)  # np.add.at: 4× dearer
-        return options, beta[np.arange(steps), options]
+        return options, active_beta
 
     @torch.no_grad()
     def active_beta(self, obs: torch.Tensor, options: torch.Tensor) -> torch.Tensor:
@@ -133,11 +145,12 @@ def evaluate_sources(sources, obs: torch.Tensor) -> tuple[torch.Tensor, ...]:
 
 
 class SourceStack:
-    """All sources as one batched MLP: ``evaluate_sources`` in a few ``baddbmm`` calls.
+    """All sources as one batched MLP: ``evaluate_sources`` in one compiled call.
 
-    The sources are fixed, so their weights are stacked once, ``[n, in, out]`` per layer; a
-    rollout batch then costs one call per layer for all sources instead of one per source. Sources
-    of different shapes (user-supplied files) fall back to :func:`evaluate_sources`.
+    The sources are fixed, so their weights are stacked once, ``[n, out, in]`` per layer
+    (a3c_ptf/rollout_kernel.py ``sources_forward``); a rollout batch then costs one call for all
+    sources instead of a few torch calls per source. Sources of different shapes (user-supplied
+    files) fall back to :func:`evaluate_sources`.
     """
 
     def __init__(self, sources, std_ceiling: float = 0.0):
@@ -149,38 +162,42 @@ class SourceStack:
                         and all(_same_shape(actors[0], a) for a in actors[1:]))
         if not self.stacked:
             return
+        from a3c_ptf import rollout_kernel  # numba: only the PTF processes import it
+
         first = actors[0]
-        self.discrete, self.act_fn = first.discrete, ACTIVATIONS[first.activation].torch
+        self._forward = rollout_kernel.sources_forward
+        self.discrete = first.discrete
+        self.act = rollout_kernel.ACTIVATION_CODES[first.activation]
         self.std_max = getattr(first, "std_max", 0.0)
         self.std_min = getattr(first, "std_min", 0.0)
         heads = ("logits_head",) if first.discrete else ("mean_head", "std_head")
 
-        def stack(get):
-            return (torch.stack([get(a).weight.detach().T for a in actors]).contiguous(),
-                    torch.stack([get(a).bias.detach()[None] for a in actors]).contiguous())
+        def stack(layers):
+            return (tuple(np.stack([l.weight.detach().numpy() for l in per]) for per in layers),
+                    tuple(np.stack([l.bias.detach().numpy() for l in per]) for per in layers))
 
-        self.layers = [stack(lambda a, i=i: a._linears[i]) for i in range(len(first._linears))]
-        self.heads = [stack(lambda a, h=h: getattr(a, h)) for h in heads]
+        self.layers = stack([[a._linears[i] for a in actors] for i in range(len(first._linears))])
+        self.heads = stack([[getattr(a, h) for a in actors] for h in heads])
+        self.constant = np.array([not any(w[i].any() for w in self.heads[0])
+                                  for i in range(len(actors))])
 
-    @torch.no_grad()
     def __call__(self, obs: torch.Tensor) -> tuple[torch.Tensor, ...]:
         """``(probs[T,n,A],)`` or ``(μ, σ)[T,n,D]``, as :func:`evaluate_sources` (σ at most
         ``std_ceiling``)."""
-        out = self._evaluate(obs)
-        if self.std_ceiling and len(out) == 2:
-            return out[0], out[1].clamp_max(self.std_ceiling)
-        return out
-
-    def _evaluate(self, obs: torch.Tensor) -> tuple[torch.Tensor, ...]:
         if not self.stacked:
-            return evaluate_sources(self.sources, obs)
-        h = obs.unsqueeze(0).expand(len(self.sources), *obs.shape)
-        for w, b in self.layers:
-            h = self.act_fn(torch.baddbmm(b, h, w))
-        out = [torch.baddbmm(b, h, w).transpose(0, 1) for w, b in self.heads]
+            out = evaluate_sources(self.sources, obs)
+            if self.std_ceiling and len(out) == 2:
+                return out[0], out[1].clamp_max(self.std_ceiling)
+            return out
+        x = np.ascontiguousarray(as_numpy(obs), dtype=np.float32)
+        out = self._forward(x, *self.layers, self.act, *self.heads, self.constant,
+                            self.discrete)
         if self.discrete:
-            return (torch.softmax(out[0], dim=-1),)
-        return gaussian_head(out[0], out[1], self.std_max, self.std_min)
+            return (torch.from_numpy(out[0]),)
+        mean, std = np.tanh(out[0]), numpy_std(out[1], self.std_max, self.std_min)
+        if self.std_ceiling:
+            np.minimum(std, np.float32(self.std_ceiling), out=std)
+        return torch.from_numpy(mean), torch.from_numpy(std.astype(np.float32, copy=False))
 
 
 def _same_shape(a, b) -> bool:

@@ -1,5 +1,6 @@
-"""The workers' side of the option module: ε-greedy over options, its ε, the applicability masks,
-the termination draw, and the constants of ξ (Eq. (5)).
+"""The workers' side of the option module: the ε schedule, the applicability masks, and the
+constants of ξ (Eq. (5)); the call-and-return's draws and ε-greedy choice are compiled, in
+``a3c_ptf/rollout_kernel.py``.
 
 The option-value and termination equations themselves are the option learner's, in numpy:
 ``a3c_ptf/option_steps.py``.
@@ -30,29 +31,6 @@ class EpsilonSchedule:
     def value(self, episodes_since_learning_start: int) -> float:
         """max(end, start − decay·episodes); the caller passes 0 before option learning starts."""
         return max(self.end, self.start - self.decay * max(0, episodes_since_learning_start))
-
-
-def epsilon_greedy(q: np.ndarray, epsilon: float, rng: np.random.Generator,
-                   greedy: int = -1) -> int:
-    """Policy over options (paper §3.3): uniform with probability ε, else argmax with random tie-break.
-
-    ``greedy`` ≥ 0: q's argmax, from a caller that found it for many rows at once and knows it is
-    the only maximum (:func:`sole_argmax`); the draws are the same either way.
-    """
-    q = np.asarray(q)
-    if rng.random() < epsilon:
-        return int(rng.integers(q.shape[0]))
-    if greedy >= 0:
-        return greedy
-    best = np.flatnonzero(q == q.max())
-    return int(best[0]) if best.size == 1 else int(rng.choice(best))
-
-
-def sole_argmax(q: np.ndarray) -> list[int]:
-    """Per row of ``q`` [T, n]: its argmax if that is its only maximum, else −1 (a tie)."""
-    greedy = q.argmax(1)
-    unique = (q == q[np.arange(len(q)), greedy][:, None]).sum(1) == 1
-    return np.where(unique, greedy, -1).tolist()
 
 
 def as_numpy(x) -> np.ndarray:
@@ -95,9 +73,3 @@ def applicability_mask_continuous(
     if active:
         _mark_active(inside, options)
     return torch.from_numpy(inside.astype(np.float32))
-
-
-def sample_termination(beta: float, rng: np.random.Generator) -> bool:
-    """Call-and-return: the active option ends at s′ with probability β(s′,o) (Alg. 1 l. 12);
-    compared as Python floats, as ``CallAndReturn.play_rollout`` compares them."""
-    return rng.random() < float(beta)

@@ -17,10 +17,8 @@ from a3c_ptf.options import (
     EpsilonSchedule,
     applicability_mask_continuous,
     applicability_mask_discrete,
-    epsilon_greedy,
-    sample_termination,
-    sole_argmax,
 )
+from a3c_ptf.rollout_kernel import epsilon_greedy, play_options
 from tests.oracles import adaptive_xi, option_value_loss, option_value_upon_arrival, termination_loss
 
 
@@ -169,25 +167,34 @@ def test_epsilon_schedule():
 
 
 def test_epsilon_greedy():
-    rng = np.random.default_rng(0)
-    assert {epsilon_greedy(np.array([0.1, 0.9, 0.3]), 0.0, rng) for _ in range(100)} == {1}
-    # ties between options 0 and 2: each ≈ 1000 of 2000 (binomial sd ≈ 22)
-    ties = np.bincount([epsilon_greedy(np.array([1.0, 0.0, 1.0]), 0.0, rng) for _ in range(2000)], minlength=3)
-    assert ties[1] == 0 and abs(ties[0] - 1000) < 100
-    # ε = 1: uniform over 4 options, each ≈ 500 (sd ≈ 19) despite option 2's large value
-    uniform = np.bincount([epsilon_greedy(np.array([0.0, 0.0, 10.0, 0.0]), 1.0, rng) for _ in range(2000)], minlength=4)
-    assert np.all(np.abs(uniform - 500) < 80)
+    # (u_ε, u_o): explore iff u_ε < ε, then option ⌊u_o·n⌋; else the argmax, ties by u_o
+    q = np.array([0.1, 0.9, 0.3], np.float32)
+    assert [epsilon_greedy(q, 0.0, 0.0, u) for u in (0.0, 0.5, 0.999)] == [1, 1, 1]
+    assert [epsilon_greedy(q, 0.5, 0.49, u) for u in (0.0, 0.34, 0.67, 0.999)] == [0, 1, 2, 2]
+    assert epsilon_greedy(q, 0.5, 0.5, 0.0) == 1  # u_ε = ε: greedy
+    ties = np.array([1.0, 0.0, 1.0, 1.0], np.float32)  # three maxima: 0, 2, 3
+    assert [epsilon_greedy(ties, 0.0, 0.9, u) for u in (0.0, 0.34, 0.67, 0.999)] == [0, 2, 3, 3]
+    rng = np.random.default_rng(0)  # drawn uniforms: each tied maximum ≈ 1000 of 3000 (sd ≈ 26)
+    picks = np.bincount([epsilon_greedy(ties, 0.0, *rng.random(2)) for _ in range(3000)],
+                        minlength=4)
+    assert picks[1] == 0 and np.all(np.abs(picks[[0, 2, 3]] - 1000) < 100)
 
 
-def test_a_known_sole_argmax_gives_epsilon_greedy_the_same_draws():
-    q = np.array([[0.1, 0.9, 0.3], [1.0, 0.0, 1.0]])
-    assert sole_argmax(q) == [1, -1]  # row 1 is a tie
-    for epsilon in (0.0, 0.5, 1.0):
-        a, b = np.random.default_rng(3), np.random.default_rng(3)
-        for row, greedy in zip(q, sole_argmax(q)):
-            got = [epsilon_greedy(row, epsilon, a, greedy) for _ in range(50)]
-            assert got == [epsilon_greedy(row, epsilon, b) for _ in range(50)]
-        assert a.random() == b.random()  # and the generators are left in the same state
+def test_call_and_return_ends_an_option_iff_its_draw_is_below_beta():
+    # Q and β on s_0 … s_3; option 0 active; draws (u_β, u_ε, u_o) per step after which it may end
+    q = np.array([[0, 0], [0, 1], [1, 0], [1, 0]], np.float32)
+    beta = np.array([[0.5, 0.5], [0.3, 0.9], [0.2, 0.7], [0.6, 0.1]], np.float32)
+    draws = np.array([[0.35, 0.9, 0.0],   # 0.35 < β(s_1, 0) = 0.3? no: option 0 stays
+                      [0.1, 0.9, 0.0],    # 0.1 < 0.2: ends; greedy on Q(s_2) = [1, 0] → 0
+                      [0.05, 0.1, 0.7]])  # 0.05 < 0.6: ends; u_ε 0.1 < ε 0.2 → ⌊0.7·2⌋ = 1
+    counts = np.zeros(2, np.int64)
+    options, active, last, switches = play_options(q, beta, draws, 0, 0.2, 3, counts)
+    assert options.tolist() == [0, 0, 0] and last == 1 and switches == 1
+    np.testing.assert_allclose(active, [0.5, 0.3, 0.2])  # β(s_t, o_t)
+    assert counts.tolist() == [3, 0]
+    # the episode ended at s_3: one draw fewer, and the option cannot end there
+    options, _, last, switches = play_options(q, beta, draws[:2], 0, 0.2, 3, counts)
+    assert last == 0 and switches == 0 and counts.tolist() == [6, 0]
 
 
 def test_applicability_mask_discrete():
@@ -232,14 +239,6 @@ def test_applicability_mask_continuous():
                                    self_option=True)
     torch.testing.assert_close(with_self, torch.tensor([[1.0, 0.0, 0.0, 1.0],
                                                         [1.0, 1.0, 0.0, 1.0]]))
-
-
-def test_sample_termination():
-    rng = np.random.default_rng(0)
-    assert not any(sample_termination(0.0, rng) for _ in range(200))
-    assert all(sample_termination(1.0, rng) for _ in range(200))
-    # P = 0.3: ≈ 1500 of 5000 (sd ≈ 32)
-    assert abs(sum(sample_termination(0.3, rng) for _ in range(5000)) - 1500) < 130
 
 
 def test_relative_xi_is_a_thousandth_of_the_mean_absolute_option_value():

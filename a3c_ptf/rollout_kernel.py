@@ -1,0 +1,159 @@
+"""The workers' call-and-return (Alg. 1 l. 6 and 12) as compiled (numba) functions.
+
+A PTF worker plays a finished rollout's options after it (they never steer π): the option
+network's forward on ``s_0 … s_T``, then, step by step, the termination draw against
+β(s_{t+1}, o) and, where the option ends, the ε-greedy choice on Q(s_{t+1}, ·). In numpy and
+Python that is ~25 calls of a few µs for a rollout of ~25 steps; here it is one call.
+
+The draws: every choice point (an episode's start, and each step after which the active option
+may end) takes one row ``(u_β, u_ε, u_o)`` of uniforms from the worker's generator. The option
+ends iff ``u_β < β(s′, o)``; the new one is then uniform over the options iff ``u_ε < ε``
+(``⌊u_o·n⌋``), else Q's argmax, ties broken by ``u_o`` among the maxima. One row per point,
+whatever happens at it, so a rollout's rows can be drawn at once and the step-by-step path
+(``--execute-options``, Deep-CAPS) draws the very same numbers.
+
+Importing this module imports numba. The first call compiles (a few seconds); ``cache=True``
+keeps the machine code in ``__pycache__`` beside this file for later processes.
+"""
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+#: The hidden activations the kernel computes, by the code it takes (a3c_ptf/networks.py names).
+ACTIVATION_CODES = {"relu": 0, "relu6": 1, "tanh": 2}
+
+# Reassociation and fused multiply-adds let the compiler vectorise the elementwise loops; the
+# outputs agree with the torch network to float32 rounding, not bit for bit.
+_FAST = {"reassoc", "contract"}
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST, error_model="numpy")
+def _dense(x, weight, bias, act):
+    """act(x @ weightᵀ + bias) for rows x [B, in], weight [out, in] as torch stores it; act −1:
+    linear. The product is BLAS's (numba calls it without numpy's per-call cost)."""
+    out = x @ weight.T
+    for r in range(out.shape[0]):
+        for k in range(out.shape[1]):
+            s = out[r, k] + bias[k]
+            if act == 0:
+                s = max(s, np.float32(0.0))
+            elif act == 1:
+                s = min(max(s, np.float32(0.0)), np.float32(6.0))
+            elif act == 2:
+                s = np.tanh(s)
+            out[r, k] = s
+    return out
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST, error_model="numpy")
+def option_forward(x, weights, biases, act, q_weight, q_bias, beta_weight, beta_bias, q_tanh):
+    """(Q [B, n], β [B, n]) of the option network on rows x [B, obs] (its trunk ``weights`` and
+    ``biases``, then the linear Q head, through tanh if ``q_tanh``, and the sigmoid β head)."""
+    h = x
+    for i in range(len(weights)):
+        h = _dense(h, weights[i], biases[i], act)
+    q = _dense(h, q_weight, q_bias, 2 if q_tanh else -1)
+    beta = _dense(h, beta_weight, beta_bias, -1)
+    for r in range(beta.shape[0]):
+        for k in range(beta.shape[1]):
+            beta[r, k] = 1.0 / (1.0 + np.exp(-beta[r, k]))
+    return q, beta
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def epsilon_greedy(q, epsilon, u_explore, u_pick):
+    """The policy over options (the paper's §3.3) on Q(s, ·): uniform iff ``u_explore < ε``
+    (option ⌊u_pick·n⌋), else the argmax, ties broken uniformly by ``u_pick``."""
+    n = q.shape[0]
+    if u_explore < epsilon:
+        return min(int(u_pick * n), n - 1)
+    best, ties = q[0], 1
+    for o in range(1, n):
+        if q[o] > best:
+            best, ties = q[o], 1
+        elif q[o] == best:
+            ties += 1
+    pick = min(int(u_pick * ties), ties - 1)
+    for o in range(n):
+        if q[o] == best:
+            if pick == 0:
+                return o
+            pick -= 1
+    return n - 1  # not reached (NaN values: no maximum)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def play_options(q, beta, draws, option, epsilon, steps, option_steps):
+    """Call-and-return over ``steps`` steps, Q and β on ``s_0 … s_T``: (o_0 … o_{T−1},
+    β(s_t, o_t), the option active after the last step, the switches). ``draws`` has a row per
+    step after which the option may end (``steps``, or one fewer if the episode ended at s_T);
+    ``option_steps`` counts each option's steps, in place."""
+    options = np.empty(steps, np.int64)
+    active_beta = np.empty(steps, np.float32)
+    switches = 0
+    for t in range(steps):
+        options[t] = option
+        active_beta[t] = beta[t, option]
+        option_steps[option] += 1
+        if t < draws.shape[0] and draws[t, 0] < beta[t + 1, option]:
+            new = epsilon_greedy(q[t + 1], epsilon, draws[t, 1], draws[t, 2])
+            if new != option:
+                switches += 1
+            option = new
+    return options, active_beta, option, switches
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST, error_model="numpy")
+def sources_forward(x, weights, biases, act, head_weights, head_biases, constant, softmax):
+    """Every source's linear heads on rows x [T, obs]: a [T, n, out] array per head, the first
+    through a softmax if ``softmax`` (discrete sources' probabilities). The sources' layers are
+    stacked, ``[n, out, in]`` weights and ``[n, out]`` biases per layer, as torch stores them.
+    A source marked ``constant`` (its heads' weights all zero: a primitive policy) outputs its
+    heads' biases in every state, so its layers are not computed."""
+    n, rows = head_weights[0].shape[0], x.shape[0]
+    outs = [np.empty((rows, n, w.shape[1]), np.float32) for w in head_weights]
+    for i in range(n):
+        if constant[i]:
+            for head in range(len(head_weights)):
+                outs[head][:, i, :] = head_biases[head][i]
+            continue
+        h = x
+        for layer in range(len(weights)):
+            h = _dense(h, weights[layer][i], biases[layer][i], act)
+        for head in range(len(head_weights)):
+            z = _dense(h, head_weights[head][i], head_biases[head][i], -1)
+            outs[head][:, i, :] = z
+    if softmax:
+        probs = outs[0]
+        for r in range(rows):
+            for i in range(n):
+                top = probs[r, i, :].max()
+                total = np.float32(0.0)
+                for a in range(probs.shape[2]):
+                    e = np.exp(probs[r, i, a] - top)
+                    probs[r, i, a] = e
+                    total += e
+                for a in range(probs.shape[2]):
+                    probs[r, i, a] /= total
+    return outs
+
+
+def warm_up() -> None:
+    """Compile (or load from the cache) the signatures runs use: option trunks and source stacks
+    of one and two hidden layers, discrete and Gaussian sources."""
+    zeros = np.zeros
+    x = zeros((3, 2), np.float32)
+    for depth in (1, 2):
+        layers = tuple(zeros((2, 2), np.float32) for _ in range(depth))
+        biases = tuple(zeros(2, np.float32) for _ in range(depth))
+        head = zeros((2, 2), np.float32), zeros(2, np.float32)
+        q, beta = option_forward(x, layers, biases, 0, *head, *head, False)
+        stacked = tuple(zeros((1, 2, 2), np.float32) for _ in range(depth))
+        stacked_biases = tuple(zeros((1, 2), np.float32) for _ in range(depth))
+        for heads in (1, 2):
+            sources_forward(x, stacked, stacked_biases, 0,
+                            tuple(zeros((1, 2, 2), np.float32) for _ in range(heads)),
+                            tuple(zeros((1, 2), np.float32) for _ in range(heads)),
+                            zeros(1, np.bool_), heads == 1)
+    play_options(q, beta, zeros((2, 3)), 0, 0.5, 2, zeros(2, np.int64))
