@@ -174,16 +174,24 @@ class ParameterStore:
         with torch.no_grad():
             self._tensors = [p.detach().clone().share_memory_() for p in module.parameters()]
         self._seq = torch.zeros(1, dtype=torch.int64).share_memory_()
+        self._checked: dict[nn.Module, list[nn.Parameter]] = {}  # per process: not pickled
+
+    def __getstate__(self) -> dict:
+        return {**self.__dict__, "_checked": {}}
 
     @property
     def version(self) -> int:
         """Number of completed publications."""
-        return int(self._seq[0]) // 2
+        return self._seq.item() // 2
 
     def _check(self, module: nn.Module) -> list[nn.Parameter]:
-        params = list(module.parameters())
-        if [p.shape for p in params] != [t.shape for t in self._tensors]:
-            raise ValueError("module's parameter shapes do not match this ParameterStore")
+        # A reader pulls once per rollout: its parameter list is checked once and kept.
+        params = self._checked.get(module)
+        if params is None:
+            params = list(module.parameters())
+            if [p.shape for p in params] != [t.shape for t in self._tensors]:
+                raise ValueError("module's parameter shapes do not match this ParameterStore")
+            self._checked[module] = params
         return params
 
     @torch.no_grad()
@@ -194,7 +202,7 @@ class ParameterStore:
         for dst, src in zip(self._tensors, params):
             dst.copy_(src)
         self._seq.add_(1)
-        return int(self._seq[0]) // 2
+        return self._seq.item() // 2
 
     def recover(self) -> bool:
         """After the writer died: end a publication it left half-done; True if there was one.
@@ -205,7 +213,7 @@ class ParameterStore:
         publication, part new: each tensor is one or the other, or itself half-copied); they
         still form a network, and the next writer's first ``publish`` replaces them whole.
         """
-        if int(self._seq[0]) % 2 == 0:
+        if self._seq.item() % 2 == 0:
             return False
         self._seq.add_(1)  # a new version, so readers re-pull whatever is there now
         return True
@@ -216,11 +224,10 @@ class ParameterStore:
         params = self._check(module)
         deadline = time.monotonic() + timeout_s
         while True:
-            before = int(self._seq[0])
+            before = self._seq.item()
             if before % 2 == 0:
-                for dst, src in zip(params, self._tensors):
-                    dst.copy_(src)
-                if int(self._seq[0]) == before:
+                torch._foreach_copy_(params, self._tensors)
+                if self._seq.item() == before:
                     return before // 2
             if time.monotonic() > deadline:
                 raise TimeoutError("ParameterStore: the writer has held the store for too long (did it die?)")
