@@ -2,7 +2,8 @@
 """Where a worker's time goes: cProfile of the A3C and the PTF-A3C worker on one task.
 
   python benchmarks/worker_profile.py [--task grid-gprime] [--steps 30000] [--top 25]
-                                     [--plain] [--cache PART ...] [--preset paper]
+                                     [--plain | --interleave] [--cache PART ...]
+                                     [--preset paper]
 
 Each algorithm's worker is built as ``--serial`` builds it (workers/serial.py: the run
 context, the worker class, its seams), and its ``rollout_and_update`` (Alg. 1: the rollout, the
@@ -14,6 +15,8 @@ its network as they would. Printed per algorithm: env steps/s inside the profile
 slows Python calls, so it is below a run's), then the top entries by own time, in ms per 1000
 env steps, and a few cumulative ones that group a worker's phases. ``--plain`` times the same
 rollouts without the profiler and prints PTF-A3C's steps/s as a multiple of A3C's;
+``--interleave`` does so with the two workers' rollouts taken in turn (a drift of the machine's
+speed then falls on both alike);
 ``--cache push sources options`` makes those PTF parts free (an ablation: what the worker would
 make without them). ``--preset default`` builds the runs as ``launch.py`` builds them with no
 flags (on pinball: eight options, the relative scale); the paper's preset is the default here.
@@ -76,42 +79,83 @@ def cache_parts(worker, parts) -> None:
             np.zeros(len(states) - 1, np.int64), np.full(len(states) - 1, 0.1, np.float32))
 
 
+class ProfiledWorker:
+    """One algorithm's worker, built as ``--serial`` builds it, stepped a rollout at a time; the
+    first ``warmup`` env steps are not counted."""
+
+    def __init__(self, algo: str, task: str, seed: int = 1, cached=(), warmup: int = WARMUP,
+                 preset: str = "paper", profile: bool = False):
+        self._dir = tempfile.TemporaryDirectory()
+        cfg = resolve(dict(algo=algo, task=task, workers=1, total_steps=10 ** 9,
+                           logdir=self._dir.name, run_name="profile", seed=seed, serial=True,
+                           checkpoint_every=1e9, preset=preset))
+        self.run = SerialRun(cfg, quiet=True)
+        self.run.start_children()
+        self.worker, self.learner = self.run.worker, self.run.learner
+        if self.worker.ptf:
+            cache_parts(self.worker, cached)
+        self.counters = self.run.ctx.counters
+        self.prof = cProfile.Profile() if profile else None
+        self.warmup, self.spent, self.counted_from = warmup, 0.0, None
+
+    @property
+    def steps(self) -> int:
+        """Env steps counted so far."""
+        if self.counted_from is None:
+            return 0
+        return self.counters.get(Counter.ENV_STEPS) - self.counted_from
+
+    def rollout(self) -> None:
+        """One ``rollout_and_update``, timed once past the warm-up; then the learner's and the
+        supervisor's share, untimed (in a run they are other processes)."""
+        if self.counted_from is None and self.counters.get(Counter.ENV_STEPS) >= self.warmup:
+            self.counted_from = self.counters.get(Counter.ENV_STEPS)
+        counting = self.counted_from is not None
+        t0 = time.perf_counter()
+        if self.prof is not None and counting:
+            self.prof.enable()
+        self.worker.rollout_and_update()
+        if self.prof is not None and counting:
+            self.prof.disable()
+        if counting:
+            self.spent += time.perf_counter() - t0
+        if self.learner is not None:
+            self.learner.drain()
+        while True:
+            try:
+                self.run.ctx.metrics.get_nowait()
+            except Exception:  # noqa: BLE001  (empty)
+                break
+
+    def close(self) -> None:
+        self._dir.cleanup()
+
+
 def profile_worker(algo: str, task: str, steps: int, seed: int = 1, plain: bool = False,
                    cached=(), warmup: int = WARMUP, preset: str = "paper"):
     """(env steps, seconds, pstats.Stats or None) of ``steps`` env steps of one worker, the first
     ``warmup`` steps not counted; ``plain``: timed without the profiler."""
-    with tempfile.TemporaryDirectory() as d:
-        cfg = resolve(dict(algo=algo, task=task, workers=1, total_steps=10 ** 9, logdir=d,
-                           run_name="profile", seed=seed, serial=True, checkpoint_every=1e9,
-                           preset=preset))
-        run = SerialRun(cfg, quiet=True)
-        run.start_children()
-        worker, learner = run.worker, run.learner
-        if worker.ptf:
-            cache_parts(worker, cached)
-        prof = None if plain else cProfile.Profile()
-        counters = run.ctx.counters
-        spent, counted_from = 0.0, None
-        while counters.get(Counter.ENV_STEPS) < steps + warmup:
-            if counted_from is None and counters.get(Counter.ENV_STEPS) >= warmup:
-                counted_from = counters.get(Counter.ENV_STEPS)
-            t0 = time.perf_counter()
-            if prof is not None and counted_from is not None:
-                prof.enable()
-            worker.rollout_and_update()
-            if prof is not None and counted_from is not None:
-                prof.disable()
-            if counted_from is not None:
-                spent += time.perf_counter() - t0
-            if learner is not None:
-                learner.drain()  # the learner's process, not the worker's time
-            while True:  # the supervisor's messages, likewise
-                try:
-                    run.ctx.metrics.get_nowait()
-                except Exception:  # noqa: BLE001  (empty)
-                    break
-        n = counters.get(Counter.ENV_STEPS) - counted_from
-        return n, spent, (pstats.Stats(prof) if prof is not None else None)
+    w = ProfiledWorker(algo, task, seed, cached, warmup, preset, profile=not plain)
+    try:
+        while w.steps < steps:
+            w.rollout()
+        return w.steps, w.spent, (pstats.Stats(w.prof) if w.prof is not None else None)
+    finally:
+        w.close()
+
+
+def interleaved(algos, task: str, steps: int, cached=(), preset: str = "paper"):
+    """{algo: (env steps, seconds)} with the workers' rollouts taken in turn, without the
+    profiler: a slow spell of the machine falls on every algorithm alike."""
+    ws = {a: ProfiledWorker(a, task, cached=cached, preset=preset) for a in algos}
+    try:
+        while min(w.steps for w in ws.values()) < steps:
+            for w in ws.values():
+                w.rollout()
+        return {a: (w.steps, w.spent) for a, w in ws.items()}
+    finally:
+        for w in ws.values():
+            w.close()
 
 
 def _name(func) -> str:
@@ -145,6 +189,9 @@ def main() -> int:
     p.add_argument("--top", type=int, default=25, help="entries by own time to print")
     p.add_argument("--plain", action="store_true",
                    help="time the rollouts without the profiler (its overhead is per call)")
+    p.add_argument("--interleave", action="store_true",
+                   help="without the profiler, the algorithms' rollouts in turn (the fairest "
+                        "ratio on a machine whose speed drifts)")
     p.add_argument("--cache", nargs="*", default=[], choices=CACHEABLE, metavar="PART",
                    help=f"PTF parts made free, an ablation: any of {', '.join(CACHEABLE)}")
     p.add_argument("--preset", default="paper", choices=PRESETS,
@@ -154,7 +201,12 @@ def main() -> int:
     print(f"load average {' '.join(open('/proc/loadavg').read().split()[:3])} (start); "
           f"{ns.task}, {ns.steps:,} env steps per worker")
     per_step = {}
-    for algo in ns.algos:
+    if ns.interleave:
+        for algo, (n, spent) in interleaved(ns.algos, ns.task, ns.steps, ns.cache,
+                                            ns.preset).items():
+            per_step[algo] = spent / n
+            report(algo, n, spent, None, ns.top)
+    for algo in ns.algos if not ns.interleave else ():
         n, spent, stats = profile_worker(algo, ns.task, ns.steps, plain=ns.plain,
                                          cached=ns.cache, preset=ns.preset)
         per_step[algo] = spent / n
