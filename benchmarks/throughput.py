@@ -2,6 +2,7 @@
 """Training throughput: env steps/s of A3C and PTF-A3C for 1 and 2 workers, and the ceiling.
 
   python benchmarks/throughput.py [--steps 150000] [--tasks grid-gprime pinball-gprime]
+  python benchmarks/throughput.py --repeat 6 --steps 60000   (PTF-A3C's 1-worker ratio to A3C)
 
 Each line is one short real training run (the supervisor, its workers and, for PTF-A3C, the
 option learner); steps/s is measured between the first and the last progress row, so process
@@ -13,6 +14,7 @@ from __future__ import annotations
 import argparse
 import csv
 import os
+import statistics
 import sys
 import tempfile
 import time
@@ -72,6 +74,26 @@ def training_speed(algo: str, task: str, workers: int, steps: int, learner_nice:
                 "wall": float(last["wall_s"]), "env_steps": counters["env_steps"]}
 
 
+def repeated(ns) -> int:
+    """``--repeat``: each algorithm's 1-worker steps/s, in turn, ``ns.repeat`` times per task."""
+    print(f"load average {' '.join(open('/proc/loadavg').read().split()[:3])} (start)")
+    for task in ns.tasks:
+        ratios = {a: [] for a in ns.algos if a != "a3c"}
+        for i in range(ns.repeat):
+            sps = {a: training_speed(a, task, 1, ns.steps, ns.learner_nice)["sps"]
+                   for a in (ns.algos if i % 2 == 0 else ns.algos[::-1])}
+            line = "  ".join(f"{a} {v:,.0f}" for a, v in sps.items())
+            for a in ratios:
+                ratios[a].append(sps[a] / sps["a3c"])
+            print(f"{task:15s} pair {i + 1}  {line} steps/s  "
+                  + "  ".join(f"{a} {r[-1]:.3f}× A3C" for a, r in ratios.items()), flush=True)
+        for a, r in ratios.items():
+            print(f"{task:15s} {a}: median {statistics.median(r):.3f}× A3C's steps/s over "
+                  f"{len(r)} pairs (min {min(r):.3f}, max {max(r):.3f})", flush=True)
+    print(f"load average {' '.join(open('/proc/loadavg').read().split()[:3])} (end)")
+    return 0
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--steps", type=int, default=150_000, help="env steps per run and worker")
@@ -80,7 +102,15 @@ def main() -> int:
     p.add_argument("--workers", nargs="+", type=int, default=[1, 2])
     p.add_argument("--learner-nice", type=int, default=0, help="the PTF runs' --learner-nice")
     p.add_argument("--no-ceiling", action="store_true", help="skip the env-only ceiling")
+    p.add_argument("--repeat", type=int, default=1, metavar="N",
+                   help="run the algorithms in turn N times (1 worker each) and print every "
+                        "pair's ratio to A3C and their median: a drift of the machine's speed "
+                        "then falls on both alike")
     ns = p.parse_args()
+    if ns.repeat > 1:
+        if "a3c" not in ns.algos:
+            p.error("--repeat needs a3c among --algos (its ratios are to A3C's steps/s)")
+        return repeated(ns)
     for task in ns.tasks:
         for w in [] if ns.no_ceiling else ns.workers:
             print(f"{task:15s} workers {w}  env-only ceiling        {env_ceiling(task, w):>9,.0f} "
