@@ -12,9 +12,8 @@ import numpy as np
 import torch
 
 from a3c_ptf.contract import TRANSITION_FIELDS, Counter, Seams
-from a3c_ptf.networks import OptionNetwork, build_option_network, linears, numpy_std
-from a3c_ptf.options import (EpsilonSchedule, applicability_mask_continuous,
-                             applicability_mask_discrete, as_numpy)
+from a3c_ptf.networks import MIN_STD, OptionNetwork, build_option_network, linears
+from a3c_ptf.options import EpsilonSchedule, as_numpy
 from a3c_ptf.transfer import BUDGET_CLOCK
 
 
@@ -149,11 +148,15 @@ class SourceStack:
 
     The sources are fixed, so their weights are stacked once, ``[n, out, in]`` per layer
     (a3c_ptf/rollout_kernel.py ``sources_forward``); a rollout batch then costs one call for all
-    sources instead of a few torch calls per source. Sources of different shapes (user-supplied
-    files) fall back to :func:`evaluate_sources`.
+    sources instead of a few torch calls per source, and :meth:`targets` adds the mask and the
+    active sources in the same call. Sources of different shapes (user-supplied files) fall
+    back to :func:`evaluate_sources`.
     """
 
     def __init__(self, sources, std_ceiling: float = 0.0):
+        from a3c_ptf import rollout_kernel  # numba: only the PTF processes import it
+
+        self._kernel = rollout_kernel
         self.sources = list(sources)
         self.std_ceiling = std_ceiling  # continuous: σ taken as at most this (0: as it is)
         actors = [s.actor for s in self.sources]
@@ -162,42 +165,61 @@ class SourceStack:
                         and all(_same_shape(actors[0], a) for a in actors[1:]))
         if not self.stacked:
             return
-        from a3c_ptf import rollout_kernel  # numba: only the PTF processes import it
-
         first = actors[0]
-        self._forward = rollout_kernel.sources_forward
         self.discrete = first.discrete
-        self.act = rollout_kernel.ACTIVATION_CODES[first.activation]
-        self.std_max = getattr(first, "std_max", 0.0)
-        self.std_min = getattr(first, "std_min", 0.0)
         heads = ("logits_head",) if first.discrete else ("mean_head", "std_head")
 
         def stack(layers):
             return (tuple(np.stack([l.weight.detach().numpy() for l in per]) for per in layers),
                     tuple(np.stack([l.bias.detach().numpy() for l in per]) for per in layers))
 
-        self.layers = stack([[a._linears[i] for a in actors] for i in range(len(first._linears))])
-        self.heads = stack([[getattr(a, h) for a in actors] for h in heads])
-        self.constant = np.array([not any(w[i].any() for w in self.heads[0])
-                                  for i in range(len(actors))])
+        layers = stack([[a._linears[i] for a in actors] for i in range(len(first._linears))])
+        heads = stack([[getattr(a, h) for a in actors] for h in heads])
+        constant = np.array([not any(w[i].any() for w in heads[0]) for i in range(len(actors))])
+        # sources_forward's arguments after the rows: the layers, the heads, σ's floor and bounds
+        self._args = (*layers, rollout_kernel.ACTIVATION_CODES[first.activation], *heads,
+                      constant, first.discrete, float(getattr(first, "std_min", 0.0) or MIN_STD),
+                      float(getattr(first, "std_max", 0.0)), float(std_ceiling))
 
-    def __call__(self, obs: torch.Tensor) -> tuple[torch.Tensor, ...]:
+    def __call__(self, obs) -> tuple[torch.Tensor, ...]:
         """``(probs[T,n,A],)`` or ``(μ, σ)[T,n,D]``, as :func:`evaluate_sources` (σ at most
         ``std_ceiling``)."""
         if not self.stacked:
-            out = evaluate_sources(self.sources, obs)
+            out = evaluate_sources(self.sources, torch.as_tensor(obs))
             if self.std_ceiling and len(out) == 2:
                 return out[0], out[1].clamp_max(self.std_ceiling)
             return out
         x = np.ascontiguousarray(as_numpy(obs), dtype=np.float32)
-        out = self._forward(x, *self.layers, self.act, *self.heads, self.constant,
-                            self.discrete)
-        if self.discrete:
-            return (torch.from_numpy(out[0]),)
-        mean, std = np.tanh(out[0]), numpy_std(out[1], self.std_max, self.std_min)
-        if self.std_ceiling:
-            np.minimum(std, np.float32(self.std_ceiling), out=std)
-        return torch.from_numpy(mean), torch.from_numpy(std.astype(np.float32, copy=False))
+        return tuple(torch.from_numpy(o) for o in self._kernel.sources_forward(x, *self._args))
+
+    def targets(self, obs, actions, options, k: float, active: bool = True,
+                self_option: bool = False) -> tuple[tuple, np.ndarray, tuple]:
+        """A rollout's sources, applicability mask and active sources, in one compiled call:
+        (as :meth:`__call__`, :func:`applicability_mask`'s m in numpy, and
+        :func:`active_source_params` of the options, ``--self-option``'s π as source n − 1)."""
+        actions = _kernel_actions(actions)
+        options = np.ascontiguousarray(as_numpy(options), dtype=np.int64)
+        if not self.stacked:
+            stacked = self(obs)
+            mask, chosen = _targets(self._kernel, stacked, actions, options, k, active,
+                                    self_option)
+            return stacked, mask, tuple(chosen)
+        x = np.ascontiguousarray(as_numpy(obs), dtype=np.float32)
+        outs, mask, chosen = self._kernel.sources_and_targets(
+            x, *self._args, actions, options, float(k), active, int(self_option))
+        return tuple(torch.from_numpy(o) for o in outs), mask, tuple(chosen)
+
+
+def _kernel_actions(actions) -> np.ndarray:
+    """The executed actions as source_targets takes them: [T, 1] (discrete) or [T, D]."""
+    actions = as_numpy(actions)
+    return np.ascontiguousarray(actions.reshape(len(actions), -1))
+
+
+def _targets(kernel, stacked, actions, options, k, active, self_option):
+    params = [np.ascontiguousarray(as_numpy(p), dtype=np.float32) for p in stacked]
+    return kernel.source_targets(params[0], params[-1], len(params) == 1, actions, options,
+                                 float(k), active, int(self_option))
 
 
 def _same_shape(a, b) -> bool:
@@ -213,18 +235,18 @@ def active_source_params(stacked: tuple[torch.Tensor, ...], options: np.ndarray)
     return tuple(p.numpy()[idx, options] for p in stacked)
 
 
-def applicability_mask(stacked, actions: torch.Tensor, options: torch.Tensor,
-                       k: float, active: bool = True, self_option: bool = False) -> torch.Tensor:
-    """The applicability mask m (Alg. 2 l. 3) for discrete or continuous sources; ``active``
-    False leaves the active option out unless its source selects a (``--mask-active selected``);
-    ``self_option`` adds a last column of ones: π selects its own actions."""
-    if len(stacked) == 1:
-        mask = applicability_mask_discrete(stacked[0], actions, options, active)
-    else:
-        mask = applicability_mask_continuous(stacked[0], stacked[1], actions, options, k, active)
-    if self_option:
-        mask = torch.cat([mask, torch.ones(len(mask), 1)], 1)
-    return mask
+def applicability_mask(stacked, actions, options, k: float, active: bool = True,
+                       self_option: bool = False) -> np.ndarray:
+    """The applicability mask m (Alg. 2 l. 3), [T, n] float32 in numpy, for discrete or
+    continuous sources (a3c_ptf/rollout_kernel.py ``source_targets`` says when a source
+    selects a); ``active`` False leaves the active option out unless its source selects a
+    (``--mask-active selected``); ``self_option`` adds a last column of ones: π selects its own
+    actions."""
+    from a3c_ptf import rollout_kernel
+
+    options = np.ascontiguousarray(as_numpy(options), dtype=np.int64)
+    return _targets(rollout_kernel, stacked, _kernel_actions(actions), options, k, active,
+                    self_option)[0]
 
 
 def build_call_and_return(cfg, obs_dim: int, n_options: int, seams: Seams,

@@ -1,5 +1,5 @@
-"""The workers' side of the option module: the ε schedule, the applicability masks, and the
-constants of ξ (Eq. (5)); the call-and-return's draws and ε-greedy choice are compiled, in
+"""The workers' side of the option module: the ε schedule and the constants of ξ (Eq. (5)); the
+call-and-return's draws and ε-greedy choice, and the applicability masks, are compiled, in
 ``a3c_ptf/rollout_kernel.py``.
 
 The option-value and termination equations themselves are the option learner's, in numpy:
@@ -37,39 +37,3 @@ def as_numpy(x) -> np.ndarray:
     """A tensor's (detached) or an array-like's numpy view: the rollout's few numbers are
     cheaper in numpy than in torch."""
     return x.detach().numpy() if isinstance(x, Tensor) else np.asarray(x)
-
-
-def applicability_mask_discrete(source_probs: Tensor, actions: Tensor, options: Tensor,
-                                active: bool = True) -> Tensor:
-    """m_i = 1 iff i = o (unless ``active`` is False) or argmax_a π_i(a|s) = a, [B, n] float
-    (Alg. 2 l. 3).
-
-    Ties between a source's most probable actions go to the first one (as torch.argmax and
-    numpy's argmax both do). In numpy on the tensors' memory: a rollout's mask is a handful of
-    tiny operations, each ~5× dearer in torch.
-    """
-    mask = as_numpy(source_probs).argmax(-1) == as_numpy(actions).astype(np.int64)[:, None]
-    if active:
-        _mark_active(mask, options)
-    return torch.from_numpy(mask.astype(np.float32))
-
-
-def _mark_active(mask: np.ndarray, options) -> None:
-    """m_o = 1 for the active option o, on the steps where o is one of the mask's sources (not
-    ``--self-option``'s extra option, which has no column here)."""
-    options = as_numpy(options).astype(np.int64)
-    rows = np.flatnonzero(options < mask.shape[1])
-    mask[rows, options[rows]] = True
-
-
-def applicability_mask_continuous(
-    source_mean: Tensor, source_std: Tensor, actions: Tensor, options: Tensor, k: float = 1.0,
-    active: bool = True,
-) -> Tensor:
-    """m_i = 1 iff i = o (unless ``active`` is False) or |a_d − μ_i,d(s)| ≤ k·σ_i,d(s) in every
-    dimension d, [B, n] float (Alg. 2 l. 3)."""
-    inside = (np.abs(as_numpy(actions)[:, None, :] - as_numpy(source_mean))
-              <= k * as_numpy(source_std)).all(-1)
-    if active:
-        _mark_active(inside, options)
-    return torch.from_numpy(inside.astype(np.float32))

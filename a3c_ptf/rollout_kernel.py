@@ -105,12 +105,16 @@ def play_options(q, beta, draws, option, epsilon, steps, option_steps):
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST, error_model="numpy")
-def sources_forward(x, weights, biases, act, head_weights, head_biases, constant, softmax):
-    """Every source's linear heads on rows x [T, obs]: a [T, n, out] array per head, the first
-    through a softmax if ``softmax`` (discrete sources' probabilities). The sources' layers are
-    stacked, ``[n, out, in]`` weights and ``[n, out]`` biases per layer, as torch stores them.
-    A source marked ``constant`` (its heads' weights all zero: a primitive policy) outputs its
-    heads' biases in every state, so its layers are not computed."""
+def sources_forward(x, weights, biases, act, head_weights, head_biases, constant, discrete,
+                    std_floor, std_max, std_ceiling):
+    """Every source on rows x [T, obs]: ``[probs]`` [T, n, A] (``discrete``, a softmax of the
+    logits head) or ``[μ, σ]`` [T, n, D], μ = tanh of the mean head and σ = softplus of the std
+    head + ``std_floor``, bounded by ``std_max`` (σM/(σ + M), 0: none) and at most
+    ``std_ceiling`` (0: none), as a3c_ptf/networks.py's Gaussian head and ``numpy_std``.
+
+    The sources' layers are stacked, ``[n, out, in]`` weights and ``[n, out]`` biases per layer,
+    as torch stores them. A source marked ``constant`` (its heads' weights all zero: a primitive
+    policy) outputs its heads' biases in every state, so its layers are not computed."""
     n, rows = head_weights[0].shape[0], x.shape[0]
     outs = [np.empty((rows, n, w.shape[1]), np.float32) for w in head_weights]
     for i in range(n):
@@ -124,19 +128,90 @@ def sources_forward(x, weights, biases, act, head_weights, head_biases, constant
         for head in range(len(head_weights)):
             z = _dense(h, head_weights[head][i], head_biases[head][i], -1)
             outs[head][:, i, :] = z
-    if softmax:
-        probs = outs[0]
+    first = outs[0]
+    if discrete:
         for r in range(rows):
             for i in range(n):
-                top = probs[r, i, :].max()
+                top = first[r, i, :].max()
                 total = np.float32(0.0)
-                for a in range(probs.shape[2]):
-                    e = np.exp(probs[r, i, a] - top)
-                    probs[r, i, a] = e
+                for a in range(first.shape[2]):
+                    e = np.exp(first[r, i, a] - top)
+                    first[r, i, a] = e
                     total += e
-                for a in range(probs.shape[2]):
-                    probs[r, i, a] /= total
+                for a in range(first.shape[2]):
+                    first[r, i, a] /= total
+        return outs
+    second = outs[len(outs) - 1]
+    for r in range(rows):
+        for i in range(n):
+            for d in range(first.shape[2]):
+                first[r, i, d] = np.tanh(first[r, i, d])
+                z = second[r, i, d]  # softplus, as numpy's logaddexp(0, z) computes it
+                sigma = max(z, np.float32(0.0)) + np.log1p(np.exp(-abs(z))) + std_floor
+                if std_max > 0.0:
+                    sigma = sigma * std_max / (sigma + std_max)
+                if std_ceiling > 0.0:
+                    sigma = min(sigma, std_ceiling)
+                second[r, i, d] = sigma
     return outs
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def source_targets(first, second, discrete, actions, options, k, active, extra):
+    """The applicability mask m (Alg. 2 l. 3) and the active option's source (Eq. (7)'s target)
+    of a rollout, from the sources' ``(probs,)`` (``discrete``; ``second`` is then ignored) or
+    ``(μ, σ)``, [T, n, ·], the executed actions [T, 1] (discrete) or [T, D], and the options o_t.
+
+    m [T, n + extra] float32: m_i = 1 iff source i selects a_t (discrete: its most probable
+    action, ties to the first; continuous: |a_d − μ_i,d| ≤ k·σ_i,d in every dimension d), or
+    i = o_t if ``active``; the ``extra`` last columns are ones (``--self-option``: π selects its
+    own actions). An option o_t ≥ n (π itself) marks no source column; its step's source rows
+    are source n − 1's (its transfer weight is 0). Returns (m, [probs_o [T, A]] or
+    [μ_o, σ_o [T, D]])."""
+    rows, n, width = first.shape
+    mask = np.zeros((rows, n + extra), np.float32)
+    active_first = np.empty((rows, width), np.float32)
+    active_second = np.empty((rows, width if not discrete else 0), np.float32)
+    for t in range(rows):
+        for i in range(n):
+            if discrete:
+                best = 0
+                for a in range(1, width):
+                    if first[t, i, a] > first[t, i, best]:
+                        best = a
+                selects = best == actions[t, 0]
+            else:
+                selects = True
+                for d in range(width):
+                    if abs(actions[t, d] - first[t, i, d]) > k * second[t, i, d]:
+                        selects = False
+                        break
+            if selects:
+                mask[t, i] = 1.0
+        o = options[t]
+        if active and o < n:
+            mask[t, o] = 1.0
+        for j in range(n, n + extra):
+            mask[t, j] = 1.0
+        o = min(o, n - 1)
+        active_first[t, :] = first[t, o, :]
+        if not discrete:
+            active_second[t, :] = second[t, o, :]
+    if discrete:
+        return mask, [active_first]
+    return mask, [active_first, active_second]
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST, error_model="numpy")
+def sources_and_targets(x, weights, biases, act, head_weights, head_biases, constant, discrete,
+                        std_floor, std_max, std_ceiling, actions, options, k, active, extra):
+    """:func:`sources_forward` and :func:`source_targets` of a rollout in one call: (the
+    sources' outputs, m, the active option's source)."""
+    outs = sources_forward(x, weights, biases, act, head_weights, head_biases, constant, discrete,
+                           std_floor, std_max, std_ceiling)
+    mask, chosen = source_targets(outs[0], outs[len(outs) - 1], discrete, actions, options, k,
+                                  active, extra)
+    return outs, mask, chosen
 
 
 def warm_up() -> None:
@@ -144,6 +219,7 @@ def warm_up() -> None:
     of one and two hidden layers, discrete and Gaussian sources."""
     zeros = np.zeros
     x = zeros((3, 2), np.float32)
+    options = zeros(3, np.int64)
     for depth in (1, 2):
         layers = tuple(zeros((2, 2), np.float32) for _ in range(depth))
         biases = tuple(zeros(2, np.float32) for _ in range(depth))
@@ -151,9 +227,12 @@ def warm_up() -> None:
         q, beta = option_forward(x, layers, biases, 0, *head, *head, False)
         stacked = tuple(zeros((1, 2, 2), np.float32) for _ in range(depth))
         stacked_biases = tuple(zeros((1, 2), np.float32) for _ in range(depth))
-        for heads in (1, 2):
-            sources_forward(x, stacked, stacked_biases, 0,
-                            tuple(zeros((1, 2, 2), np.float32) for _ in range(heads)),
-                            tuple(zeros((1, 2), np.float32) for _ in range(heads)),
-                            zeros(1, np.bool_), heads == 1)
+        for heads, actions in ((1, zeros((3, 1), np.int64)), (2, zeros((3, 2), np.float32))):
+            args = (x, stacked, stacked_biases, 0,
+                    tuple(zeros((1, 2, 2), np.float32) for _ in range(heads)),
+                    tuple(zeros((1, 2), np.float32) for _ in range(heads)),
+                    zeros(1, np.bool_), heads == 1, 1e-5, 0.0, 0.0)
+            outs = sources_forward(*args)
+            sources_and_targets(*args, actions, options, 1.0, True, 0)
+            source_targets(outs[0], outs[-1], heads == 1, actions, options, 1.0, True, 0)
     play_options(q, beta, zeros((2, 3)), 0, 0.5, 2, zeros(2, np.int64))

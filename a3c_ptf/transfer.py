@@ -37,23 +37,20 @@ def transfer_time(clock: str, counter, total_steps: int) -> float:
     return float(counter(Counter.EPISODES if clock == "episodes" else Counter.UPDATES))
 
 
-def transfer_weight(beta_active: Tensor, t: float, mode: str, c: float = 0.001) -> Tensor:
+def transfer_weight(beta_active, t: float, mode: str, c: float = 0.001) -> np.ndarray:
     """Per-step weight of L_H (Eq. (7); Sec. 5.4's ablation): ptf f(t)(1−β), time f(t), constant 1, none 0.
 
-    β is detached: the transfer loss trains the actor only, never the termination network.
-    ``ptf`` is computed in numpy on β's memory (a rollout's few numbers: torch's per-op cost is
-    ~10× numpy's here).
+    In numpy, float32, from β(s_t, o_t) as an array or a tensor (detached: the transfer loss
+    trains the actor only, never the termination network); a rollout's few numbers cost ~10×
+    as much in torch.
     """
     if mode not in TRANSFER_WEIGHTS:
         raise ValueError(f"transfer weight mode={mode!r} is unknown; allowed: {TRANSFER_WEIGHTS}")
-    beta = beta_active.detach()
+    beta = as_numpy(beta_active).astype(np.float32, copy=False)
     if mode == "ptf":
-        return torch.from_numpy(f_time(t, c) * (1.0 - beta.numpy()))
-    if mode == "time":
-        return torch.full_like(beta, f_time(t, c))
-    if mode == "constant":
-        return torch.ones_like(beta)
-    return torch.zeros_like(beta)
+        return np.float32(f_time(t, c)) * (np.float32(1.0) - beta)
+    value = f_time(t, c) if mode == "time" else 1.0 if mode == "constant" else 0.0
+    return np.full(beta.shape, value, np.float32)
 
 
 def cross_entropy_categorical(source_probs: Tensor, logits: Tensor) -> Tensor:

@@ -64,19 +64,32 @@ CACHEABLE = ("push", "sources", "options")
 def cache_parts(worker, parts) -> None:
     """Replace PTF's ``parts`` (of :data:`CACHEABLE`) of ``worker`` by near-free stand-ins."""
     if "push" in parts:
-        worker.push_transitions = lambda *args: None
+        worker.push_transitions = lambda *args, **kwargs: None
     if "sources" in parts:
-        evaluate, kept = worker.evaluate_sources, {}
-
-        def sources(obs):
-            if "out" not in kept:  # one evaluation on a full rollout's rows, then slices of it
-                kept["out"] = evaluate(obs.new_zeros((worker.cfg.t_max, obs.shape[1])))
-            return tuple(p[:obs.shape[0]] for p in kept["out"])
-        worker.evaluate_sources = sources
+        worker.evaluate_sources = CachedSources(worker.evaluate_sources)
     if "options" in parts:
         import numpy as np
         worker.options.play_rollout = lambda states, ended: (
             np.zeros(len(states) - 1, np.int64), np.full(len(states) - 1, 0.1, np.float32))
+
+
+class CachedSources:
+    """A SourceStack's stand-in for ``--cache sources``: its first result for each rollout
+    length, returned again for every later rollout of that length."""
+
+    def __init__(self, stack):
+        self.stack, self.kept = stack, {}
+
+    def _once(self, key, compute):
+        if key not in self.kept:
+            self.kept[key] = compute()
+        return self.kept[key]
+
+    def __call__(self, obs):
+        return self._once(("sources", len(obs)), lambda: self.stack(obs))
+
+    def targets(self, obs, *args, **kwargs):
+        return self._once(("targets", len(obs)), lambda: self.stack.targets(obs, *args, **kwargs))
 
 
 class ProfiledWorker:

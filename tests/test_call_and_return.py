@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 import torch
 
-from a3c_ptf.call_and_return import SourceStack, evaluate_sources
+from a3c_ptf.call_and_return import (SourceStack, active_source_params, applicability_mask,
+                                     evaluate_sources)
 from a3c_ptf.networks import Actor, OptionNetwork
 from a3c_ptf.options import EpsilonSchedule
 from a3c_ptf.call_and_return import CallAndReturn
@@ -98,6 +99,35 @@ def test_a_stack_of_sources_gives_what_each_source_gives(tmp_path):
         for w, g in zip(want, got):
             assert g.shape == w.shape
             torch.testing.assert_close(g, w)
+
+
+def test_a_stacks_one_call_targets_are_the_mask_and_the_active_sources_of_its_outputs(tmp_path):
+    # SourceStack.targets (sources, mask and active sources compiled as one call) against the
+    # sources' outputs, applicability_mask on them and the active rows indexed in numpy.
+    discrete = [load_source(p) for p in fake_sources(tmp_path / "d", "grid-G1", n=4)]
+    continuous = [load_source(p) for p in fake_sources(tmp_path / "c", "pinball-G1", n=3)]
+    rng = np.random.default_rng(0)
+    for sources, dim in ((discrete, 53), (continuous, 4)):
+        stack = SourceStack(sources)
+        obs = torch.randn(32, dim)
+        params = stack(obs)
+        if stack.discrete:  # each source's own choice on some steps, so that the mask has ones
+            actions = torch.as_tensor(rng.integers(0, 4, 32))
+            actions[:8] = params[0][:8, 1].argmax(-1)
+        else:
+            actions = torch.as_tensor(rng.uniform(-1, 1, (32, 2)), dtype=torch.float32)
+            actions[:8] = params[0][:8, 1]
+        options = torch.as_tensor(rng.integers(0, len(sources) + 1, 32))  # n: π itself
+        for active, self_option in ((True, True), (False, False)):
+            got, mask, chosen = stack.targets(obs, actions, options, 0.5, active, self_option)
+            for g, w in zip(got, params):
+                torch.testing.assert_close(g, w)
+            want = applicability_mask(params, actions, options, 0.5, active, self_option)
+            np.testing.assert_array_equal(mask, want)
+            assert mask[:8, 1].all() and 0 < mask[:, :len(sources)].mean() < 1
+            rows = np.minimum(options.numpy(), len(sources) - 1)
+            for c, p in zip(chosen, active_source_params(params, rows)):
+                np.testing.assert_array_equal(c, p)
 
 
 def test_sources_of_different_shapes_fall_back_to_one_call_each(tmp_path):

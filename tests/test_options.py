@@ -10,13 +10,11 @@ import pytest
 import torch
 
 from a3c_ptf import option_steps
-from a3c_ptf.call_and_return import applicability_mask
+from a3c_ptf.call_and_return import SourceStack, applicability_mask
 from a3c_ptf.networks import OptionNetwork
 from a3c_ptf.option_steps import OptionSteps
 from a3c_ptf.options import (
     EpsilonSchedule,
-    applicability_mask_continuous,
-    applicability_mask_discrete,
 )
 from a3c_ptf.rollout_kernel import epsilon_greedy, play_options
 from tests.oracles import adaptive_xi, option_value_loss, option_value_upon_arrival, termination_loss
@@ -197,6 +195,10 @@ def test_call_and_return_ends_an_option_iff_its_draw_is_below_beta():
     assert last == 0 and switches == 0 and counts.tolist() == [6, 0]
 
 
+def _mask(*args, **kw):
+    return torch.from_numpy(applicability_mask(*args, **kw))
+
+
 def test_applicability_mask_discrete():
     source_probs = torch.tensor([
         # row 0: a = 2, o = 1 → π_0 argmax 0 ✗, option 1 ✓, π_2 argmax 2 ✓
@@ -204,13 +206,28 @@ def test_applicability_mask_discrete():
         # row 1: a = 1, o = 2 → π_0 argmax 1 ✓, π_1 tie 0/1 → first (0) ✗, option 2 ✓
         [[0.1, 0.8, 0.1], [0.45, 0.45, 0.1], [0.9, 0.05, 0.05]],
     ])
-    mask = applicability_mask_discrete(source_probs, torch.tensor([2, 1]), torch.tensor([1, 2]))
+    actions, options = torch.tensor([2, 1]), torch.tensor([1, 2])
+    mask = _mask((source_probs,), actions, options, 1.0)
     torch.testing.assert_close(mask, torch.tensor([[0.0, 1.0, 1.0], [1.0, 0.0, 1.0]]))
     # --mask-active selected: the active option only where its source selects a (row 0's
     # option 1 does not; row 1's option 2 picks 0, not 1)
-    selected = applicability_mask_discrete(source_probs, torch.tensor([2, 1]), torch.tensor([1, 2]),
-                                           active=False)
+    selected = _mask((source_probs,), actions, options, 1.0, active=False)
     torch.testing.assert_close(selected, torch.tensor([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0]]))
+    # the stack's one-call path gives the same mask, and the active sources' rows
+    _, same, (active,) = _Given((source_probs,)).targets(None, actions, options, 1.0)
+    torch.testing.assert_close(torch.from_numpy(same), mask)
+    torch.testing.assert_close(torch.from_numpy(active), source_probs[[0, 1], [1, 2]])
+
+
+class _Given(SourceStack):
+    """A stack that is not stacked (the fallback path) and returns fixed outputs."""
+
+    def __init__(self, outputs):
+        super().__init__([])
+        self.outputs = outputs
+
+    def __call__(self, obs):
+        return self.outputs
 
 
 def test_applicability_mask_continuous():
@@ -226,19 +243,24 @@ def test_applicability_mask_continuous():
         [[0.1, 0.1], [0.1, 0.1], [1.0, 0.2]],
     ])
     options = torch.tensor([2, 0])
-    mask = applicability_mask_continuous(mean, std, actions, options)
+    mask = _mask((mean, std), actions, options, 1.0)
     torch.testing.assert_close(mask, torch.tensor([[1.0, 0.0, 1.0], [1.0, 1.0, 0.0]]))
     # k = 0.4: row 0's π_0 needs 0.1 ≤ 0.08 ✗; row 1's π_1 needs 0.05 ≤ 0.04 ✗
-    mask_k = applicability_mask_continuous(mean, std, actions, options, k=0.4)
+    mask_k = _mask((mean, std), actions, options, 0.4)
     torch.testing.assert_close(mask_k, torch.tensor([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0]]))
     # --mask-active selected: row 0's active μ_2 is far from a, row 1's μ_0 too
-    selected = applicability_mask_continuous(mean, std, actions, options, active=False)
+    selected = _mask((mean, std), actions, options, 1.0, active=False)
     torch.testing.assert_close(selected, torch.tensor([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]))
     # --self-option: o = 3 is π itself; no source column is marked for it, its own is all ones
-    with_self = applicability_mask((mean, std), actions, torch.tensor([3, 0]), 1.0,
-                                   self_option=True)
+    with_self = _mask((mean, std), actions, torch.tensor([3, 0]), 1.0, self_option=True)
     torch.testing.assert_close(with_self, torch.tensor([[1.0, 0.0, 0.0, 1.0],
                                                         [1.0, 1.0, 0.0, 1.0]]))
+    # the one-call path: the same mask; the active sources' rows, π's step (o = 3) as source 2's
+    _, same, (mu, sigma) = _Given((mean, std)).targets(None, actions, torch.tensor([3, 0]), 1.0,
+                                                       self_option=True)
+    torch.testing.assert_close(torch.from_numpy(same), with_self)
+    torch.testing.assert_close(torch.from_numpy(mu), mean[[0, 1], [2, 0]])
+    torch.testing.assert_close(torch.from_numpy(sigma), std[[0, 1], [2, 0]])
 
 
 def test_relative_xi_is_a_thousandth_of_the_mean_absolute_option_value():

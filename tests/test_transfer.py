@@ -26,14 +26,15 @@ def test_f_time():
 
 
 def test_transfer_weight_each_mode():
-    beta = torch.tensor([0.2, 0.6], requires_grad=True)
+    beta = torch.tensor([0.2, 0.6], requires_grad=True)  # a tensor with a graph: taken detached
     assert TRANSFER_WEIGHTS == ("ptf", "time", "constant", "none")
     w = transfer_weight(beta, 3000, "ptf")
-    torch.testing.assert_close(w, torch.tensor([0.4, 0.2]))  # 0.5·(1 − β)
-    assert not w.requires_grad
-    torch.testing.assert_close(transfer_weight(beta, 3000, "time"), torch.tensor([0.5, 0.5]))
-    torch.testing.assert_close(transfer_weight(beta, 3000, "constant"), torch.tensor([1.0, 1.0]))
-    torch.testing.assert_close(transfer_weight(beta, 3000, "none"), torch.tensor([0.0, 0.0]))
+    assert isinstance(w, np.ndarray) and w.dtype == np.float32
+    np.testing.assert_allclose(w, [0.4, 0.2], rtol=1e-6)  # 0.5·(1 − β)
+    np.testing.assert_allclose(transfer_weight(beta.detach().numpy(), 3000, "ptf"), w)
+    np.testing.assert_array_equal(transfer_weight(beta, 3000, "time"), [0.5, 0.5])
+    np.testing.assert_array_equal(transfer_weight(beta, 3000, "constant"), [1.0, 1.0])
+    np.testing.assert_array_equal(transfer_weight(beta, 3000, "none"), [0.0, 0.0])
     with pytest.raises(ValueError, match="constant"):
         transfer_weight(beta, 0, "kl")
 
@@ -241,8 +242,8 @@ def test_the_value_gate_keeps_the_transfer_weight_only_where_the_option_beats_v(
     worker = SimpleNamespace(cfg=cfg, seams=SimpleNamespace(counter=lambda name: 0),
                              options=SimpleNamespace(epsilon=0.5, option_values=lambda obs: q))
     values = torch.tensor([0.4, 0.4, 0.4], requires_grad=True)
-    stacked = (torch.full((3, 2, 4), 0.25),)  # [T, options, actions]
-    term = PolicyWorker.transfer_term(worker, stacked, options, torch.zeros(3), None, values)
+    source = (np.full((3, 4), 0.25, np.float32),)  # the active sources' π_o(·|s_t), [T, actions]
+    term = PolicyWorker.transfer_term(worker, source, options, torch.zeros(3), None, values)
     # Q(s, o_t) = 0.5, 0.2, 0.3 against V = 0.4: imitation on the first step only.
     assert term.weights.tolist() == [1.0, 0.0, 0.0]
     assert term.summary["transfer_gate_open"] == pytest.approx(1 / 3)
@@ -250,7 +251,7 @@ def test_the_value_gate_keeps_the_transfer_weight_only_where_the_option_beats_v(
     assert term.summary["option_value"] == pytest.approx(2.3 / 6)
     assert term.summary["option_value_spread"] == pytest.approx((0.4 + 0.7 + 0.0) / 3)
     assert term.summary["value"] == pytest.approx(0.4)
-    ungated = TransferTerm(cfg, lambda name: 0, stacked, options, torch.zeros(3), 0.5)
+    ungated = TransferTerm(cfg, lambda name: 0, source, torch.zeros(3), 0.5)
     assert ungated.weights.tolist() == [1.0, 1.0, 1.0] and "transfer_gate_open" not in ungated.summary
 
 

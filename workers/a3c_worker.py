@@ -82,8 +82,9 @@ class A3CWorker(PolicyWorker):
                   "entropy": float(entropy), **self.policy_report(dist)}
         transfer = None
         if self.ptf:
-            stacked = self.evaluate_sources(obs_t)
-            transfer = self.transfer_term(stacked, opt_np, beta_np, obs_t, values,
+            executed = self.executed_actions(act_np)
+            stacked, mask, source = self.source_targets(obs_np, executed, opt_np)
+            transfer = self.transfer_term(source, opt_np, beta_np, obs_t, values,
                                           self.options.rollout_q)
             loss = transfer.add_to(loss, dist, self.actor_params, report)
 
@@ -96,7 +97,8 @@ class A3CWorker(PolicyWorker):
         if self.ptf:
             term = np.zeros(steps, np.float32)
             term[-1] = float(terminated)  # an A3C rollout ends at the latest with its episode
-            self.push_transitions(obs_np, act_np, rewards, states[1:], term, opt_np, stacked)
+            self.push_transitions(obs_np, executed, rewards, states[1:], term, opt_np, stacked,
+                                  mask=mask)
         self.losses.add(report)
         self.losses.send_due(seams, self.rank)
         if finished:
@@ -164,7 +166,8 @@ class A3CWorker(PolicyWorker):
         beta = self.options.active_beta(obs_t, opt_t)
         with torch.no_grad():
             values = self.critic(obs_t)
-        transfer = self.transfer_term(stacked, options, beta, obs_t, values)
+        transfer = self.transfer_term(self.active_sources(stacked, options), options, beta, obs_t,
+                                      values)
         report: dict = {}
         loss = transfer.add_to(torch.zeros(()), self.actor(obs_t), self.actor_params, report)
         self.apply_update(loss, report, transfer)

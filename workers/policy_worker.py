@@ -39,21 +39,23 @@ class TransferTerm:
     L_H reaches the graph as :func:`transfer_surrogate`'s term with L_H's gradient.
     """
 
-    def __init__(self, cfg, counter, stacked, options, beta, epsilon: float, gate=None,
+    def __init__(self, cfg, counter, source: tuple, beta, epsilon: float, gate=None,
                  diagnostics: dict | None = None):
         self.cfg = cfg
         t_clock = transfer_time(cfg.transfer_clock, counter, cfg.total_steps)
-        self.weights = as_numpy(transfer_weight(torch.as_tensor(beta), t_clock, cfg.transfer_weight,
-                                              cfg.f_decay))
+        beta = as_numpy(beta)
+        f = f_time(t_clock, cfg.f_decay)
+        self.weights = transfer_weight(beta, t_clock, cfg.transfer_weight, cfg.f_decay)
         if gate is not None:
             gate = as_numpy(gate)
             self.weights = self.weights * gate
-        self.source = active_source_params(stacked, as_numpy(options))
+        #: The active option's source at each step (``(probs,)`` or ``(μ, σ)``, numpy).
+        self.source = source
         #: What the rollout's reports carry besides each update's L_H (with the ε of the
         #: policy over options, read once per rollout as f and β are).
         self._weight_mean_all = _mean(self.weights)
-        self.summary = {"f": float(f_time(t_clock, cfg.f_decay)), "beta": _mean(as_numpy(beta)),
-                        "transfer_weight": self._weight_mean_all, "epsilon": epsilon}
+        self.summary = {"f": f, "beta": _mean(beta), "transfer_weight": self._weight_mean_all,
+                        "epsilon": epsilon}
         if gate is not None:
             self.summary["transfer_gate_open"] = _mean(gate)
         self.summary.update(diagnostics or {})
@@ -125,11 +127,29 @@ class PolicyWorker(Worker):
         next_obs, reward, terminated, truncated, info = self.env.step(env_action)
         return action, next_obs, float(reward), terminated, truncated, info
 
-    def transfer_term(self, stacked, options, beta, obs: torch.Tensor, values: torch.Tensor,
+    def active_sources(self, stacked, options) -> tuple:
+        """The active option's source at each step (numpy), ``--self-option``'s π as source
+        n − 1 (its steps' transfer weight is 0)."""
+        return active_source_params(stacked, np.minimum(as_numpy(options), len(self.sources) - 1))
+
+    def source_targets(self, obs: np.ndarray, executed, options) -> tuple:
+        """A rollout's sources, applicability mask (Alg. 2 l. 3) and active sources, in one call
+        (a3c_ptf/call_and_return.py ``SourceStack.targets``)."""
+        cfg = self.cfg
+        return self.evaluate_sources.targets(obs, executed, options, cfg.mask_k,
+                                             active=cfg.mask_active == "always",
+                                             self_option=cfg.self_option)
+
+    def executed_actions(self, actions):
+        """The actions as the env got them (continuous: clipped into [-1, 1])."""
+        return actions if self.discrete else np.clip(as_numpy(actions), -1.0, 1.0)
+
+    def transfer_term(self, source: tuple, options, beta, obs: torch.Tensor, values: torch.Tensor,
                       q: np.ndarray | None = None) -> TransferTerm:
-        """This rollout's Eq. (7) term, at the global clock t as it stands now (``options`` o_t and
-        ``beta`` β(s_t, o_t): arrays or tensors); ``values`` V(s_t) for ``--transfer-gate value``;
-        ``q`` Q(s_t, ·) where the rollout's options were played from it (else computed here)."""
+        """This rollout's Eq. (7) term, at the global clock t as it stands now: ``source`` the
+        active sources (:meth:`active_sources`), ``options`` o_t and ``beta`` β(s_t, o_t) (arrays
+        or tensors); ``values`` V(s_t) for ``--transfer-gate value``; ``q`` Q(s_t, ·) where the
+        rollout's options were played from it (else computed here)."""
         q = as_numpy(self.options.option_values(obs)) if q is None else q
         v = as_numpy(values.detach()).reshape(-1)
         # Whether the option values can tell the options apart, and their level against π's V.
@@ -139,13 +159,10 @@ class PolicyWorker(Worker):
         if self.cfg.transfer_gate == "value":
             gate = (q[np.arange(len(q)), as_numpy(options).astype(np.int64)] > v).astype(np.float32)
         if self.cfg.self_option:  # π imitates nothing while the option "self" is active
-            options = as_numpy(options)
-            n = len(self.sources)
-            imitating = (options < n).astype(np.float32)
+            imitating = (as_numpy(options) < len(self.sources)).astype(np.float32)
             gate = imitating if gate is None else as_numpy(gate) * imitating
-            options = np.minimum(options, n - 1)  # any source's parameters: their weight is 0
-        return TransferTerm(self.cfg, self.seams.counter, stacked, options, beta,
-                            self.options.epsilon, gate, diagnostics)
+        return TransferTerm(self.cfg, self.seams.counter, source, beta, self.options.epsilon, gate,
+                            diagnostics)
 
     @staticmethod
     def policy_report(dist) -> dict:
@@ -214,15 +231,20 @@ class PolicyWorker(Worker):
             self.options.begin_episode(self.obs)
 
     def push_transitions(self, obs, actions, rewards, next_obs, terminated, options, stacked,
-                         by_pi: bool = True):
+                         by_pi: bool = True, mask: np.ndarray | None = None):
         """One rollout's ``(s, a, r, s′, terminated, o, m)`` as one queue message; never blocks
-        (``terminated`` per step, Alg. 1 l. 11). ``by_pi`` False: the sources acted
-        (``--execute-options``), so the option "self" selected only its own steps' actions."""
-        executed = actions if self.discrete else np.clip(as_numpy(actions), -1.0, 1.0)
-        mask = applicability_mask(stacked, executed, options, self.cfg.mask_k,
-                                  active=self.cfg.mask_active == "always",
-                                  self_option=self.cfg.self_option)
+        (``terminated`` per step, Alg. 1 l. 11). ``mask``: m where :meth:`source_targets` gave
+        it (``actions`` are then the executed ones), else computed here from ``stacked``.
+        ``by_pi`` False: the sources acted (``--execute-options``), so the option "self"
+        selected only its own steps' actions."""
+        if mask is None:
+            executed = self.executed_actions(actions)
+            mask = applicability_mask(stacked, executed, options, self.cfg.mask_k,
+                                      active=self.cfg.mask_active == "always",
+                                      self_option=self.cfg.self_option)
+        else:
+            executed = actions
         if self.cfg.self_option and not by_pi:
-            mask[:, -1] = torch.as_tensor(as_numpy(options) == len(self.sources))
+            mask[:, -1] = as_numpy(options) == len(self.sources)
         self.seams.push_transitions(transition_batch(obs, executed, rewards, next_obs, terminated,
                                                      options, mask))

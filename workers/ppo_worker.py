@@ -105,8 +105,8 @@ class PPOWorker(PolicyWorker):
         if self.ptf:  # sources and β once per rollout, indexed per minibatch
             options = ro["options"]
             ro["stacked"] = stacked = self.evaluate_sources(obs)
-            transfer = self.transfer_term(stacked, options, self.options.active_beta(obs, options),
-                                          obs, values)
+            transfer = self.transfer_term(self.active_sources(stacked, options), options,
+                                          self.options.active_beta(obs, options), obs, values)
 
         reports = []
         for _ in range(cfg.epochs):
