@@ -8,6 +8,8 @@ when the learner's published version moves.
 """
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 import torch
 
@@ -15,6 +17,17 @@ from a3c_ptf.contract import TRANSITION_FIELDS, Counter, Seams
 from a3c_ptf.networks import MIN_STD, OptionNetwork, build_option_network, linears
 from a3c_ptf.options import EpsilonSchedule, as_numpy
 from a3c_ptf.transfer import BUDGET_CLOCK
+
+
+class PlayedRollout(NamedTuple):
+    """What :meth:`CallAndReturn.play_with_sources` gives a PTF-A3C rollout."""
+
+    options: np.ndarray  #: o_0 … o_{T−1}
+    beta: np.ndarray  #: β(s_t, o_t), Eq. (7)'s weight
+    stacked: tuple  #: every source's ``(probs,)`` or ``(μ, σ)``, [T, n, ·] tensors
+    mask: np.ndarray  #: the applicability mask m [T, K] (Alg. 2 l. 3)
+    source: tuple  #: the active option's source at each step, numpy [T, ·]
+    stats: dict  #: the means of Q(s_t, ·), of its spread and of β(s_t, o_t)
 
 
 class CallAndReturn:
@@ -122,6 +135,36 @@ class CallAndReturn:
         self.rollout_q = q[:steps]
         return options, active_beta
 
+    def play_with_sources(self, stack: SourceStack, states: np.ndarray, actions,
+                          episode_ended: bool, k: float, active: bool = True,
+                          self_option: bool = False) -> PlayedRollout:
+        """:meth:`play_rollout`, and the sources on ``s_0 … s_{T−1}`` with the mask and the
+        active sources (:meth:`SourceStack.targets`, ``actions`` the executed ones), in one
+        compiled call where the sources are stacked."""
+        steps = len(states) - 1
+        if not stack.stacked:
+            options, beta = self.play_rollout(states, episode_ended)
+            q = self.rollout_q
+            stacked, mask, source = stack.targets(states[:steps], actions, options, k, active,
+                                                  self_option)
+            return PlayedRollout(options, beta, stacked, mask, source,
+                                 {"option_value": float(q.mean()),
+                                  "option_value_spread": float((q.max(1) - q.min(1)).mean()),
+                                  "beta": float(beta.mean())})
+        rows = np.ascontiguousarray(states, dtype=np.float32).reshape(-1, self._obs_dim)
+        draws = self._draws(steps - 1 if episode_ended else steps)
+        options, beta, self.option, switches, q, outs, mask, chosen, stats = \
+            self._kernel.play_with_sources(
+                rows, draws, self.option, self.epsilon, steps, self.episode_option_steps,
+                *self._arrays, *stack._args, _kernel_actions(actions), float(k), active,
+                int(self_option))
+        self.episode_switches += switches
+        self.rollout_q = q[:steps]
+        return PlayedRollout(options, beta, stack._outputs(outs), mask,
+                             stack._outputs(chosen, np.asarray),
+                             {"option_value": float(stats[0]),
+                              "option_value_spread": float(stats[1]), "beta": float(stats[2])})
+
     @torch.no_grad()
     def active_beta(self, obs: torch.Tensor, options: torch.Tensor) -> torch.Tensor:
         """β(s_t, o_t) on a rollout batch, for the weight f(β_o, t) of Eq. (7)."""
@@ -148,9 +191,9 @@ class SourceStack:
 
     The sources are fixed, so their weights are stacked once, ``[n, out, in]`` per layer
     (a3c_ptf/rollout_kernel.py ``sources_forward``); a rollout batch then costs one call for all
-    sources instead of a few torch calls per source, and :meth:`targets` adds the mask and the
-    active sources in the same call. Sources of different shapes (user-supplied files) fall
-    back to :func:`evaluate_sources`.
+    sources instead of a few torch calls per source (with the options' work too:
+    :meth:`CallAndReturn.play_with_sources`). Sources of different shapes (user-supplied files)
+    fall back to :func:`evaluate_sources`.
     """
 
     def __init__(self, sources, std_ceiling: float = 0.0):
@@ -190,24 +233,22 @@ class SourceStack:
                 return out[0], out[1].clamp_max(self.std_ceiling)
             return out
         x = np.ascontiguousarray(as_numpy(obs), dtype=np.float32)
-        return tuple(torch.from_numpy(o) for o in self._kernel.sources_forward(x, *self._args))
+        return self._outputs(self._kernel.sources_forward(x, *self._args))
+
+    def _outputs(self, pair, to_torch=torch.from_numpy) -> tuple:
+        """The kernel's two arrays as ``(probs,)`` (discrete: the second is empty) or ``(μ, σ)``."""
+        return (to_torch(pair[0]),) if self.discrete else (to_torch(pair[0]), to_torch(pair[1]))
 
     def targets(self, obs, actions, options, k: float, active: bool = True,
                 self_option: bool = False) -> tuple[tuple, np.ndarray, tuple]:
-        """A rollout's sources, applicability mask and active sources, in one compiled call:
-        (as :meth:`__call__`, :func:`applicability_mask`'s m in numpy, and
-        :func:`active_source_params` of the options, ``--self-option``'s π as source n − 1)."""
+        """A rollout's sources, applicability mask and active sources (as :meth:`__call__`,
+        :func:`applicability_mask`'s m in numpy, and :func:`active_source_params` of the
+        options, ``--self-option``'s π as source n − 1)."""
         actions = _kernel_actions(actions)
         options = np.ascontiguousarray(as_numpy(options), dtype=np.int64)
-        if not self.stacked:
-            stacked = self(obs)
-            mask, chosen = _targets(self._kernel, stacked, actions, options, k, active,
-                                    self_option)
-            return stacked, mask, tuple(chosen)
-        x = np.ascontiguousarray(as_numpy(obs), dtype=np.float32)
-        outs, mask, chosen = self._kernel.sources_and_targets(
-            x, *self._args, actions, options, float(k), active, int(self_option))
-        return tuple(torch.from_numpy(o) for o in outs), mask, tuple(chosen)
+        stacked = self(obs)
+        mask, *chosen = _targets(self._kernel, stacked, actions, options, k, active, self_option)
+        return stacked, mask, tuple(chosen[:len(stacked)])
 
 
 def _kernel_actions(actions) -> np.ndarray:

@@ -107,8 +107,8 @@ def play_options(q, beta, draws, option, epsilon, steps, option_steps):
 @njit(cache=True, nogil=True, fastmath=_FAST, error_model="numpy")
 def sources_forward(x, weights, biases, act, head_weights, head_biases, constant, discrete,
                     std_floor, std_max, std_ceiling):
-    """Every source on rows x [T, obs]: ``[probs]`` [T, n, A] (``discrete``, a softmax of the
-    logits head) or ``[μ, σ]`` [T, n, D], μ = tanh of the mean head and σ = softplus of the std
+    """Every source on rows x [T, obs]: ``(probs, empty)`` [T, n, A] (``discrete``, a softmax of
+    the logits head) or ``(μ, σ)`` [T, n, D], μ = tanh of the mean head and σ = softplus of the std
     head + ``std_floor``, bounded by ``std_max`` (σM/(σ + M), 0: none) and at most
     ``std_ceiling`` (0: none), as a3c_ptf/networks.py's Gaussian head and ``numpy_std``.
 
@@ -116,19 +116,22 @@ def sources_forward(x, weights, biases, act, head_weights, head_biases, constant
     as torch stores them. A source marked ``constant`` (its heads' weights all zero: a primitive
     policy) outputs its heads' biases in every state, so its layers are not computed."""
     n, rows = head_weights[0].shape[0], x.shape[0]
-    outs = [np.empty((rows, n, w.shape[1]), np.float32) for w in head_weights]
+    first = np.empty((rows, n, head_weights[0].shape[1]), np.float32)
+    second = np.empty((rows, n, 0 if discrete else head_weights[-1].shape[1]), np.float32)
+    last = len(head_weights) - 1
     for i in range(n):
         if constant[i]:
-            for head in range(len(head_weights)):
-                outs[head][:, i, :] = head_biases[head][i]
+            for r in range(rows):
+                first[r, i, :] = head_biases[0][i]
+                if not discrete:
+                    second[r, i, :] = head_biases[last][i]
             continue
         h = x
         for layer in range(len(weights)):
             h = _dense(h, weights[layer][i], biases[layer][i], act)
-        for head in range(len(head_weights)):
-            z = _dense(h, head_weights[head][i], head_biases[head][i], -1)
-            outs[head][:, i, :] = z
-    first = outs[0]
+        first[:, i, :] = _dense(h, head_weights[0][i], head_biases[0][i], -1)
+        if not discrete:
+            second[:, i, :] = _dense(h, head_weights[last][i], head_biases[last][i], -1)
     if discrete:
         for r in range(rows):
             for i in range(n):
@@ -140,8 +143,7 @@ def sources_forward(x, weights, biases, act, head_weights, head_biases, constant
                     total += e
                 for a in range(first.shape[2]):
                     first[r, i, a] /= total
-        return outs
-    second = outs[len(outs) - 1]
+        return first, second
     for r in range(rows):
         for i in range(n):
             for d in range(first.shape[2]):
@@ -153,21 +155,21 @@ def sources_forward(x, weights, biases, act, head_weights, head_biases, constant
                 if std_ceiling > 0.0:
                     sigma = min(sigma, std_ceiling)
                 second[r, i, d] = sigma
-    return outs
+    return first, second
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def source_targets(first, second, discrete, actions, options, k, active, extra):
     """The applicability mask m (Alg. 2 l. 3) and the active option's source (Eq. (7)'s target)
-    of a rollout, from the sources' ``(probs,)`` (``discrete``; ``second`` is then ignored) or
+    of a rollout, from the sources' probabilities (``discrete``; ``second`` is then ignored) or
     ``(μ, σ)``, [T, n, ·], the executed actions [T, 1] (discrete) or [T, D], and the options o_t.
 
     m [T, n + extra] float32: m_i = 1 iff source i selects a_t (discrete: its most probable
     action, ties to the first; continuous: |a_d − μ_i,d| ≤ k·σ_i,d in every dimension d), or
     i = o_t if ``active``; the ``extra`` last columns are ones (``--self-option``: π selects its
     own actions). An option o_t ≥ n (π itself) marks no source column; its step's source rows
-    are source n − 1's (its transfer weight is 0). Returns (m, [probs_o [T, A]] or
-    [μ_o, σ_o [T, D]])."""
+    are source n − 1's (its transfer weight is 0). Returns (m, probs_o [T, A] or μ_o [T, D],
+    σ_o [T, D] (discrete: empty))."""
     rows, n, width = first.shape
     mask = np.zeros((rows, n + extra), np.float32)
     active_first = np.empty((rows, width), np.float32)
@@ -197,21 +199,40 @@ def source_targets(first, second, discrete, actions, options, k, active, extra):
         active_first[t, :] = first[t, o, :]
         if not discrete:
             active_second[t, :] = second[t, o, :]
-    if discrete:
-        return mask, [active_first]
-    return mask, [active_first, active_second]
+    return mask, active_first, active_second
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST, error_model="numpy")
-def sources_and_targets(x, weights, biases, act, head_weights, head_biases, constant, discrete,
-                        std_floor, std_max, std_ceiling, actions, options, k, active, extra):
-    """:func:`sources_forward` and :func:`source_targets` of a rollout in one call: (the
-    sources' outputs, m, the active option's source)."""
-    outs = sources_forward(x, weights, biases, act, head_weights, head_biases, constant, discrete,
-                           std_floor, std_max, std_ceiling)
-    mask, chosen = source_targets(outs[0], outs[len(outs) - 1], discrete, actions, options, k,
-                                  active, extra)
-    return outs, mask, chosen
+def play_with_sources(states, draws, option, epsilon, steps, option_steps,
+                      weights, biases, act, q_weight, q_bias, beta_weight, beta_bias, q_tanh,
+                      s_weights, s_biases, s_act, head_weights, head_biases, constant, discrete,
+                      std_floor, std_max, std_ceiling, actions, k, active, extra):
+    """A PTF-A3C rollout's whole option work in one call: :func:`option_forward` on
+    ``s_0 … s_T``, :func:`play_options`, :func:`sources_forward` and :func:`source_targets` on
+    ``s_0 … s_{T−1}``, and the means of Q(s_t, ·), of its spread (largest − smallest) and of
+    β(s_t, o_t) over the steps (the rollout's diagnostics). Returns (o_t, β(s_t, o_t), the option active after the last step,
+    the switches, Q, the sources' two outputs, m, the active sources' two,
+    [mean Q, mean spread, mean β])."""
+    q, beta = option_forward(states, weights, biases, act, q_weight, q_bias, beta_weight,
+                             beta_bias, q_tanh)
+    options, active_beta, last, switches = play_options(q, beta, draws, option, epsilon, steps,
+                                                        option_steps)
+    outs = sources_forward(states[:steps], s_weights, s_biases, s_act, head_weights, head_biases,
+                           constant, discrete, std_floor, std_max, std_ceiling)
+    mask, chosen, chosen_std = source_targets(outs[0], outs[1], discrete, actions, options, k,
+                                              active, extra)
+    stats = np.zeros(3, np.float64)
+    for t in range(steps):
+        top, bottom = q[t, 0], q[t, 0]
+        for o in range(q.shape[1]):
+            stats[0] += q[t, o]
+            top, bottom = max(top, q[t, o]), min(bottom, q[t, o])
+        stats[1] += top - bottom
+        stats[2] += active_beta[t]
+    stats[0] /= max(steps * q.shape[1], 1)
+    stats[1] /= max(steps, 1)
+    stats[2] /= max(steps, 1)
+    return options, active_beta, last, switches, q, outs, mask, (chosen, chosen_std), stats
 
 
 def warm_up() -> None:
@@ -220,19 +241,21 @@ def warm_up() -> None:
     zeros = np.zeros
     x = zeros((3, 2), np.float32)
     options = zeros(3, np.int64)
+    head = zeros((2, 2), np.float32), zeros(2, np.float32)
+    nets = {d: (tuple(zeros((2, 2), np.float32) for _ in range(d)),
+                tuple(zeros(2, np.float32) for _ in range(d)), 0, *head, *head, False)
+            for d in (1, 2)}
     for depth in (1, 2):
-        layers = tuple(zeros((2, 2), np.float32) for _ in range(depth))
-        biases = tuple(zeros(2, np.float32) for _ in range(depth))
-        head = zeros((2, 2), np.float32), zeros(2, np.float32)
-        q, beta = option_forward(x, layers, biases, 0, *head, *head, False)
-        stacked = tuple(zeros((1, 2, 2), np.float32) for _ in range(depth))
-        stacked_biases = tuple(zeros((1, 2), np.float32) for _ in range(depth))
+        q, beta = option_forward(x, *nets[depth])
         for heads, actions in ((1, zeros((3, 1), np.int64)), (2, zeros((3, 2), np.float32))):
-            args = (x, stacked, stacked_biases, 0,
-                    tuple(zeros((1, 2, 2), np.float32) for _ in range(heads)),
-                    tuple(zeros((1, 2), np.float32) for _ in range(heads)),
-                    zeros(1, np.bool_), heads == 1, 1e-5, 0.0, 0.0)
-            outs = sources_forward(*args)
-            sources_and_targets(*args, actions, options, 1.0, True, 0)
-            source_targets(outs[0], outs[-1], heads == 1, actions, options, 1.0, True, 0)
+            stack = (tuple(zeros((1, 2, 2), np.float32) for _ in range(depth)),
+                     tuple(zeros((1, 2), np.float32) for _ in range(depth)), 0,
+                     tuple(zeros((1, 2, 2), np.float32) for _ in range(heads)),
+                     tuple(zeros((1, 2), np.float32) for _ in range(heads)),
+                     zeros(1, np.bool_), heads == 1, 1e-5, 0.0, 0.0)
+            outs = sources_forward(x, *stack)
+            source_targets(*outs, heads == 1, actions, options, 1.0, True, 0)
+            for net in nets.values():
+                play_with_sources(zeros((4, 2), np.float32), zeros((3, 3)), 0, 0.5, 3,
+                                  zeros(2, np.int64), *net, *stack, actions, 1.0, True, 0)
     play_options(q, beta, zeros((2, 3)), 0, 0.5, 2, zeros(2, np.int64))

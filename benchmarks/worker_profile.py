@@ -17,7 +17,7 @@ env steps, and a few cumulative ones that group a worker's phases. ``--plain`` t
 rollouts without the profiler and prints PTF-A3C's steps/s as a multiple of A3C's;
 ``--interleave`` does so with the two workers' rollouts taken in turn (a drift of the machine's
 speed then falls on both alike);
-``--cache push sources options`` makes those PTF parts free (an ablation: what the worker would
+``--cache push options`` makes those PTF parts free (an ablation: what the worker would
 make without them). ``--preset default`` builds the runs as ``launch.py`` builds them with no
 flags (on pinball: eight options, the relative scale); the paper's preset is the default here.
 """
@@ -56,40 +56,24 @@ PHASES = {("a3c_worker.py", "rollout_and_update"), ("policy_worker.py", "step_wi
           ("transfer.py", "transfer_surrogate")}
 
 
-#: PTF's per-rollout parts that ``--cache`` can make free: each then returns its first result
-#: (the sources, the call-and-return) or does nothing (the message to the learner).
-CACHEABLE = ("push", "sources", "options")
+#: PTF's per-rollout parts that ``--cache`` can make free: the options played with the sources,
+#: their mask and the active sources (one compiled call), which then return their first result
+#: for each rollout length, and the message to the learner, which then does nothing.
+CACHEABLE = ("push", "options")
 
 
 def cache_parts(worker, parts) -> None:
     """Replace PTF's ``parts`` (of :data:`CACHEABLE`) of ``worker`` by near-free stand-ins."""
     if "push" in parts:
         worker.push_transitions = lambda *args, **kwargs: None
-    if "sources" in parts:
-        worker.evaluate_sources = CachedSources(worker.evaluate_sources)
     if "options" in parts:
-        import numpy as np
-        worker.options.play_rollout = lambda states, ended: (
-            np.zeros(len(states) - 1, np.int64), np.full(len(states) - 1, 0.1, np.float32))
+        play, kept = worker.play_options, {}
 
-
-class CachedSources:
-    """A SourceStack's stand-in for ``--cache sources``: its first result for each rollout
-    length, returned again for every later rollout of that length."""
-
-    def __init__(self, stack):
-        self.stack, self.kept = stack, {}
-
-    def _once(self, key, compute):
-        if key not in self.kept:
-            self.kept[key] = compute()
-        return self.kept[key]
-
-    def __call__(self, obs):
-        return self._once(("sources", len(obs)), lambda: self.stack(obs))
-
-    def targets(self, obs, *args, **kwargs):
-        return self._once(("targets", len(obs)), lambda: self.stack.targets(obs, *args, **kwargs))
+        def played(states, executed, ended):
+            if len(states) not in kept:
+                kept[len(states)] = play(states, executed, ended)
+            return kept[len(states)]
+        worker.play_options = played
 
 
 class ProfiledWorker:

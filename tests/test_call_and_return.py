@@ -130,6 +130,58 @@ def test_a_stacks_one_call_targets_are_the_mask_and_the_active_sources_of_its_ou
                 np.testing.assert_array_equal(c, p)
 
 
+@pytest.mark.parametrize("domain,dim", [("grid-G1", 53), ("pinball-G1", 4)])
+@pytest.mark.parametrize("episode_ended", [False, True])
+def test_the_options_played_with_the_sources_in_one_call_are_those_played_apart(
+        tmp_path, domain, dim, episode_ended):
+    # CallAndReturn.play_with_sources (option network, call-and-return, sources, mask, active
+    # sources and the rollout's means in one compiled call) against play_rollout, then
+    # SourceStack.targets and numpy, from the same draws; and its fallback path for sources that
+    # cannot be stacked.
+    sources = [load_source(p) for p in fake_sources(tmp_path, domain, n=N)]
+    states = np.random.default_rng(2).random((26, dim), dtype=np.float32)
+    rng = np.random.default_rng(3)
+    actions = (rng.integers(0, 4, 25) if dim == 53
+               else rng.uniform(-1, 1, (25, 2)).astype(np.float32))
+    stack = SourceStack(sources)
+    fallback = SourceStack(sources)
+    fallback.stacked = False
+    runs = []
+    for how in ("apart", "fused", "fallback"):
+        torch.manual_seed(0)
+        net = OptionNetwork(dim, N + 1, hidden=(8, 8))
+        with torch.no_grad():
+            net.beta_head.weight.mul_(8.0)
+        options = CallAndReturn(net, Counters(), EpsilonSchedule(0.3, 0.3, 0.0),
+                                np.random.default_rng(5))
+        options.begin_episode(states[0])
+        if how == "apart":
+            o, beta = options.play_rollout(states, episode_ended)
+            stacked, mask, source = stack.targets(states[:25], actions, o, 0.5, True, True)
+            q = options.rollout_q
+            stats = {"option_value": q.mean(), "option_value_spread": (q.max(1) - q.min(1)).mean(),
+                     "beta": beta.mean()}
+            played = (o, beta, stacked, mask, source, stats)
+        else:
+            played = options.play_with_sources(stack if how == "fused" else fallback, states,
+                                               actions, episode_ended, 0.5, True, True)
+        runs.append((played, options.option, options.episode_switches,
+                     options.episode_option_steps.copy()))
+    (want, *want_state), *others = runs
+    for got, *got_state in others:
+        np.testing.assert_array_equal(got[0], want[0])
+        np.testing.assert_allclose(got[1], want[1], rtol=1e-5)
+        for g, w in zip(got[2], want[2]):
+            torch.testing.assert_close(g, w)
+        np.testing.assert_array_equal(got[3], want[3])
+        for g, w in zip(got[4], want[4]):
+            np.testing.assert_allclose(g, w, rtol=1e-5, atol=1e-7)
+        assert got[5] == pytest.approx(want[5], rel=1e-5)
+        for g, w in zip(got_state, want_state):
+            np.testing.assert_array_equal(g, w)
+    assert 0 < want[3][:, :N].mean() < 1 and (want[3][:, N] == 1).all()
+
+
 def test_sources_of_different_shapes_fall_back_to_one_call_each(tmp_path):
     import gymnasium as gym
     from a3c_ptf.sources import SourcePolicy

@@ -55,13 +55,14 @@ class A3CWorker(PolicyWorker):
         steps = len(rewards)
         finished = terminated or truncated
         obs_np = np.asarray(buf["obs"], dtype=np.float32)
+        act_np = np.asarray(buf["actions"])
         if self.ptf:  # the options of the rollout, played after it (they never steer π)
             states = np.concatenate([obs_np[:1], np.asarray(buf["next_obs"], dtype=np.float32)])
-            opt_np, beta_np = self.options.play_rollout(states, finished)
+            executed = self.executed_actions(act_np)
+            played = self.play_options(states, executed, finished)
         if finished:
             self.finish_episode(info.get("is_success"))
         obs_t = torch.as_tensor(obs_np)
-        act_np = np.asarray(buf["actions"])
         act_t = torch.as_tensor(act_np)
         if terminated:
             bootstrap = 0.0
@@ -82,10 +83,8 @@ class A3CWorker(PolicyWorker):
                   "entropy": float(entropy), **self.policy_report(dist)}
         transfer = None
         if self.ptf:
-            executed = self.executed_actions(act_np)
-            stacked, mask, source = self.source_targets(obs_np, executed, opt_np)
-            transfer = self.transfer_term(source, opt_np, beta_np, obs_t, values,
-                                          self.options.rollout_q)
+            transfer = self.transfer_term(played.source, played.options, played.beta, obs_t,
+                                          values, self.options.rollout_q, played.stats)
             loss = transfer.add_to(loss, dist, self.actor_params, report)
 
         if not self.apply_update(loss, report, transfer):
@@ -97,8 +96,8 @@ class A3CWorker(PolicyWorker):
         if self.ptf:
             term = np.zeros(steps, np.float32)
             term[-1] = float(terminated)  # an A3C rollout ends at the latest with its episode
-            self.push_transitions(obs_np, executed, rewards, states[1:], term, opt_np, stacked,
-                                  mask=mask)
+            self.push_transitions(obs_np, executed, rewards, states[1:], term, played.options,
+                                  played.stacked, mask=played.mask)
         self.losses.add(report)
         self.losses.send_due(seams, self.rank)
         if finished:

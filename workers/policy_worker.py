@@ -54,8 +54,9 @@ class TransferTerm:
         #: What the rollout's reports carry besides each update's L_H (with the ε of the
         #: policy over options, read once per rollout as f and β are).
         self._weight_mean_all = _mean(self.weights)
-        self.summary = {"f": f, "beta": _mean(beta), "transfer_weight": self._weight_mean_all,
-                        "epsilon": epsilon}
+        self.summary = {"f": f, "transfer_weight": self._weight_mean_all, "epsilon": epsilon}
+        if "beta" not in (diagnostics or {}):
+            self.summary["beta"] = _mean(beta)
         if gate is not None:
             self.summary["transfer_gate_open"] = _mean(gate)
         self.summary.update(diagnostics or {})
@@ -132,29 +133,33 @@ class PolicyWorker(Worker):
         n − 1 (its steps' transfer weight is 0)."""
         return active_source_params(stacked, np.minimum(as_numpy(options), len(self.sources) - 1))
 
-    def source_targets(self, obs: np.ndarray, executed, options) -> tuple:
-        """A rollout's sources, applicability mask (Alg. 2 l. 3) and active sources, in one call
-        (a3c_ptf/call_and_return.py ``SourceStack.targets``)."""
+    def play_options(self, states: np.ndarray, executed, episode_ended: bool):
+        """A rollout's options played after it, with its sources, mask and active sources
+        (a3c_ptf/call_and_return.py ``CallAndReturn.play_with_sources``)."""
         cfg = self.cfg
-        return self.evaluate_sources.targets(obs, executed, options, cfg.mask_k,
-                                             active=cfg.mask_active == "always",
-                                             self_option=cfg.self_option)
+        return self.options.play_with_sources(self.evaluate_sources, states, executed,
+                                              episode_ended, cfg.mask_k,
+                                              active=cfg.mask_active == "always",
+                                              self_option=cfg.self_option)
 
     def executed_actions(self, actions):
         """The actions as the env got them (continuous: clipped into [-1, 1])."""
         return actions if self.discrete else np.clip(as_numpy(actions), -1.0, 1.0)
 
     def transfer_term(self, source: tuple, options, beta, obs: torch.Tensor, values: torch.Tensor,
-                      q: np.ndarray | None = None) -> TransferTerm:
+                      q: np.ndarray | None = None, stats: dict | None = None) -> TransferTerm:
         """This rollout's Eq. (7) term, at the global clock t as it stands now: ``source`` the
         active sources (:meth:`active_sources`), ``options`` o_t and ``beta`` β(s_t, o_t) (arrays
         or tensors); ``values`` V(s_t) for ``--transfer-gate value``; ``q`` Q(s_t, ·) where the
-        rollout's options were played from it (else computed here)."""
-        q = as_numpy(self.options.option_values(obs)) if q is None else q
+        rollout's options were played from it (else computed here), ``stats`` its diagnostics
+        where they were computed with it (``PlayedRollout.stats``)."""
         v = as_numpy(values.detach()).reshape(-1)
+        if stats is None or self.cfg.transfer_gate == "value":
+            q = as_numpy(self.options.option_values(obs)) if q is None else q
         # Whether the option values can tell the options apart, and their level against π's V.
-        diagnostics = {"option_value": _mean(q), "option_value_spread": _mean(q.max(1) - q.min(1)),
-                       "value": _mean(v)}
+        diagnostics = dict(stats) if stats is not None else {
+            "option_value": _mean(q), "option_value_spread": _mean(q.max(1) - q.min(1))}
+        diagnostics["value"] = _mean(v)
         gate = None
         if self.cfg.transfer_gate == "value":
             gate = (q[np.arange(len(q)), as_numpy(options).astype(np.int64)] > v).astype(np.float32)
