@@ -1,4 +1,5 @@
-"""The workers' call-and-return (Alg. 1 l. 6 and 12) as compiled (numba) functions.
+"""The workers' call-and-return (Alg. 1 l. 6 and 12), their sources and Eq. (7)'s gradient as
+compiled (numba) functions.
 
 A PTF worker plays a finished rollout's options after it (they never steer π): the option
 network's forward on ``s_0 … s_T``, then, step by step, the termination draw against
@@ -235,6 +236,47 @@ def play_with_sources(states, draws, option, epsilon, steps, option_steps,
     return options, active_beta, last, switches, q, outs, mask, (chosen, chosen_std), stats
 
 
+@njit(cache=True, nogil=True, fastmath=_FAST, error_model="numpy")
+def categorical_transfer(log_pi, probs, weights, scale):
+    """Eq. (7)'s term on π's normalised logits z = log π [B, A], the active sources' π_o:
+    (G = scale·w_t·(π − π_o), ∂(scale·Σ_t w_t H_t)/∂z; Σ_t w_t H_t / B), H_t = −Σ_a π_o log π."""
+    rows, width = log_pi.shape
+    grad = np.empty((rows, width), np.float32)
+    total = 0.0
+    for t in range(rows):
+        h = np.float32(0.0)
+        w = scale * weights[t]
+        for a in range(width):
+            h -= probs[t, a] * log_pi[t, a]
+            grad[t, a] = w * (np.exp(log_pi[t, a]) - probs[t, a])
+        total += weights[t] * h
+    return grad, total / max(rows, 1)
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST, error_model="numpy")
+def gaussian_transfer(mu, sigma, source_mean, source_std, weights, scale):
+    """Eq. (7)'s term on π's N(μ, σ) [B, D] and the active sources' N(μ_o, σ_o): (G_μ, G_σ;
+    Σ_t w_t H_t / B), H_t = Σ_d log σ + ½ log 2π + (σ_o² + (μ_o − μ)²)/(2σ²), G_μ =
+    scale·w_t·(μ − μ_o)/σ² and G_σ = scale·w_t·(1/σ − (σ_o² + (μ_o − μ)²)/σ³)."""
+    rows, width = mu.shape
+    grad_mu = np.empty((rows, width), np.float32)
+    grad_sigma = np.empty((rows, width), np.float32)
+    half_log_2pi = 0.5 * np.log(2.0 * np.pi)
+    total = 0.0
+    for t in range(rows):
+        h = 0.0
+        w = scale * weights[t]
+        for d in range(width):
+            var = sigma[t, d] * sigma[t, d]
+            diff = mu[t, d] - source_mean[t, d]
+            spread = source_std[t, d] * source_std[t, d] + diff * diff
+            h += np.log(sigma[t, d]) + half_log_2pi + spread / (2.0 * var)
+            grad_mu[t, d] = w * diff / var
+            grad_sigma[t, d] = w * (1.0 - spread / var) / sigma[t, d]
+        total += weights[t] * h
+    return grad_mu, grad_sigma, total / max(rows, 1)
+
+
 def warm_up() -> None:
     """Compile (or load from the cache) the signatures runs use: option trunks and source stacks
     of one and two hidden layers, discrete and Gaussian sources."""
@@ -259,3 +301,6 @@ def warm_up() -> None:
                 play_with_sources(zeros((4, 2), np.float32), zeros((3, 3)), 0, 0.5, 3,
                                   zeros(2, np.int64), *net, *stack, actions, 1.0, True, 0)
     play_options(q, beta, zeros((2, 3)), 0, 0.5, 2, zeros(2, np.int64))
+    ones = np.ones((3, 2), np.float32)
+    categorical_transfer(ones, ones, ones[:, 0], 0.5)
+    gaussian_transfer(ones, ones, ones, ones, ones[:, 0], 0.5)

@@ -104,21 +104,22 @@ def transfer_surrogate(actor_dist: Distribution, source_params: tuple, weights, 
     """(s, L_H): L_H as :func:`transfer_loss` gives it, and a term s whose gradient is
     coef · ∇L_H (Eq. (7), Alg. 1 l. 18), from L_H's gradient in closed form.
 
-    The gradient with respect to π's outputs is computed in numpy and attached as
+    The gradient with respect to π's outputs is computed in one compiled call
+    (a3c_ptf/rollout_kernel.py ``categorical_transfer``, ``gaussian_transfer``) and attached as
     s = Σ G ⊙ output: a few torch operations (and their backward) instead of the
     cross-entropy's graph. Discrete: ∂H/∂z = π − π_o on the logits z (G's rows sum to 0, so it
     passes the log-softmax unchanged). Gaussian, per dimension: ∂H/∂μ = (μ − μ_o)/σ² and
     ∂H/∂σ = 1/σ − (σ_o² + (μ_o − μ)²)/σ³ (none with ``mean_only``). G = coef · weight_t / B × those.
     ``source_params``, ``weights`` and the options: as :func:`transfer_loss` (tensors or arrays).
     """
-    weights = as_numpy(weights).astype(np.float32, copy=False)
-    k = (coef / max(len(weights), 1)) * weights[:, None]
+    from a3c_ptf import rollout_kernel  # numba: only the PTF processes import it
+
+    weights = np.ascontiguousarray(as_numpy(weights), dtype=np.float32)
+    scale = coef / max(len(weights), 1)
     if isinstance(actor_dist, Categorical):
         (probs,) = source_params
-        probs = as_numpy(probs)
-        log_pi = actor_dist.logits.detach().numpy()  # normalised: log π
-        h = -(probs * log_pi).sum(-1)
-        grad = k * (np.exp(log_pi) - probs)
+        grad, l_transfer = rollout_kernel.categorical_transfer(
+            actor_dist.logits.detach().numpy(), _rows(probs), weights, scale)  # logits: log π
         surrogate = (actor_dist.logits * torch.from_numpy(grad)).sum()
     elif isinstance(actor_dist, Normal):
         source_mean, source_std = (as_numpy(p) for p in source_params)
@@ -129,17 +130,19 @@ def transfer_surrogate(actor_dist: Distribution, source_params: tuple, weights, 
             source_std = np.maximum(source_std, sigma)
         if mean_limit < 1.0:
             source_mean = np.clip(source_mean, -mean_limit, mean_limit)
-        var = sigma * sigma
-        diff = mu - source_mean
-        spread = source_std * source_std + diff * diff
-        h = (np.log(sigma) + _HALF_LOG_2PI + spread / (2.0 * var)).sum(-1)
-        surrogate = (actor_dist.loc * torch.from_numpy(k * diff / var)).sum()
+        grad_mu, grad_sigma, l_transfer = rollout_kernel.gaussian_transfer(
+            _rows(mu), _rows(sigma), _rows(source_mean), _rows(source_std), weights, scale)
+        surrogate = (actor_dist.loc * torch.from_numpy(grad_mu)).sum()
         if not mean_only:
-            grad_sigma = k * (1.0 - spread / var) / sigma
             surrogate = surrogate + (actor_dist.scale * torch.from_numpy(grad_sigma)).sum()
     else:
         raise TypeError(f"actor_dist of type {type(actor_dist).__name__} is unsupported; allowed: Categorical, Normal")
-    return surrogate, float((weights * h).sum(dtype=np.float64)) / max(len(weights), 1)
+    return surrogate, float(l_transfer)
+
+
+def _rows(x) -> np.ndarray:
+    """A [B, ·] float32 array in C order, as the compiled term takes it."""
+    return np.ascontiguousarray(as_numpy(x), dtype=np.float32)
 
 
 def transfer_gradients(params: list[Tensor], l_transfer: Tensor,
