@@ -219,8 +219,10 @@ class SourceStack:
         layers = stack([[a._linears[i] for a in actors] for i in range(len(first._linears))])
         heads = stack([[getattr(a, h) for a in actors] for h in heads])
         constant = np.array([not any(w[i].any() for w in heads[0]) for i in range(len(actors))])
-        # sources_forward's arguments after the rows: the layers, the heads, σ's floor and bounds
-        self._args = (*layers, rollout_kernel.ACTIVATION_CODES[first.activation], *heads,
+        # sources_forward's arguments after the rows: the first layer side by side and
+        # transposed, the layers, the heads, σ's floor and bounds
+        first_t = np.ascontiguousarray(layers[0][0].reshape(-1, layers[0][0].shape[2]).T)
+        self._args = (first_t, *layers, rollout_kernel.ACTIVATION_CODES[first.activation], *heads,
                       constant, first.discrete, float(getattr(first, "std_min", 0.0) or MIN_STD),
                       float(getattr(first, "std_max", 0.0)), float(std_ceiling))
 

@@ -48,6 +48,34 @@ def _dense(x, weight, bias, act):
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST, error_model="numpy")
+def _sparse_dense(x, weight_t, bias, act):
+    """act(x @ weight_t + bias) for rows x [B, in], weight_t [in, out], a row at a time over the
+    inputs that are not 0: the grid's observations are one-hot positions and wall flags (≈ 10
+    of 53 nonzero), and for dense rows this is the product's own loop."""
+    rows, inputs = x.shape
+    width = weight_t.shape[1]
+    out = np.empty((rows, width), np.float32)
+    for r in range(rows):
+        for k in range(width):
+            out[r, k] = bias[k]
+        for j in range(inputs):
+            v = x[r, j]
+            if v != 0:
+                for k in range(width):
+                    out[r, k] += v * weight_t[j, k]
+        for k in range(width):
+            s = out[r, k]
+            if act == 0:
+                s = max(s, np.float32(0.0))
+            elif act == 1:
+                s = min(max(s, np.float32(0.0)), np.float32(6.0))
+            elif act == 2:
+                s = np.tanh(s)
+            out[r, k] = s
+    return out
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST, error_model="numpy")
 def option_forward(x, weights, biases, act, q_weight, q_bias, beta_weight, beta_bias, q_tanh):
     """(Q [B, n], β [B, n]) of the option network on rows x [B, obs] (its trunk ``weights`` and
     ``biases``, then the linear Q head, through tanh if ``q_tanh``, and the sigmoid β head)."""
@@ -106,20 +134,25 @@ def play_options(q, beta, draws, option, epsilon, steps, option_steps):
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST, error_model="numpy")
-def sources_forward(x, weights, biases, act, head_weights, head_biases, constant, discrete,
-                    std_floor, std_max, std_ceiling):
+def sources_forward(x, first_t, weights, biases, act, head_weights, head_biases, constant,
+                    discrete, std_floor, std_max, std_ceiling):
     """Every source on rows x [T, obs]: ``(probs, empty)`` [T, n, A] (``discrete``, a softmax of
     the logits head) or ``(μ, σ)`` [T, n, D], μ = tanh of the mean head and σ = softplus of the std
     head + ``std_floor``, bounded by ``std_max`` (σM/(σ + M), 0: none) and at most
     ``std_ceiling`` (0: none), as a3c_ptf/networks.py's Gaussian head and ``numpy_std``.
 
     The sources' layers are stacked, ``[n, out, in]`` weights and ``[n, out]`` biases per layer,
-    as torch stores them. A source marked ``constant`` (its heads' weights all zero: a primitive
-    policy) outputs its heads' biases in every state, so its layers are not computed."""
+    as torch stores them; the first layer's weights also as ``first_t`` [in, n·out] (every
+    source's, side by side, transposed), which is what is computed, in one pass over the rows'
+    nonzero inputs. A source marked ``constant`` (its heads' weights all zero: a primitive
+    policy) outputs its heads' biases in every state, so its layers after the first are not
+    computed."""
     n, rows = head_weights[0].shape[0], x.shape[0]
     first = np.empty((rows, n, head_weights[0].shape[1]), np.float32)
     second = np.empty((rows, n, 0 if discrete else head_weights[-1].shape[1]), np.float32)
     last = len(head_weights) - 1
+    width = biases[0].shape[1]
+    hidden = _sparse_dense(x, first_t, biases[0].reshape(-1), act)
     for i in range(n):
         if constant[i]:
             for r in range(rows):
@@ -127,8 +160,8 @@ def sources_forward(x, weights, biases, act, head_weights, head_biases, constant
                 if not discrete:
                     second[r, i, :] = head_biases[last][i]
             continue
-        h = x
-        for layer in range(len(weights)):
+        h = np.ascontiguousarray(hidden[:, i * width:(i + 1) * width])
+        for layer in range(1, len(weights)):
             h = _dense(h, weights[layer][i], biases[layer][i], act)
         first[:, i, :] = _dense(h, head_weights[0][i], head_biases[0][i], -1)
         if not discrete:
@@ -206,8 +239,8 @@ def source_targets(first, second, discrete, actions, options, k, active, extra):
 @njit(cache=True, nogil=True, fastmath=_FAST, error_model="numpy")
 def play_with_sources(states, draws, option, epsilon, steps, option_steps,
                       weights, biases, act, q_weight, q_bias, beta_weight, beta_bias, q_tanh,
-                      s_weights, s_biases, s_act, head_weights, head_biases, constant, discrete,
-                      std_floor, std_max, std_ceiling, actions, k, active, extra):
+                      s_first_t, s_weights, s_biases, s_act, head_weights, head_biases, constant,
+                      discrete, std_floor, std_max, std_ceiling, actions, k, active, extra):
     """A PTF-A3C rollout's whole option work in one call: :func:`option_forward` on
     ``s_0 … s_T``, :func:`play_options`, :func:`sources_forward` and :func:`source_targets` on
     ``s_0 … s_{T−1}``, and the means of Q(s_t, ·), of its spread (largest − smallest) and of
@@ -218,8 +251,8 @@ def play_with_sources(states, draws, option, epsilon, steps, option_steps,
                              beta_bias, q_tanh)
     options, active_beta, last, switches = play_options(q, beta, draws, option, epsilon, steps,
                                                         option_steps)
-    outs = sources_forward(states[:steps], s_weights, s_biases, s_act, head_weights, head_biases,
-                           constant, discrete, std_floor, std_max, std_ceiling)
+    outs = sources_forward(states[:steps], s_first_t, s_weights, s_biases, s_act, head_weights,
+                           head_biases, constant, discrete, std_floor, std_max, std_ceiling)
     mask, chosen, chosen_std = source_targets(outs[0], outs[1], discrete, actions, options, k,
                                               active, extra)
     stats = np.zeros(3, np.float64)
@@ -278,28 +311,29 @@ def gaussian_transfer(mu, sigma, source_mean, source_std, weights, scale):
 
 
 def warm_up() -> None:
-    """Compile (or load from the cache) the signatures runs use: option trunks and source stacks
-    of one and two hidden layers, discrete and Gaussian sources."""
+    """Compile (or load from the cache) the signatures the shipped sources' runs use: option
+    trunks of one and two hidden layers, sources of two, discrete and Gaussian (other shapes
+    compile on their first call)."""
     zeros = np.zeros
     x = zeros((3, 2), np.float32)
     options = zeros(3, np.int64)
     head = zeros((2, 2), np.float32), zeros(2, np.float32)
-    nets = {d: (tuple(zeros((2, 2), np.float32) for _ in range(d)),
-                tuple(zeros(2, np.float32) for _ in range(d)), 0, *head, *head, False)
-            for d in (1, 2)}
-    for depth in (1, 2):
-        q, beta = option_forward(x, *nets[depth])
-        for heads, actions in ((1, zeros((3, 1), np.int64)), (2, zeros((3, 2), np.float32))):
-            stack = (tuple(zeros((1, 2, 2), np.float32) for _ in range(depth)),
-                     tuple(zeros((1, 2), np.float32) for _ in range(depth)), 0,
-                     tuple(zeros((1, 2, 2), np.float32) for _ in range(heads)),
-                     tuple(zeros((1, 2), np.float32) for _ in range(heads)),
-                     zeros(1, np.bool_), heads == 1, 1e-5, 0.0, 0.0)
-            outs = sources_forward(x, *stack)
-            source_targets(*outs, heads == 1, actions, options, 1.0, True, 0)
-            for net in nets.values():
-                play_with_sources(zeros((4, 2), np.float32), zeros((3, 3)), 0, 0.5, 3,
-                                  zeros(2, np.int64), *net, *stack, actions, 1.0, True, 0)
+    nets = [(tuple(zeros((2, 2), np.float32) for _ in range(d)),
+             tuple(zeros(2, np.float32) for _ in range(d)), 0, *head, *head, False)
+            for d in (1, 2)]
+    for net in nets:
+        q, beta = option_forward(x, *net)
+    for heads, actions in ((1, zeros((3, 1), np.int64)), (2, zeros((3, 2), np.float32))):
+        stack = (zeros((2, 2), np.float32), tuple(zeros((1, 2, 2), np.float32) for _ in range(2)),
+                 tuple(zeros((1, 2), np.float32) for _ in range(2)), 0,
+                 tuple(zeros((1, 2, 2), np.float32) for _ in range(heads)),
+                 tuple(zeros((1, 2), np.float32) for _ in range(heads)),
+                 zeros(1, np.bool_), heads == 1, 1e-5, 0.0, 0.0)
+        outs = sources_forward(x, *stack)
+        source_targets(*outs, heads == 1, actions, options, 1.0, True, 0)
+        for net in nets:
+            play_with_sources(zeros((4, 2), np.float32), zeros((3, 3)), 0, 0.5, 3,
+                              zeros(2, np.int64), *net, *stack, actions, 1.0, True, 0)
     play_options(q, beta, zeros((2, 3)), 0, 0.5, 2, zeros(2, np.int64))
     ones = np.ones((3, 2), np.float32)
     categorical_transfer(ones, ones, ones[:, 0], 0.5)

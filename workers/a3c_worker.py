@@ -45,7 +45,7 @@ class A3CWorker(PolicyWorker):
         next_obs, info = self.obs, {}
         for _ in range(cfg.t_max):
             action, next_obs, reward, terminated, truncated, info = self.step_with_policy()
-            buf.add(obs=self.obs, actions=action, rewards=reward, next_obs=next_obs)
+            buf.add(obs=self.obs, actions=action, rewards=reward)
             self.episode.step(reward)
             if terminated or truncated:
                 break
@@ -57,7 +57,8 @@ class A3CWorker(PolicyWorker):
         obs_np = np.asarray(buf["obs"], dtype=np.float32)
         act_np = np.asarray(buf["actions"])
         if self.ptf:  # the options of the rollout, played after it (they never steer π)
-            states = np.concatenate([obs_np[:1], np.asarray(buf["next_obs"], dtype=np.float32)])
+            # s_1 … s_{T−1} are the rollout's own obs (each step's s′ is the next one's s)
+            states = np.concatenate([obs_np, np.asarray(next_obs, dtype=np.float32)[None]])
             executed = self.executed_actions(act_np)
             played = self.play_options(states, executed, finished)
         if finished:
