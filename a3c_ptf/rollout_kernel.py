@@ -30,21 +30,35 @@ _FAST = {"reassoc", "contract"}
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST, error_model="numpy")
+def _activate(out, bias, act):
+    """out ← act(out + bias) in place, rows [B, out]; act −1: linear. One loop per activation, so
+    that each is a plain elementwise loop the compiler vectorises."""
+    rows, width = out.shape
+    zero, six = np.float32(0.0), np.float32(6.0)
+    if act == 0:
+        for r in range(rows):
+            for k in range(width):
+                out[r, k] = max(out[r, k] + bias[k], zero)
+    elif act == 1:
+        for r in range(rows):
+            for k in range(width):
+                out[r, k] = min(max(out[r, k] + bias[k], zero), six)
+    elif act == 2:
+        for r in range(rows):
+            for k in range(width):
+                out[r, k] = np.tanh(out[r, k] + bias[k])
+    else:
+        for r in range(rows):
+            for k in range(width):
+                out[r, k] += bias[k]
+    return out
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST, error_model="numpy")
 def _dense(x, weight, bias, act):
     """act(x @ weightᵀ + bias) for rows x [B, in], weight [out, in] as torch stores it; act −1:
     linear. The product is BLAS's (numba calls it without numpy's per-call cost)."""
-    out = x @ weight.T
-    for r in range(out.shape[0]):
-        for k in range(out.shape[1]):
-            s = out[r, k] + bias[k]
-            if act == 0:
-                s = max(s, np.float32(0.0))
-            elif act == 1:
-                s = min(max(s, np.float32(0.0)), np.float32(6.0))
-            elif act == 2:
-                s = np.tanh(s)
-            out[r, k] = s
-    return out
+    return _activate(x @ weight.T, bias, act)
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST, error_model="numpy")
@@ -54,25 +68,14 @@ def _sparse_dense(x, weight_t, bias, act):
     of 53 nonzero), and for dense rows this is the product's own loop."""
     rows, inputs = x.shape
     width = weight_t.shape[1]
-    out = np.empty((rows, width), np.float32)
+    out = np.zeros((rows, width), np.float32)
     for r in range(rows):
-        for k in range(width):
-            out[r, k] = bias[k]
         for j in range(inputs):
             v = x[r, j]
             if v != 0:
                 for k in range(width):
                     out[r, k] += v * weight_t[j, k]
-        for k in range(width):
-            s = out[r, k]
-            if act == 0:
-                s = max(s, np.float32(0.0))
-            elif act == 1:
-                s = min(max(s, np.float32(0.0)), np.float32(6.0))
-            elif act == 2:
-                s = np.tanh(s)
-            out[r, k] = s
-    return out
+    return _activate(out, bias, act)
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST, error_model="numpy")
