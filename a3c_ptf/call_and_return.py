@@ -24,10 +24,10 @@ class PlayedRollout(NamedTuple):
 
     options: np.ndarray  #: o_0 … o_{T−1}
     beta: np.ndarray  #: β(s_t, o_t), Eq. (7)'s weight
-    stacked: tuple  #: every source's ``(probs,)`` or ``(μ, σ)``, [T, n, ·] tensors
+    stacked: tuple  #: every source's ``(probs,)`` or ``(μ, σ)``, numpy [T, n, ·]
     mask: np.ndarray  #: the applicability mask m [T, K] (Alg. 2 l. 3)
     source: tuple  #: the active option's source at each step, numpy [T, ·]
-    stats: dict  #: the means of Q(s_t, ·), of its spread and of β(s_t, o_t)
+    stats: dict  #: the means of Q(s_t, ·), of its spread and of β(s_t, o_t), and the ε used
 
 
 class CallAndReturn:
@@ -143,27 +143,30 @@ class CallAndReturn:
         compiled call where the sources are stacked."""
         steps = len(states) - 1
         if not stack.stacked:
+            epsilon = self.epsilon  # as play_rollout reads it
             options, beta = self.play_rollout(states, episode_ended)
             q = self.rollout_q
             stacked, mask, source = stack.targets(states[:steps], actions, options, k, active,
                                                   self_option)
-            return PlayedRollout(options, beta, stacked, mask, source,
+            return PlayedRollout(options, beta, tuple(as_numpy(p) for p in stacked), mask, source,
                                  {"option_value": float(q.mean()),
                                   "option_value_spread": float((q.max(1) - q.min(1)).mean()),
-                                  "beta": float(beta.mean())})
+                                  "beta": float(beta.mean()), "epsilon": epsilon})
         rows = np.ascontiguousarray(states, dtype=np.float32).reshape(-1, self._obs_dim)
         draws = self._draws(steps - 1 if episode_ended else steps)
+        epsilon = self.epsilon
         options, beta, self.option, switches, q, outs, mask, chosen, stats = \
             self._kernel.play_with_sources(
-                rows, draws, self.option, self.epsilon, steps, self.episode_option_steps,
+                rows, draws, self.option, epsilon, steps, self.episode_option_steps,
                 *self._arrays, *stack._args, _kernel_actions(actions), float(k), active,
                 int(self_option))
         self.episode_switches += switches
         self.rollout_q = q[:steps]
-        return PlayedRollout(options, beta, stack._outputs(outs), mask,
+        return PlayedRollout(options, beta, stack._outputs(outs, np.asarray), mask,
                              stack._outputs(chosen, np.asarray),
                              {"option_value": float(stats[0]),
-                              "option_value_spread": float(stats[1]), "beta": float(stats[2])})
+                              "option_value_spread": float(stats[1]), "beta": float(stats[2]),
+                              "epsilon": epsilon})
 
     @torch.no_grad()
     def active_beta(self, obs: torch.Tensor, options: torch.Tensor) -> torch.Tensor:

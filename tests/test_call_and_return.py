@@ -160,7 +160,7 @@ def test_the_options_played_with_the_sources_in_one_call_are_those_played_apart(
             stacked, mask, source = stack.targets(states[:25], actions, o, 0.5, True, True)
             q = options.rollout_q
             stats = {"option_value": q.mean(), "option_value_spread": (q.max(1) - q.min(1)).mean(),
-                     "beta": beta.mean()}
+                     "beta": beta.mean(), "epsilon": 0.3}
             played = (o, beta, stacked, mask, source, stats)
         else:
             played = options.play_with_sources(stack if how == "fused" else fallback, states,
@@ -172,7 +172,8 @@ def test_the_options_played_with_the_sources_in_one_call_are_those_played_apart(
         np.testing.assert_array_equal(got[0], want[0])
         np.testing.assert_allclose(got[1], want[1], rtol=1e-5)
         for g, w in zip(got[2], want[2]):
-            torch.testing.assert_close(g, w)
+            assert isinstance(g, np.ndarray)
+            np.testing.assert_allclose(g, w.numpy(), rtol=1e-5, atol=1e-7)
         np.testing.assert_array_equal(got[3], want[3])
         for g, w in zip(got[4], want[4]):
             np.testing.assert_allclose(g, w, rtol=1e-5, atol=1e-7)

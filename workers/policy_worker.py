@@ -166,8 +166,8 @@ class PolicyWorker(Worker):
         if self.cfg.self_option:  # π imitates nothing while the option "self" is active
             imitating = (as_numpy(options) < len(self.sources)).astype(np.float32)
             gate = imitating if gate is None else as_numpy(gate) * imitating
-        return TransferTerm(self.cfg, self.seams.counter, source, beta, self.options.epsilon, gate,
-                            diagnostics)
+        epsilon = stats["epsilon"] if stats is not None else self.options.epsilon
+        return TransferTerm(self.cfg, self.seams.counter, source, beta, epsilon, gate, diagnostics)
 
     @staticmethod
     def policy_report(dist) -> dict:
