@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import cProfile
+import math
 import os
 import pstats
 import sys
@@ -94,6 +95,7 @@ class ProfiledWorker:
         self.counters = self.run.ctx.counters
         self.prof = cProfile.Profile() if profile else None
         self.warmup, self.spent, self.counted_from = warmup, 0.0, None
+        self.learner_spent = 0.0  # the learner's seconds, from the start (not profiled)
 
     @property
     def steps(self) -> int:
@@ -116,8 +118,10 @@ class ProfiledWorker:
             self.prof.disable()
         if counting:
             self.spent += time.perf_counter() - t0
-        if self.learner is not None:
-            self.learner.drain()
+        if self.learner is not None:  # Alg. 2 on what was pushed, and a new version to pull
+            t1 = time.perf_counter()
+            self.learner.step(max_updates=math.inf)
+            self.learner_spent += time.perf_counter() - t1
         while True:
             try:
                 self.run.ctx.metrics.get_nowait()
