@@ -15,8 +15,9 @@ its network as they would. Printed per algorithm: env steps/s inside the profile
 slows Python calls, so it is below a run's), then the top entries by own time, in ms per 1000
 env steps, and a few cumulative ones that group a worker's phases. ``--plain`` times the same
 rollouts without the profiler and prints PTF-A3C's steps/s as a multiple of A3C's;
-``--interleave`` does so with the two workers' rollouts taken in turn (a drift of the machine's
-speed then falls on both alike);
+``--interleave`` does so with the two workers' rollouts taken in turn, in an order that flips
+each round (a drift of the machine's speed then falls on both alike, and so does following the
+learner's step);
 ``--cache push options`` makes those PTF parts free (an ablation: what the worker would
 make without them). ``--preset default`` builds the runs as ``launch.py`` builds them with no
 flags (on pinball: eight options, the relative scale); the paper's preset is the default here.
@@ -150,9 +151,14 @@ def interleaved(algos, task: str, steps: int, cached=(), preset: str = "paper"):
     profiler: a slow spell of the machine falls on every algorithm alike."""
     ws = {a: ProfiledWorker(a, task, cached=cached, preset=preset) for a in algos}
     try:
+        turn = list(ws.values())
         while min(w.steps for w in ws.values()) < steps:
-            for w in ws.values():
+            for w in turn:
                 w.rollout()
+            # The order flips each round: a rollout run right after the learner's step (PTF's,
+            # untimed) starts on caches that step has filled, and no algorithm should always
+            # be the one that does.
+            turn.reverse()
         return {a: (w.steps, w.spent) for a, w in ws.items()}
     finally:
         for w in ws.values():
