@@ -240,9 +240,9 @@ class SourceStack:
         x = np.ascontiguousarray(as_numpy(obs), dtype=np.float32)
         return self._outputs(self._kernel.sources_forward(x, *self._args))
 
-    def _outputs(self, pair, to_torch=torch.from_numpy) -> tuple:
+    def _outputs(self, pair, wrap=torch.from_numpy) -> tuple:
         """The kernel's two arrays as ``(probs,)`` (discrete: the second is empty) or ``(μ, σ)``."""
-        return (to_torch(pair[0]),) if self.discrete else (to_torch(pair[0]), to_torch(pair[1]))
+        return (wrap(pair[0]),) if self.discrete else (wrap(pair[0]), wrap(pair[1]))
 
     def targets(self, obs, actions, options, k: float, active: bool = True,
                 self_option: bool = False) -> tuple[tuple, np.ndarray, tuple]:

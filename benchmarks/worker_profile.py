@@ -2,7 +2,7 @@
 """Where a worker's time goes: cProfile of the A3C and the PTF-A3C worker on one task.
 
   python benchmarks/worker_profile.py [--task grid-gprime] [--steps 30000] [--top 25]
-                                     [--plain | --interleave] [--cache PART ...]
+                                     [--plain | --interleave [--parts]] [--cache PART ...]
                                      [--preset paper]
 
 Each algorithm's worker is built as ``--serial`` builds it (workers/serial.py: the run
@@ -17,7 +17,7 @@ env steps, and a few cumulative ones that group a worker's phases. ``--plain`` t
 rollouts without the profiler and prints PTF-A3C's steps/s as a multiple of A3C's;
 ``--interleave`` does so with the two workers' rollouts taken in turn, in an order that flips
 each round (a drift of the machine's speed then falls on both alike, and so does following the
-learner's step);
+learner's step), and ``--parts`` adds where each worker's time went, in µs per env step;
 ``--cache push options`` makes those PTF parts free (an ablation: what the worker would
 make without them). ``--preset default`` builds the runs as ``launch.py`` builds them with no
 flags (on pinball: eight options, the relative scale); the paper's preset is the default here.
@@ -78,12 +78,44 @@ def cache_parts(worker, parts) -> None:
         worker.play_options = played
 
 
+#: The worker methods ``--parts`` times, by the label it prints: every algorithm's update and
+#: env step, and PTF-A3C's per-rollout parts.
+PARTS = {"apply_update": "the update (Alg. 1 l. 18–22)", "step_with_policy": "env step and π",
+         "play_options": "options, sources, mask (one call)", "transfer_term": "Eq. (7)'s term",
+         "push_transitions": "the push to the learner"}
+
+
+def time_parts(worker, spent: dict) -> None:
+    """Wrap ``worker``'s :data:`PARTS` methods (those it has) so that each adds its seconds to
+    ``spent``; :class:`TransferTerm.add_to` too, for a PTF worker."""
+    def timed(key, f):
+        def run(*args, **kwargs):
+            t0 = time.perf_counter()
+            try:
+                return f(*args, **kwargs)
+            finally:
+                spent[key] = spent.get(key, 0.0) + time.perf_counter() - t0
+        return run
+
+    for name in PARTS:
+        if hasattr(worker, name) and (worker.ptf or name in ("apply_update", "step_with_policy")):
+            setattr(worker, name, timed(name, getattr(worker, name)))
+    if worker.ptf:
+        make_term = worker.transfer_term
+
+        def transfer_term(*args, **kwargs):
+            term = make_term(*args, **kwargs)
+            term.add_to = timed("add_to", term.add_to)
+            return term
+        worker.transfer_term = transfer_term
+
+
 class ProfiledWorker:
     """One algorithm's worker, built as ``--serial`` builds it, stepped a rollout at a time; the
     first ``warmup`` env steps are not counted."""
 
     def __init__(self, algo: str, task: str, seed: int = 1, cached=(), warmup: int = WARMUP,
-                 preset: str = "paper", profile: bool = False):
+                 preset: str = "paper", profile: bool = False, parts: bool = False):
         self._dir = tempfile.TemporaryDirectory()
         cfg = resolve(dict(algo=algo, task=task, workers=1, total_steps=10 ** 9,
                            logdir=self._dir.name, run_name="profile", seed=seed, serial=True,
@@ -97,6 +129,9 @@ class ProfiledWorker:
         self.prof = cProfile.Profile() if profile else None
         self.warmup, self.spent, self.counted_from = warmup, 0.0, None
         self.learner_spent = 0.0  # the learner's seconds, from the start (not profiled)
+        self.parts: dict[str, float] = {}  # --parts: seconds per timed method, after warm-up
+        if parts:
+            time_parts(self.worker, self.parts)
 
     @property
     def steps(self) -> int:
@@ -110,6 +145,7 @@ class ProfiledWorker:
         supervisor's share, untimed (in a run they are other processes)."""
         if self.counted_from is None and self.counters.get(Counter.ENV_STEPS) >= self.warmup:
             self.counted_from = self.counters.get(Counter.ENV_STEPS)
+            self.parts.clear()
         counting = self.counted_from is not None
         t0 = time.perf_counter()
         if self.prof is not None and counting:
@@ -146,10 +182,11 @@ def profile_worker(algo: str, task: str, steps: int, seed: int = 1, plain: bool 
         w.close()
 
 
-def interleaved(algos, task: str, steps: int, cached=(), preset: str = "paper"):
-    """{algo: (env steps, seconds)} with the workers' rollouts taken in turn, without the
-    profiler: a slow spell of the machine falls on every algorithm alike."""
-    ws = {a: ProfiledWorker(a, task, cached=cached, preset=preset) for a in algos}
+def interleaved(algos, task: str, steps: int, cached=(), preset: str = "paper",
+                parts: bool = False):
+    """{algo: (env steps, seconds, {part: seconds})} with the workers' rollouts taken in turn,
+    without the profiler: a slow spell of the machine falls on every algorithm alike."""
+    ws = {a: ProfiledWorker(a, task, cached=cached, preset=preset, parts=parts) for a in algos}
     try:
         turn = list(ws.values())
         while min(w.steps for w in ws.values()) < steps:
@@ -159,7 +196,7 @@ def interleaved(algos, task: str, steps: int, cached=(), preset: str = "paper"):
             # untimed) starts on caches that step has filled, and no algorithm should always
             # be the one that does.
             turn.reverse()
-        return {a: (w.steps, w.spent) for a, w in ws.items()}
+        return {a: (w.steps, w.spent, w.parts) for a, w in ws.items()}
     finally:
         for w in ws.values():
             w.close()
@@ -199,6 +236,9 @@ def main() -> int:
     p.add_argument("--interleave", action="store_true",
                    help="without the profiler, the algorithms' rollouts in turn (the fairest "
                         "ratio on a machine whose speed drifts)")
+    p.add_argument("--parts", action="store_true",
+                   help="with --interleave: µs per env step in each worker's update and env step "
+                        "and in PTF's per-rollout parts (timers around those methods)")
     p.add_argument("--cache", nargs="*", default=[], choices=CACHEABLE, metavar="PART",
                    help=f"PTF parts made free, an ablation: any of {', '.join(CACHEABLE)}")
     p.add_argument("--preset", default="paper", choices=PRESETS,
@@ -208,11 +248,18 @@ def main() -> int:
     print(f"load average {' '.join(open('/proc/loadavg').read().split()[:3])} (start); "
           f"{ns.task}, {ns.steps:,} env steps per worker")
     per_step = {}
+    if ns.parts and not ns.interleave:
+        p.error("--parts goes with --interleave")
     if ns.interleave:
-        for algo, (n, spent) in interleaved(ns.algos, ns.task, ns.steps, ns.cache,
-                                            ns.preset).items():
+        for algo, (n, spent, parts) in interleaved(ns.algos, ns.task, ns.steps, ns.cache,
+                                                   ns.preset, ns.parts).items():
             per_step[algo] = spent / n
             report(algo, n, spent, None, ns.top)
+            for name, seconds in sorted(parts.items(), key=lambda kv: -kv[1]):
+                what = PARTS.get(name, "adding L_H to the loss")
+                print(f"{seconds / n * 1e6:>10.2f} µs/step  {name} ({what})")
+            if parts:
+                print(f"{(spent - sum(parts.values())) / n * 1e6:>10.2f} µs/step  the rest")
     for algo in ns.algos if not ns.interleave else ():
         n, spent, stats = profile_worker(algo, ns.task, ns.steps, plain=ns.plain,
                                          cached=ns.cache, preset=ns.preset)

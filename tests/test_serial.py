@@ -98,6 +98,15 @@ def test_the_worker_profile_ablation_runs_with_ptfs_parts_made_free():
     assert n >= 200 and spent > 0 and stats is None
     n, spent, stats = bench.profile_worker("ptf-a3c", "grid-gprime", 100, warmup=0)
     assert stats is not None and n >= 100
+    # --parts: the timed methods' seconds, each within the rollouts' own
+    w = bench.ProfiledWorker("ptf-a3c", "grid-gprime", warmup=0, parts=True)
+    try:
+        while w.steps < 100:
+            w.rollout()
+        assert set(w.parts) == set(bench.PARTS) | {"add_to"}
+        assert 0 < sum(w.parts.values()) < w.spent
+    finally:
+        w.close()
 
 
 def _saved_lr(run_dir) -> float:

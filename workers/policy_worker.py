@@ -238,7 +238,7 @@ class PolicyWorker(Worker):
     def push_transitions(self, obs, actions, rewards, next_obs, terminated, options, stacked,
                          by_pi: bool = True, mask: np.ndarray | None = None):
         """One rollout's ``(s, a, r, s′, terminated, o, m)`` as one queue message; never blocks
-        (``terminated`` per step, Alg. 1 l. 11). ``mask``: m where :meth:`source_targets` gave
+        (``terminated`` per step, Alg. 1 l. 11). ``mask``: m where :meth:`play_options` gave
         it (``actions`` are then the executed ones), else computed here from ``stacked``.
         ``by_pi`` False: the sources acted (``--execute-options``), so the option "self"
         selected only its own steps' actions."""
