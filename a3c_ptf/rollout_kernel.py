@@ -4,7 +4,10 @@ compiled (numba) functions.
 A PTF worker plays a finished rollout's options after it (they never steer π): the option
 network's forward on ``s_0 … s_T``, then, step by step, the termination draw against
 β(s_{t+1}, o) and, where the option ends, the ε-greedy choice on Q(s_{t+1}, ·). In numpy and
-Python that is ~25 calls of a few µs for a rollout of ~25 steps; here it is one call.
+Python that is ~25 calls of a few µs for a rollout of ~25 steps; here it is one call, which
+in PTF-A3C (``play_with_sources``) also runs every source on the rollout and derives the
+applicability mask and the active sources from them. At ~25 rows each call's fixed cost, not
+its arithmetic, is most of what it costs, so the worker makes as few as it can.
 
 The draws: every choice point (an episode's start, and each step after which the active option
 may end) takes one row ``(u_β, u_ε, u_o)`` of uniforms from the worker's generator. The option
@@ -13,8 +16,9 @@ ends iff ``u_β < β(s′, o)``; the new one is then uniform over the options if
 whatever happens at it, so a rollout's rows can be drawn at once and the step-by-step path
 (``--execute-options``, Deep-CAPS) draws the very same numbers.
 
-Importing this module imports numba. The first call compiles (a few seconds); ``cache=True``
-keeps the machine code in ``__pycache__`` beside this file for later processes.
+Importing this module imports numba. The first call of each signature compiles (seconds;
+:func:`warm_up` compiles the shipped sources' in ≈40 s); ``cache=True`` keeps the machine code
+in ``__pycache__`` beside this file for later processes.
 """
 from __future__ import annotations
 
