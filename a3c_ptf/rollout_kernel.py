@@ -343,5 +343,5 @@ def warm_up() -> None:
                               zeros(2, np.int64), *net, *stack, actions, 1.0, True, 0)
     play_options(q, beta, zeros((2, 3)), 0, 0.5, 2, zeros(2, np.int64))
     ones = np.ones((3, 2), np.float32)
-    categorical_transfer(ones, ones, ones[:, 0], 0.5)
-    gaussian_transfer(ones, ones, ones, ones, ones[:, 0], 0.5)
+    categorical_transfer(ones, ones, np.ones(3, np.float32), 0.5)
+    gaussian_transfer(ones, ones, ones, ones, np.ones(3, np.float32), 0.5)
