@@ -13,9 +13,7 @@ from a3c_ptf import option_steps
 from a3c_ptf.call_and_return import SourceStack, applicability_mask
 from a3c_ptf.networks import OptionNetwork
 from a3c_ptf.option_steps import OptionSteps
-from a3c_ptf.options import (
-    EpsilonSchedule,
-)
+from a3c_ptf.options import EpsilonSchedule
 from a3c_ptf.rollout_kernel import epsilon_greedy, play_options
 from tests.oracles import adaptive_xi, option_value_loss, option_value_upon_arrival, termination_loss
 
