@@ -8,7 +8,6 @@ The option-value and termination equations themselves are the option learner's, 
 from __future__ import annotations
 
 import numpy as np
-import torch
 from torch import Tensor
 
 #: ξ of Eq. (5) with ``--xi adaptive``: this fraction of the gap between the two largest option
