@@ -12,6 +12,8 @@ env with random actions and no network. PTF-A3C uses the shipped sources of the 
 from __future__ import annotations
 
 import argparse
+import ast
+import dataclasses
 import csv
 import os
 import statistics
@@ -58,11 +60,14 @@ def env_ceiling(task: str, workers: int, seconds: float = 5.0) -> float:
     return total
 
 
-def training_speed(algo: str, task: str, workers: int, steps: int, learner_nice: int = 0) -> dict:
+def training_speed(algo: str, task: str, workers: int, steps: int, learner_nice: int = 0,
+                   ptf_fields: dict | None = None) -> dict:
+    """One run's env steps/s; ``ptf_fields`` are Config fields set for the PTF runs only."""
+    extra = dict(ptf_fields or {}) if algo.startswith("ptf") else {}
     with tempfile.TemporaryDirectory() as d:
         cfg = Config(algo=algo, task=task, workers=workers, total_steps=steps, logdir=d,
                      run_name="bench", log_every=1.0, checkpoint_every=1e9, seed=1,
-                     learner_nice=learner_nice)
+                     learner_nice=learner_nice, **extra)
         assert train(cfg, quiet=True) == 0
         with open(Path(d) / "bench" / "progress.csv") as f:
             rows = [r for r in csv.DictReader(f) if int(r["env_steps"]) > 0]
@@ -71,6 +76,7 @@ def training_speed(algo: str, task: str, workers: int, steps: int, learner_nice:
         sps = (int(last["env_steps"]) - int(first["env_steps"])) / dt
         counters = load_checkpoint(Path(d) / "bench")[0]["counters"]
         return {"sps": sps, "option_updates": counters["option_updates"],
+                "rollout": counters["env_steps"] / max(counters["updates"], 1),
                 "wall": float(last["wall_s"]), "env_steps": counters["env_steps"]}
 
 
@@ -80,9 +86,11 @@ def repeated(ns) -> int:
     for task in ns.tasks:
         ratios = {a: [] for a in ns.algos if a != "a3c"}
         for i in range(ns.repeat):
-            sps = {a: training_speed(a, task, 1, ns.steps, ns.learner_nice)["sps"]
-                   for a in (ns.algos if i % 2 == 0 else ns.algos[::-1])}
-            line = "  ".join(f"{a} {v:,.0f}" for a, v in sps.items())
+            runs = {a: training_speed(a, task, 1, ns.steps, ns.learner_nice, ns.set)
+                    for a in (ns.algos if i % 2 == 0 else ns.algos[::-1])}
+            sps = {a: r["sps"] for a, r in runs.items()}
+            line = "  ".join(f"{a} {r['sps']:,.0f} ({r['rollout']:.1f} steps/rollout)"
+                             for a, r in runs.items())
             for a in ratios:
                 ratios[a].append(sps[a] / sps["a3c"])
             print(f"{task:15s} pair {i + 1}  {line} steps/s  "
@@ -94,6 +102,18 @@ def repeated(ns) -> int:
     return 0
 
 
+def _field(text: str) -> tuple:
+    """``FIELD=VALUE`` → (field, value), VALUE a Python literal (else the string itself)."""
+    name, sep, value = text.partition("=")
+    if not sep or name not in {f.name for f in dataclasses.fields(Config)}:
+        raise argparse.ArgumentTypeError(f"{text!r}: give FIELD=VALUE with FIELD a Config field "
+                                         f"(python launch.py --help lists them, dashes as _)")
+    try:
+        return name, ast.literal_eval(value)
+    except (ValueError, SyntaxError):
+        return name, value
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--steps", type=int, default=150_000, help="env steps per run and worker")
@@ -101,12 +121,16 @@ def main() -> int:
     p.add_argument("--algos", nargs="+", default=["a3c", "ptf-a3c"])
     p.add_argument("--workers", nargs="+", type=int, default=[1, 2])
     p.add_argument("--learner-nice", type=int, default=0, help="the PTF runs' --learner-nice")
+    p.add_argument("--set", nargs="+", default=[], metavar="FIELD=VALUE", type=_field,
+                   help="Config fields for the PTF runs, e.g. --set option_update_ratio=0.25 "
+                        "learning_starts=1000000000 (Python literals)")
     p.add_argument("--no-ceiling", action="store_true", help="skip the env-only ceiling")
     p.add_argument("--repeat", type=int, default=1, metavar="N",
                    help="run the algorithms in turn N times (1 worker each) and print every "
                         "pair's ratio to A3C and their median: a drift of the machine's speed "
                         "then falls on both alike")
     ns = p.parse_args()
+    ns.set = dict(ns.set)
     if ns.repeat > 1:
         if "a3c" not in ns.algos:
             p.error("--repeat needs a3c among --algos (its ratios are to A3C's steps/s)")
@@ -118,7 +142,7 @@ def main() -> int:
         for algo in ns.algos:
             base = None
             for w in ns.workers:
-                r = training_speed(algo, task, w, ns.steps * w, ns.learner_nice)
+                r = training_speed(algo, task, w, ns.steps * w, ns.learner_nice, ns.set)
                 base = base or r["sps"]
                 extra = ""
                 if algo != "a3c":
