@@ -2,7 +2,7 @@
 """What a lagging option learner does to PTF-A3C: time and env steps to 90 % against R.
 
   python benchmarks/update_ratio.py [--task grid-gprime] [--workers 2] [--ratios 1 0.5 0.25]
-                                    [--seeds 5] [--flags "--self-option true"] [--baseline]
+                                    [--seeds 5] [--flags "--self-option true" ...] [--baseline]
                                     [--in-turn]
 
 Each run is ``launch.py --algo ptf-a3c --option-update-ratio R`` with the experiment runner's
@@ -10,7 +10,8 @@ logging flags (a progress row every 1/200 of the 300k budget), read as the scali
 its runs: env steps and wall seconds from launch to 90 % of the task's optimum (the smoothed
 curve's first crossing), and env steps/s after warm-up. R caps the learner's option-value
 updates per arriving transition, so a lower R leaves the workers the learner's spare cycles.
-``--flags`` passes more launch.py flags to every PTF-A3C run; ``--baseline`` first runs A3C on
+``--flags`` passes more launch.py flags to every PTF-A3C run (several quoted sets: each is a
+setting of its own, e.g. ``--flags "" "--learner-nice 5"``); ``--baseline`` first runs A3C on
 the same seeds, so that both are measured in one sitting (wall times move with the load);
 ``--in-turn`` runs each seed's settings one after the other instead of each setting's seeds.
 """
@@ -64,28 +65,30 @@ def main() -> int:
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--ratios", type=float, nargs="+", default=[1.0, 0.5, 0.25])
     p.add_argument("--seeds", type=int, default=5, help="seeds 1..N")
-    p.add_argument("--flags", default="", help='more launch.py flags for the PTF-A3C runs, '
-                   'quoted: --flags "--self-option true"')
+    p.add_argument("--flags", nargs="+", default=[""],
+                   help='more launch.py flags for the PTF-A3C runs, quoted: --flags '
+                        '"--self-option true"; several sets are settings of their own, each run '
+                        'with every R: --flags "" "--learner-nice 5"')
     p.add_argument("--baseline", action="store_true", help="run A3C on the same seeds too")
     p.add_argument("--in-turn", action="store_true",
                    help="seed by seed, every setting's run of that seed in turn (A3C first): a "
                         "drift of the machine's speed then falls on every setting alike")
     args = p.parse_args()
-    flags = shlex.split(args.flags)
     print(f"load average {open('/proc/loadavg').read().split()[:3]} (start)")
-    settings = ([None] if args.baseline else []) + args.ratios
+    settings = ([(None, "")] if args.baseline else []) + [
+        (r, f) for r in args.ratios for f in args.flags]
     seeds = range(1, args.seeds + 1)
     if args.in_turn:
-        by_seed = [[one_run(args.task, args.workers, r, s, flags) for r in settings]
+        by_seed = [[one_run(args.task, args.workers, r, s, shlex.split(f)) for r, f in settings]
                    for s in seeds]
         results = {i: [row[i] for row in by_seed] for i in range(len(settings))}
     else:
-        results = {i: [one_run(args.task, args.workers, r, s, flags) for s in seeds]
-                   for i, r in enumerate(settings)}
-    for i, ratio in enumerate(settings):
+        results = {i: [one_run(args.task, args.workers, r, s, shlex.split(f)) for s in seeds]
+                   for i, (r, f) in enumerate(settings)}
+    for i, (ratio, flags) in enumerate(settings):
         steps, walls, sps = np.array(results[i]).T
         reached = int(np.isfinite(walls).sum())
-        what = "A3C     " if ratio is None else f"R {ratio:<5} {args.flags}".rstrip()
+        what = "A3C     " if ratio is None else f"R {ratio:<5} {flags}".rstrip()
         print(f"{args.task} workers {args.workers} {what}  steps/s {np.mean(sps):8,.0f}  "
               f"env steps to 90 % {np.nanmean(steps) / 1e3:5.0f}k  wall s to 90 % "
               f"{np.nanmean(walls):5.1f} (reached {reached}/{args.seeds}; per seed "
