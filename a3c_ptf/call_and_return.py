@@ -159,7 +159,8 @@ class CallAndReturn:
             self._kernel.play_with_sources(
                 rows, draws, self.option, epsilon, steps, self.episode_option_steps,
                 *self._arrays, *stack._args, _kernel_actions(actions), float(k), active,
-                int(self_option))
+                int(self_option), stack.memo, stack.memo_on)
+        stack.check_memo()
         self.episode_switches += switches
         self.rollout_q = q[:steps]
         return PlayedRollout(options, beta, stack._outputs(outs, np.asarray), mask,
@@ -189,6 +190,20 @@ def evaluate_sources(sources, obs: torch.Tensor) -> tuple[torch.Tensor, ...]:
                  for i in range(len(per_source[0])))
 
 
+#: The most states a :class:`SourceStack`'s memo keeps (a grid has a few hundred).
+MEMO_ENTRIES = 4096
+
+
+def new_memo(entries: int, obs_dim: int, n: int, first_width: int, second_width: int) -> tuple:
+    """An empty memo of the sources' outputs for ``entries`` states, as
+    a3c_ptf/rollout_kernel.py ``memo_sources_forward`` takes it."""
+    slots = 1 << (2 * entries - 1).bit_length()  # a power of 2, at least twice the entries
+    return (np.full(slots, -1, np.int64), np.zeros(slots, np.int64),
+            np.zeros((entries, obs_dim), np.float32),
+            np.zeros((entries, n, first_width), np.float32),
+            np.zeros((entries, n, second_width), np.float32), np.zeros(3, np.int64))
+
+
 class SourceStack:
     """All sources as one batched MLP: ``evaluate_sources`` in one compiled call.
 
@@ -197,6 +212,11 @@ class SourceStack:
     sources instead of a few torch calls per source (with the options' work too:
     :meth:`CallAndReturn.play_with_sources`). Sources of different shapes (user-supplied files)
     fall back to :func:`evaluate_sources`.
+
+    Being fixed, the sources also give a state what they gave it before: the PTF-A3C rollout
+    looks each state up in a memo first (``memo_sources_forward``). Where states do not
+    repeat (continuous observations), the memo fills with states never seen again; once it is
+    full and fewer than half the lookups were found, it is dropped.
     """
 
     def __init__(self, sources, std_ceiling: float = 0.0):
@@ -228,6 +248,22 @@ class SourceStack:
         self._args = (first_t, *layers, rollout_kernel.ACTIVATION_CODES[first.activation], *heads,
                       constant, first.discrete, float(getattr(first, "std_min", 0.0) or MIN_STD),
                       float(getattr(first, "std_max", 0.0)), float(std_ceiling))
+        self._memo_shape = (first_t.shape[0], len(actors), heads[0][0].shape[1],
+                            0 if first.discrete else heads[0][-1].shape[1])
+        self.memo = new_memo(MEMO_ENTRIES, *self._memo_shape)
+        self.memo_on = True
+
+    def check_memo(self) -> None:
+        """Drop the memo if it is full and fewer than half the lookups found their state."""
+        entries, lookups, hits = self.memo[-1]
+        if self.memo_on and entries >= MEMO_ENTRIES and 2 * hits < lookups:
+            self.memo_on = False
+            self.memo = new_memo(1, *self._memo_shape)  # the kernel's types, no memory
+
+    @property
+    def memo_counts(self) -> dict:
+        """The memo's entries, lookups and hits so far."""
+        return dict(zip(("entries", "lookups", "hits"), self.memo[-1].tolist()))
 
     def __call__(self, obs) -> tuple[torch.Tensor, ...]:
         """``(probs[T,n,A],)`` or ``(μ, σ)[T,n,D]``, as :func:`evaluate_sources` (σ at most

@@ -200,6 +200,95 @@ def sources_forward(x, first_t, weights, biases, act, head_weights, head_biases,
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
+def _row_key(x, r):
+    """A hash of row ``r`` of x: equal rows (−0 and 0 alike) give equal keys."""
+    key = np.int64(-3750763034362895579)  # FNV-1a's offset basis, as int64 (products wrap)
+    for j in range(x.shape[1]):
+        v = np.float64(x[r, j])
+        c = np.int64(v * 1048576.0) if abs(v) < 1e12 else np.int64(0)  # NaN, ±inf: 0
+        key = (key ^ c) * np.int64(1099511628211)
+    return key
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _memo_find(x, r, key, slots, keys, rows):
+    """(slot, entry) of row ``r`` of x in the memo's open-addressed table: its entry, or the
+    empty slot where it goes and −1 (the table is never more than half full)."""
+    mask = slots.shape[0] - 1
+    i = key & mask
+    while True:
+        e = slots[i]
+        if e < 0:
+            return i, -1
+        if keys[i] == key:
+            same = True
+            for j in range(x.shape[1]):
+                if rows[e, j] != x[r, j]:
+                    same = False
+                    break
+            if same:
+                return i, e
+        i = (i + 1) & mask
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST, error_model="numpy")
+def memo_sources_forward(x, memo, use_memo, first_t, weights, biases, act, head_weights,
+                         head_biases, constant, discrete, std_floor, std_max, std_ceiling):
+    """:func:`sources_forward`, each row's outputs looked up first in ``memo`` (if ``use_memo``):
+    the sources are fixed, so a state seen before gets what it got then, and only the rows not
+    found are computed (and stored while there is room). ``memo`` is (slots [C] int64, −1 empty;
+    keys [C] int64; rows [E, obs]; the two outputs [E, n, ·]; counts [entries, lookups, hits]),
+    C ≥ 2E a power of 2. On the grid, whose observations are its few hundred cells, a rollout's
+    rows are then nearly all found."""
+    if not use_memo:
+        return sources_forward(x, first_t, weights, biases, act, head_weights, head_biases,
+                               constant, discrete, std_floor, std_max, std_ceiling)
+    slots, keys, rows, memo_first, memo_second, counts = memo
+    steps = x.shape[0]
+    found = np.empty(steps, np.int64)
+    row_keys = np.empty(steps, np.int64)
+    misses = 0
+    for r in range(steps):
+        row_keys[r] = _row_key(x, r)
+        found[r] = _memo_find(x, r, row_keys[r], slots, keys, rows)[1]
+        if found[r] < 0:
+            misses += 1
+    counts[1] += steps
+    counts[2] += steps - misses
+    first = np.empty((steps, memo_first.shape[1], memo_first.shape[2]), np.float32)
+    second = np.empty((steps, memo_second.shape[1], memo_second.shape[2]), np.float32)
+    if misses:
+        missed = np.empty(misses, np.int64)
+        m = 0
+        for r in range(steps):
+            if found[r] < 0:
+                missed[m] = r
+                m += 1
+        new_first, new_second = sources_forward(
+            x[missed], first_t, weights, biases, act, head_weights, head_biases, constant,
+            discrete, std_floor, std_max, std_ceiling)
+        for m in range(misses):
+            r = missed[m]
+            first[r] = new_first[m]
+            second[r] = new_second[m]
+            if counts[0] < rows.shape[0]:
+                i, e = _memo_find(x, r, row_keys[r], slots, keys, rows)
+                if e < 0:  # not stored already by the same state earlier in this rollout
+                    e = counts[0]
+                    counts[0] += 1
+                    slots[i], keys[i] = e, row_keys[r]
+                    rows[e] = x[r]
+                    memo_first[e] = new_first[m]
+                    memo_second[e] = new_second[m]
+    for r in range(steps):
+        e = found[r]
+        if e >= 0:
+            first[r] = memo_first[e]
+            second[r] = memo_second[e]
+    return first, second
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
 def source_targets(first, second, discrete, actions, options, k, active, extra):
     """The applicability mask m (Alg. 2 l. 3) and the active option's source (Eq. (7)'s target)
     of a rollout, from the sources' probabilities (``discrete``; ``second`` is then ignored) or
@@ -247,10 +336,11 @@ def source_targets(first, second, discrete, actions, options, k, active, extra):
 def play_with_sources(states, draws, option, epsilon, steps, option_steps,
                       weights, biases, act, q_weight, q_bias, beta_weight, beta_bias, q_tanh,
                       s_first_t, s_weights, s_biases, s_act, head_weights, head_biases, constant,
-                      discrete, std_floor, std_max, std_ceiling, actions, k, active, extra):
+                      discrete, std_floor, std_max, std_ceiling, actions, k, active, extra,
+                      memo, use_memo):
     """A PTF-A3C rollout's whole option work in one call: :func:`option_forward` on
-    ``s_0 … s_T``, :func:`play_options`, :func:`sources_forward` and :func:`source_targets` on
-    ``s_0 … s_{T−1}``, and the means of Q(s_t, ·), of its spread (largest − smallest) and of
+    ``s_0 … s_T``, :func:`play_options`, :func:`memo_sources_forward` and :func:`source_targets`
+    on ``s_0 … s_{T−1}``, and the means of Q(s_t, ·), of its spread (largest − smallest) and of
     β(s_t, o_t) over the steps (the rollout's diagnostics). Returns (o_t, β(s_t, o_t), the option active after the last step,
     the switches, Q, the sources' two outputs, m, the active sources' two,
     [mean Q, mean spread, mean β])."""
@@ -258,8 +348,9 @@ def play_with_sources(states, draws, option, epsilon, steps, option_steps,
                              beta_bias, q_tanh)
     options, active_beta, last, switches = play_options(q, beta, draws, option, epsilon, steps,
                                                         option_steps)
-    outs = sources_forward(states[:steps], s_first_t, s_weights, s_biases, s_act, head_weights,
-                           head_biases, constant, discrete, std_floor, std_max, std_ceiling)
+    outs = memo_sources_forward(states[:steps], memo, use_memo, s_first_t, s_weights, s_biases,
+                                s_act, head_weights, head_biases, constant, discrete, std_floor,
+                                std_max, std_ceiling)
     mask, chosen, chosen_std = source_targets(outs[0], outs[1], discrete, actions, options, k,
                                               active, extra)
     stats = np.zeros(3, np.float64)
@@ -338,9 +429,14 @@ def warm_up() -> None:
                  zeros(1, np.bool_), heads == 1, 1e-5, 0.0, 0.0)
         outs = sources_forward(x, *stack)
         source_targets(*outs, heads == 1, actions, options, 1.0, True, 0)
+        memo = (np.full(2, -1, np.int64), zeros(2, np.int64), zeros((1, 2), np.float32),
+                zeros((1, 1, 2), np.float32), zeros((1, 1, 2 if heads == 2 else 0), np.float32),
+                zeros(3, np.int64))
         for net in nets:
-            play_with_sources(zeros((4, 2), np.float32), zeros((3, 3)), 0, 0.5, 3,
-                              zeros(2, np.int64), *net, *stack, actions, 1.0, True, 0)
+            for use_memo in (True, False):
+                play_with_sources(zeros((4, 2), np.float32), zeros((3, 3)), 0, 0.5, 3,
+                                  zeros(2, np.int64), *net, *stack, actions, 1.0, True, 0,
+                                  memo, use_memo)
     play_options(q, beta, zeros((2, 3)), 0, 0.5, 2, zeros(2, np.int64))
     ones = np.ones((3, 2), np.float32)
     categorical_transfer(ones, ones, np.ones(3, np.float32), 0.5)

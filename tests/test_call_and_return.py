@@ -183,6 +183,50 @@ def test_the_options_played_with_the_sources_in_one_call_are_those_played_apart(
     assert 0 < want[3][:, :N].mean() < 1 and (want[3][:, N] == 1).all()
 
 
+@pytest.mark.parametrize("domain,dim", [("grid-G1", 53), ("pinball-G1", 4)])
+def test_the_sources_memo_gives_a_state_what_the_sources_compute(tmp_path, monkeypatch,
+                                                                   domain, dim):
+    # memo_sources_forward on rollouts that revisit states (twice within one rollout, and
+    # across rollouts): the outputs of sources_forward, the repeats counted as hits; a memo
+    # that fills with states never seen again is dropped, and the rollouts go on without it.
+    import a3c_ptf.call_and_return as car
+    from a3c_ptf import rollout_kernel
+
+    monkeypatch.setattr(car, "MEMO_ENTRIES", 16)
+    stack = SourceStack([load_source(p) for p in fake_sources(tmp_path, domain, n=N)])
+    rng = np.random.default_rng(4)
+    cells = rng.random((10, dim), dtype=np.float32) * (rng.random((10, dim)) < 0.6)  # 9 states
+    cells[0, 0] = 0.0
+    cells[1] = cells[0]
+    cells[1, 0] = -0.0  # equal to 0.0: the same state
+    for rollout in range(3):
+        states = cells[rng.integers(0, 10, 25)]
+        if rollout == 0:  # every state, some twice: all computed (nothing stored before)
+            states[:10] = cells
+        want = rollout_kernel.sources_forward(states, *stack._args)
+        got = rollout_kernel.memo_sources_forward(states, stack.memo, True, *stack._args)
+        for g, w in zip(got, want):
+            np.testing.assert_allclose(g, w, rtol=1e-6, atol=1e-7)
+    assert stack.memo_counts == {"entries": 9, "lookups": 75, "hits": 50}
+    stack.check_memo()
+    assert stack.memo_on
+    fresh = rng.random((25, dim), dtype=np.float32)  # never seen again: 7 stored, 18 not
+    got = rollout_kernel.memo_sources_forward(fresh, stack.memo, True, *stack._args)
+    np.testing.assert_allclose(got[0], rollout_kernel.sources_forward(fresh, *stack._args)[0],
+                               rtol=1e-6, atol=1e-7)
+    assert stack.memo_counts["entries"] == 16
+    stack.check_memo()  # full, 50 of 100 found: kept
+    assert stack.memo_on
+    for _ in range(2):
+        rollout_kernel.memo_sources_forward(rng.random((25, dim), dtype=np.float32),
+                                            stack.memo, True, *stack._args)
+    stack.check_memo()  # 50 of 150: dropped
+    assert not stack.memo_on
+    got = rollout_kernel.memo_sources_forward(fresh, stack.memo, stack.memo_on, *stack._args)
+    np.testing.assert_allclose(got[0], rollout_kernel.sources_forward(fresh, *stack._args)[0],
+                               rtol=1e-6, atol=1e-7)
+
+
 def test_sources_of_different_shapes_fall_back_to_one_call_each(tmp_path):
     import gymnasium as gym
     from a3c_ptf.sources import SourcePolicy
