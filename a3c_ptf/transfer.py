@@ -98,18 +98,20 @@ def transfer_loss(actor_dist: Distribution, source_params: tuple[Tensor, ...], w
     return (weights * h).mean()
 
 
-def transfer_surrogate(actor_dist: Distribution, source_params: tuple, weights, coef: float = 1.0,
-                       std_floor: float = 0.0, imitate_std: bool = True, mean_only: bool = False,
-                       mean_limit: float = 1.0) -> tuple[Tensor, float]:
-    """(s, L_H): L_H as :func:`transfer_loss` gives it, and a term s whose gradient is
-    coef · ∇L_H (Eq. (7), Alg. 1 l. 18), from L_H's gradient in closed form.
+def transfer_output_gradients(actor_dist: Distribution, source_params: tuple, weights,
+                              coef: float = 1.0, std_floor: float = 0.0,
+                              imitate_std: bool = True, mean_only: bool = False,
+                              mean_limit: float = 1.0) -> tuple[tuple, tuple, float]:
+    """(outputs, G, L_H): π's outputs, coef · ∂L_H/∂outputs in closed form (Eq. (7), Alg. 1
+    l. 18) and L_H as :func:`transfer_loss` gives it. Back-propagating G from the outputs (one
+    more root of the loss's backward, :meth:`TransferTerm.backward` in workers/policy_worker.py)
+    adds coef · ∇L_H to the parameters' gradients without a graph for L_H.
 
-    The gradient with respect to π's outputs is computed in one compiled call
-    (a3c_ptf/rollout_kernel.py ``categorical_transfer``, ``gaussian_transfer``) and attached as
-    s = Σ G ⊙ output: a few torch operations (and their backward) instead of the
-    cross-entropy's graph. Discrete: ∂H/∂z = π − π_o on the logits z (G's rows sum to 0, so it
-    passes the log-softmax unchanged). Gaussian, per dimension: ∂H/∂μ = (μ − μ_o)/σ² and
-    ∂H/∂σ = 1/σ − (σ_o² + (μ_o − μ)²)/σ³ (none with ``mean_only``). G = coef · weight_t / B × those.
+    G is computed in one compiled call (a3c_ptf/rollout_kernel.py ``categorical_transfer``,
+    ``gaussian_transfer``). Discrete: the outputs are the normalised logits z = log π and
+    ∂H/∂z = π − π_o (G's rows sum to 0, so it passes the log-softmax unchanged). Gaussian, per
+    dimension: the outputs μ and σ, ∂H/∂μ = (μ − μ_o)/σ² and ∂H/∂σ = 1/σ − (σ_o² + (μ_o −
+    μ)²)/σ³ (μ alone with ``mean_only``). G = coef · weight_t / B × those.
     ``source_params``, ``weights`` and the options: as :func:`transfer_loss` (tensors or arrays).
     """
     from a3c_ptf import rollout_kernel  # numba: only the PTF processes import it
@@ -120,8 +122,8 @@ def transfer_surrogate(actor_dist: Distribution, source_params: tuple, weights, 
         (probs,) = source_params
         grad, l_transfer = rollout_kernel.categorical_transfer(
             actor_dist.logits.detach().numpy(), _rows(probs), weights, scale)  # logits: log π
-        surrogate = (actor_dist.logits * torch.from_numpy(grad)).sum()
-    elif isinstance(actor_dist, Normal):
+        return (actor_dist.logits,), (torch.from_numpy(grad),), float(l_transfer)
+    if isinstance(actor_dist, Normal):
         source_mean, source_std = (as_numpy(p) for p in source_params)
         mu, sigma = actor_dist.loc.detach().numpy(), actor_dist.scale.detach().numpy()
         if std_floor:
@@ -132,12 +134,11 @@ def transfer_surrogate(actor_dist: Distribution, source_params: tuple, weights, 
             source_mean = np.clip(source_mean, -mean_limit, mean_limit)
         grad_mu, grad_sigma, l_transfer = rollout_kernel.gaussian_transfer(
             _rows(mu), _rows(sigma), _rows(source_mean), _rows(source_std), weights, scale)
-        surrogate = (actor_dist.loc * torch.from_numpy(grad_mu)).sum()
-        if not mean_only:
-            surrogate = surrogate + (actor_dist.scale * torch.from_numpy(grad_sigma)).sum()
-    else:
-        raise TypeError(f"actor_dist of type {type(actor_dist).__name__} is unsupported; allowed: Categorical, Normal")
-    return surrogate, float(l_transfer)
+        if mean_only:
+            return (actor_dist.loc,), (torch.from_numpy(grad_mu),), float(l_transfer)
+        return ((actor_dist.loc, actor_dist.scale),
+                (torch.from_numpy(grad_mu), torch.from_numpy(grad_sigma)), float(l_transfer))
+    raise TypeError(f"actor_dist of type {type(actor_dist).__name__} is unsupported; allowed: Categorical, Normal")
 
 
 def _rows(x) -> np.ndarray:
@@ -145,17 +146,20 @@ def _rows(x) -> np.ndarray:
     return np.ascontiguousarray(as_numpy(x), dtype=np.float32)
 
 
-def transfer_gradients(params: list[Tensor], l_transfer: Tensor,
-                       scale: str) -> tuple[Tensor, ...] | None:
+def transfer_gradients(params: list[Tensor], l_transfer, scale: str,
+                       grad_outputs: tuple | None = None) -> tuple[Tensor, ...] | None:
     """∇L_H for :func:`apply_transfer_gradient` or :func:`apply_capped_transfer_gradient`, from
-    L_H or a term with its gradient (:func:`transfer_surrogate`'s); ``relative`` and ``capped``
-    only (``absolute`` adds λ·L_H to the loss instead, as Alg. 1 l. 18 writes it, and gets
-    None). ``relative`` makes λ the share of the policy gradient that imitation takes, whatever
-    the domain's reward scale (docs/TRANSFER.md). Call before the loss's backward (it keeps the
+    L_H, or from π's outputs and L_H's gradient at them (``grad_outputs``,
+    :func:`transfer_output_gradients`); ``relative`` and ``capped`` only (``absolute`` adds
+    λ·∇L_H in the loss's backward instead, as Alg. 1 l. 18 writes it, and gets None).
+    ``relative`` makes λ the share of the policy gradient that imitation takes, whatever the
+    domain's reward scale (docs/TRANSFER.md). Call before the loss's backward (it keeps the
     graph)."""
-    if scale == "absolute" or not l_transfer.requires_grad:
+    outputs = l_transfer if isinstance(l_transfer, tuple) else (l_transfer,)
+    if scale == "absolute" or not any(o.requires_grad for o in outputs):
         return None
-    return torch.autograd.grad(l_transfer, params, retain_graph=True, allow_unused=True)
+    return torch.autograd.grad(outputs, params, grad_outputs, retain_graph=True,
+                               allow_unused=True)
 
 
 def _add_scaled_transfer(params: list[Tensor], grads: tuple[Tensor, ...] | None,

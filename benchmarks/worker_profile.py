@@ -50,12 +50,12 @@ WARMUP = 5_000
 PHASES = {("a3c_worker.py", "rollout_and_update"), ("policy_worker.py", "step_with_policy"),
           ("call_and_return.py", "play_rollout"), ("call_and_return.py", "__call__"),
           ("call_and_return.py", "refresh"), ("policy_worker.py", "transfer_term"),
-          ("policy_worker.py", "add_to"), ("policy_worker.py", "apply_update"),
+          ("policy_worker.py", "attach"), ("policy_worker.py", "apply_update"),
           ("policy_worker.py", "push_transitions"), ("call_and_return.py", "applicability_mask"),
           ("seams.py", "push_gradients"), ("seams.py", "pull_parameters"),
           ("seams.py", "push_transitions"), ("_tensor.py", "backward"),
           ("policy_worker.py", "clip_gradients"), ("transfer.py", "transfer_gradients"),
-          ("transfer.py", "transfer_surrogate")}
+          ("transfer.py", "transfer_output_gradients")}
 
 
 #: PTF's per-rollout parts that ``--cache`` can make free: the options played with the sources,
@@ -87,7 +87,7 @@ PARTS = {"apply_update": "the update (Alg. 1 l. 18–22)", "step_with_policy": "
 
 def time_parts(worker, spent: dict) -> None:
     """Wrap ``worker``'s :data:`PARTS` methods (those it has) so that each adds its seconds to
-    ``spent``; :class:`TransferTerm.add_to` too, for a PTF worker."""
+    ``spent``; :class:`TransferTerm.attach` too, for a PTF worker."""
     def timed(key, f):
         def run(*args, **kwargs):
             t0 = time.perf_counter()
@@ -105,7 +105,7 @@ def time_parts(worker, spent: dict) -> None:
 
         def transfer_term(*args, **kwargs):
             term = make_term(*args, **kwargs)
-            term.add_to = timed("add_to", term.add_to)
+            term.attach = timed("attach", term.attach)
             return term
         worker.transfer_term = transfer_term
 
@@ -256,7 +256,7 @@ def main() -> int:
             per_step[algo] = spent / n
             report(algo, n, spent, None, ns.top)
             for name, seconds in sorted(parts.items(), key=lambda kv: -kv[1]):
-                what = PARTS.get(name, "adding L_H to the loss")
+                what = PARTS.get(name, "L_H's gradient at π's outputs")
                 print(f"{seconds / n * 1e6:>10.2f} µs/step  {name} ({what})")
             if parts:
                 print(f"{(spent - sum(parts.values())) / n * 1e6:>10.2f} µs/step  the rest")

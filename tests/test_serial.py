@@ -103,7 +103,7 @@ def test_the_worker_profile_ablation_runs_with_ptfs_parts_made_free():
     try:
         while w.steps < 100:
             w.rollout()
-        assert set(w.parts) == set(bench.PARTS) | {"add_to"}
+        assert set(w.parts) == set(bench.PARTS) | {"attach"}
         assert 0 < sum(w.parts.values()) < w.spent
     finally:
         w.close()

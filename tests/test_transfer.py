@@ -158,7 +158,7 @@ def _capped_step(reward_scale: float, cap: float):
     actions = torch.tensor([0, 1, 2, 0, 1, 2, 0, 1])
     policy_loss = -(dist.log_prob(actions) * torch.linspace(-1, 1, 8) * reward_scale).mean()
     l_transfer = 2.0 * transfer_loss(dist, (torch.softmax(torch.randn(8, 3), -1),),
-                                     torch.full((8,), 0.5))  # λ = 2 inside, as add_to puts it
+                                     torch.full((8,), 0.5))  # λ = 2 inside, as attach puts it
     grads = transfer_gradients(params, l_transfer, "capped")
     policy_loss.backward()
     pg = [p.grad.clone() for p in params]
@@ -264,10 +264,10 @@ def test_the_value_gate_refuses_squashed_option_values():
 
 @pytest.mark.parametrize("case", ["categorical", "gaussian", "floor", "no std", "mean only",
                                   "mean limit"])
-def test_the_closed_form_surrogate_has_the_cross_entropys_value_and_gradient(case):
-    # transfer_surrogate is what the workers add to the loss: its gradient must be λ·∇L_H of
-    # the autograd cross-entropy (transfer_loss) through a network, its L_H the same number.
-    from a3c_ptf.transfer import transfer_surrogate
+def test_the_closed_form_output_gradient_has_the_cross_entropys_value_and_gradient(case):
+    # transfer_output_gradients is what the workers back-propagate from π's outputs: through a
+    # network it must give λ·∇L_H of the autograd cross-entropy (transfer_loss), and the same L_H.
+    from a3c_ptf.transfer import transfer_output_gradients
 
     torch.manual_seed(3)
     discrete = case == "categorical"
@@ -288,9 +288,44 @@ def test_the_closed_form_surrogate_has_the_cross_entropys_value_and_gradient(cas
         source = (torch.tanh(2 * torch.randn(7, 2)), torch.rand(7, 2) * 0.6 + 0.02)
     want = transfer_loss(dist(), source, weights, **options)
     want_grads = torch.autograd.grad(2.5 * want, list(net.parameters()))
-    surrogate, got = transfer_surrogate(dist(), tuple(p.numpy() for p in source),
-                                        weights.numpy(), 2.5, **options)
-    got_grads = torch.autograd.grad(surrogate, list(net.parameters()))
+    outputs, grads, got = transfer_output_gradients(dist(), tuple(p.numpy() for p in source),
+                                                    weights.numpy(), 2.5, **options)
+    got_grads = torch.autograd.grad(outputs, list(net.parameters()), grads)
     assert got == pytest.approx(float(want.detach()), rel=1e-5)
     for g, w in zip(got_grads, want_grads):
         torch.testing.assert_close(g, w, rtol=1e-4, atol=1e-6)
+
+
+@pytest.mark.parametrize("with_loss", [True, False])
+def test_the_transfer_terms_backward_gives_the_gradient_of_loss_plus_lambda_l_h(with_loss):
+    # Alg. 1 l. 18 under the absolute scale: TransferTerm.attach then .backward must leave the
+    # gradient of loss + λ·L_H on the actor (L_H alone for an imitation step, a loss without
+    # a graph), with L_H reported.
+    from a3c_ptf.config import Config
+    from workers.policy_worker import TransferTerm
+
+    torch.manual_seed(1)
+    net = torch.nn.Linear(5, 4)
+    params = list(net.parameters())
+    obs, actions = torch.randn(6, 5), torch.tensor([0, 1, 2, 3, 0, 1])
+    source = (torch.softmax(torch.randn(6, 4), -1).numpy(),)
+    beta = np.linspace(0.1, 0.9, 6).astype(np.float32)
+    cfg = Config(algo="ptf-a3c", task="grid-g", imitation_coef=0.7)
+    term = TransferTerm(cfg, lambda name: 100, source, beta, 0.5)
+
+    def loss_of(dist):
+        return -(dist.log_prob(actions) * torch.linspace(-1, 1, 6)).mean() if with_loss else \
+            torch.zeros(())
+    dist = Categorical(logits=net(obs), validate_args=False)
+    want = loss_of(dist) + 0.7 * transfer_loss(dist, (torch.from_numpy(source[0]),),
+                                               torch.from_numpy(term.weights))
+    want_grads = torch.autograd.grad(want, params)
+    dist = Categorical(logits=net(obs), validate_args=False)
+    report = {}
+    term.attach(dist, params, report)
+    term.backward(loss_of(dist))
+    for p, w in zip(params, want_grads):
+        torch.testing.assert_close(p.grad, w, rtol=1e-5, atol=1e-7)
+    assert report["transfer_loss"] == pytest.approx(
+        float(transfer_loss(dist, (torch.from_numpy(source[0]),),
+                            torch.from_numpy(term.weights))), rel=1e-5)

@@ -86,7 +86,7 @@ class A3CWorker(PolicyWorker):
         if self.ptf:
             transfer = self.transfer_term(played.source, played.options, played.beta, obs_t,
                                           values, self.options.rollout_q, played.stats)
-            loss = transfer.add_to(loss, dist, self.actor_params, report)
+            transfer.attach(dist, self.actor_params, report)
 
         if not self.apply_update(loss, report, transfer):
             return
@@ -169,5 +169,5 @@ class A3CWorker(PolicyWorker):
         transfer = self.transfer_term(self.active_sources(stacked, options), options, beta, obs_t,
                                       values)
         report: dict = {}
-        loss = transfer.add_to(torch.zeros(()), self.actor(obs_t), self.actor_params, report)
-        self.apply_update(loss, report, transfer)
+        transfer.attach(self.actor(obs_t), self.actor_params, report)
+        self.apply_update(torch.zeros(()), report, transfer)

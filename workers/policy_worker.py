@@ -16,7 +16,7 @@ from a3c_ptf.contract import Counter, Kind
 from a3c_ptf.options import as_numpy
 from a3c_ptf.sources import load_source
 from a3c_ptf.transfer import (apply_capped_transfer_gradient, apply_transfer_gradient, f_time,
-                              transfer_gradients, transfer_surrogate, transfer_time,
+                              transfer_gradients, transfer_output_gradients, transfer_time,
                               transfer_weight)
 from workers.common import build_models
 from workers.driver import n_options
@@ -33,10 +33,11 @@ def _mean(x: np.ndarray) -> float:
 
 class TransferTerm:
     """λ·f(β_o, t)·L_H, L_H = H(π_o‖π) (Alg. 1 l. 18, Eq. (7)) over one rollout: the active
-    option's source and its weight at each step, computed once, then added to each update's loss.
+    option's source and its weight at each step, computed once, then attached to each update.
 
     A rollout's few numbers live in numpy (torch's per-call cost is ~10× numpy's at this size);
-    L_H reaches the graph as :func:`transfer_surrogate`'s term with L_H's gradient.
+    L_H's gradient enters the loss's backward at π's outputs (:meth:`backward`), in closed form
+    (:func:`transfer_output_gradients`), so L_H has no graph of its own.
     """
 
     def __init__(self, cfg, counter, source: tuple, beta, epsilon: float, gate=None,
@@ -61,28 +62,40 @@ class TransferTerm:
             self.summary["transfer_gate_open"] = _mean(gate)
         self.summary.update(diagnostics or {})
         self._grads = None
+        self._roots = None
         self._weight_mean = 0.0
 
-    def add_to(self, loss: torch.Tensor, dist, actor_params: list, report: dict,
-               idx: torch.Tensor | None = None) -> torch.Tensor:
-        """``loss`` + λ·L_H on the steps ``idx`` (all: None) under the ``absolute`` scale; under
-        ``relative`` and ``capped`` L_H's gradient is kept for :meth:`after_backward` and
-        ``loss`` returned as it is (a3c_ptf/transfer.py). Call before the loss's backward."""
+    def attach(self, dist, actor_params: list, report: dict,
+               idx: torch.Tensor | None = None) -> None:
+        """λ·L_H on the steps ``idx`` (all: None), for π's distribution ``dist`` on them: under
+        the ``absolute`` scale its gradient at π's outputs, for :meth:`backward`; under
+        ``relative`` and ``capped`` its gradient on ``actor_params``, for :meth:`after_backward`
+        (a3c_ptf/transfer.py). Call before :meth:`backward`."""
         cfg = self.cfg
         weights, source = self.weights, self.source
         if idx is not None:
             idx = as_numpy(idx)
             weights, source = weights[idx], tuple(p[idx] for p in source)
         relative = cfg.transfer_scale == "relative"  # λ is then a share, applied afterwards
-        surrogate, l_transfer = transfer_surrogate(
+        outputs, grads, l_transfer = transfer_output_gradients(
             dist, source, weights, 1.0 if relative else cfg.imitation_coef, cfg.source_std_floor,
             cfg.imitate_std, cfg.imitate_mean_only, cfg.source_mean_limit)
-        self._grads = transfer_gradients(actor_params, surrogate, cfg.transfer_scale)
+        self._grads = transfer_gradients(actor_params, outputs, cfg.transfer_scale, grads)
         self._weight_mean = self._weight_mean_all if idx is None else _mean(weights)
         report.update(transfer_loss=l_transfer, **self.summary)
-        if self._grads is None:
-            return loss + surrogate
-        return loss
+        self._roots = (outputs, grads) if self._grads is None else None
+
+    def backward(self, loss: torch.Tensor) -> None:
+        """``loss``'s backward; under the ``absolute`` scale with λ·∇L_H (:meth:`attach`) entering
+        at π's outputs in the same pass (Alg. 1 l. 18: the gradient of loss + λ·L_H)."""
+        roots, self._roots = self._roots, None
+        if roots is None:
+            if loss.requires_grad:
+                loss.backward()
+        elif loss.requires_grad:
+            torch.autograd.backward((loss, *roots[0]), (None, *roots[1]))
+        else:  # an imitation step: L_H alone
+            torch.autograd.backward(roots[0], roots[1])
 
     def after_backward(self, actor_params: list, report: dict) -> None:
         """``relative`` scale: the kept gradient, rescaled to a share of the policy gradient;
@@ -188,22 +201,25 @@ class PolicyWorker(Worker):
 
     def apply_update(self, loss: torch.Tensor, report: dict,
                      transfer: TransferTerm | None = None) -> bool:
-        """Alg. 1 l. 18–22: the loss's gradients (+ the transfer gradient, ``relative`` scale),
-        clipped, onto the shared parameters; False if the loss is not finite (nothing applied)."""
+        """Alg. 1 l. 18–22: the gradients of the loss and of the transfer term (attached, or, at
+        the ``relative`` and ``capped`` scales, added after), clipped, onto the shared
+        parameters; False if the loss or L_H is not finite (nothing applied)."""
         if self.stop_if_not_finite(loss, report):
             return False
         for p in self.params:
             p.grad = None
-        loss.backward()
-        if transfer is not None:
+        if transfer is None:
+            loss.backward()
+        else:
+            transfer.backward(loss)
             transfer.after_backward(self.actor_params, report)
         report["grad_norm"] = self.clip_gradients()
         self.seams.push_gradients(self.actor, self.critic)
         return True
 
     def stop_if_not_finite(self, loss: torch.Tensor, report: dict) -> bool:
-        """A NaN / inf loss stops the run, naming the loss and the step (the update is skipped)."""
-        if torch.isfinite(loss):
+        """A NaN / inf loss or L_H stops the run, naming it and the step (the update is skipped)."""
+        if torch.isfinite(loss) and math.isfinite(report.get("transfer_loss", 0.0)):
             return False
         bad = [k for k, v in report.items() if not np.isfinite(v)] or ["loss"]
         self.seams.send({"kind": Kind.FATAL, "who": f"worker {self.rank}",

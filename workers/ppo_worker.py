@@ -122,7 +122,7 @@ class PPOWorker(PolicyWorker):
                           "approx_kl": float(approx_kl), "clipfrac": float(clipfrac),
                           **self.policy_report(dist)}
                 if transfer is not None:
-                    loss = transfer.add_to(loss, dist, self.actor_params, report, idx)
+                    transfer.attach(dist, self.actor_params, report, idx)
                 if not self.apply_update(loss, report, transfer):
                     return None
                 # The shared Adam moved θ: continue from it, so the next ratio is of the new π.
