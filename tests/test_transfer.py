@@ -328,4 +328,4 @@ def test_the_transfer_terms_backward_gives_the_gradient_of_loss_plus_lambda_l_h(
         torch.testing.assert_close(p.grad, w, rtol=1e-5, atol=1e-7)
     assert report["transfer_loss"] == pytest.approx(
         float(transfer_loss(dist, (torch.from_numpy(source[0]),),
-                            torch.from_numpy(term.weights))), rel=1e-5)
+                            torch.from_numpy(term.weights)).detach()), rel=1e-5)
