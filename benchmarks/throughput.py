@@ -6,8 +6,9 @@
 
 Each line is one short real training run (the supervisor, its workers and, for PTF-A3C, the
 option learner); steps/s is measured between the first and the last progress row, so process
-start-up is not counted. The env-only ceiling runs the same number of processes stepping the
-env with random actions and no network. PTF-A3C uses the shipped sources of the domain.
+start-up is not counted (``--warmup-steps N``: nor the first N env steps). The env-only ceiling
+runs the same number of processes stepping the env with random actions and no network. PTF-A3C
+uses the shipped sources of the domain.
 """
 from __future__ import annotations
 
@@ -61,8 +62,9 @@ def env_ceiling(task: str, workers: int, seconds: float = 5.0) -> float:
 
 
 def training_speed(algo: str, task: str, workers: int, steps: int, learner_nice: int = 0,
-                   ptf_fields: dict | None = None) -> dict:
-    """One run's env steps/s; ``ptf_fields`` are Config fields set for the PTF runs only."""
+                   ptf_fields: dict | None = None, warmup_steps: int = 0) -> dict:
+    """One run's env steps/s from its first progress row past ``warmup_steps`` env steps to its
+    last; ``ptf_fields`` are Config fields set for the PTF runs only."""
     extra = dict(ptf_fields or {}) if algo.startswith("ptf") else {}
     with tempfile.TemporaryDirectory() as d:
         cfg = Config(algo=algo, task=task, workers=workers, total_steps=steps, logdir=d,
@@ -70,7 +72,7 @@ def training_speed(algo: str, task: str, workers: int, steps: int, learner_nice:
                      learner_nice=learner_nice, **extra)
         assert train(cfg, quiet=True) == 0
         with open(Path(d) / "bench" / "progress.csv") as f:
-            rows = [r for r in csv.DictReader(f) if int(r["env_steps"]) > 0]
+            rows = [r for r in csv.DictReader(f) if int(r["env_steps"]) > warmup_steps]
         first, last = rows[0], rows[-1]
         dt = float(last["wall_s"]) - float(first["wall_s"])
         sps = (int(last["env_steps"]) - int(first["env_steps"])) / dt
@@ -86,7 +88,8 @@ def repeated(ns) -> int:
     for task in ns.tasks:
         ratios = {a: [] for a in ns.algos if a != "a3c"}
         for i in range(ns.repeat):
-            runs = {a: training_speed(a, task, 1, ns.steps, ns.learner_nice, ns.set)
+            runs = {a: training_speed(a, task, 1, ns.steps, ns.learner_nice, ns.set,
+                                      ns.warmup_steps)
                     for a in (ns.algos if i % 2 == 0 else ns.algos[::-1])}
             sps = {a: r["sps"] for a, r in runs.items()}
             line = "  ".join(f"{a} {r['sps']:,.0f} ({r['rollout']:.1f} steps/rollout)"
@@ -124,6 +127,10 @@ def main() -> int:
     p.add_argument("--set", nargs="+", default=[], metavar="FIELD=VALUE", type=_field,
                    help="Config fields for the PTF runs, e.g. --set option_update_ratio=0.25 "
                         "learning_starts=1000000000 (Python literals)")
+    p.add_argument("--warmup-steps", type=int, default=0, metavar="N",
+                   help="measure from the first progress row past N env steps (per worker), so "
+                        "that start-up (numba's cache loading, the sources' memo filling) is "
+                        "left out")
     p.add_argument("--no-ceiling", action="store_true", help="skip the env-only ceiling")
     p.add_argument("--repeat", type=int, default=1, metavar="N",
                    help="run the algorithms in turn N times (1 worker each) and print every "
@@ -142,7 +149,8 @@ def main() -> int:
         for algo in ns.algos:
             base = None
             for w in ns.workers:
-                r = training_speed(algo, task, w, ns.steps * w, ns.learner_nice, ns.set)
+                r = training_speed(algo, task, w, ns.steps * w, ns.learner_nice, ns.set,
+                                   ns.warmup_steps * w)
                 base = base or r["sps"]
                 extra = ""
                 if algo != "a3c":
