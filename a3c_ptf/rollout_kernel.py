@@ -5,8 +5,9 @@ A PTF worker plays a finished rollout's options after it (they never steer π): 
 network's forward on ``s_0 … s_T``, then, step by step, the termination draw against
 β(s_{t+1}, o) and, where the option ends, the ε-greedy choice on Q(s_{t+1}, ·). In numpy and
 Python that is ~25 calls of a few µs for a rollout of ~25 steps; here it is one call, which
-in PTF-A3C (``play_with_sources``) also runs every source on the rollout and derives the
-applicability mask and the active sources from them. At ~25 rows each call's fixed cost, not
+in PTF-A3C (``play_with_sources``) also runs every source on the rollout (on the states not
+found in a memo of what the fixed sources gave each state before: ``memo_sources_forward``)
+and derives the applicability mask and the active sources from them. At ~25 rows each call's fixed cost, not
 its arithmetic, is most of what it costs, so the worker makes as few as it can.
 
 The draws: every choice point (an episode's start, and each step after which the active option
