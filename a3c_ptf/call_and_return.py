@@ -255,8 +255,10 @@ class SourceStack:
 
     def check_memo(self) -> None:
         """Drop the memo if it is full and fewer than half the lookups found their state."""
+        if not self.memo_on:
+            return
         entries, lookups, hits = self.memo[-1]
-        if self.memo_on and entries >= len(self.memo[2]) and 2 * hits < lookups:
+        if entries >= len(self.memo[2]) and 2 * hits < lookups:
             self.memo_on = False
             self.memo = new_memo(1, *self._memo_shape)  # the kernel's types, no memory
 

@@ -7,8 +7,8 @@ network's forward on ``s_0 … s_T``, then, step by step, the termination draw a
 Python that is ~25 calls of a few µs for a rollout of ~25 steps; here it is one call, which
 in PTF-A3C (``play_with_sources``) also runs every source on the rollout (on the states not
 found in a memo of what the fixed sources gave each state before: ``memo_sources_forward``)
-and derives the applicability mask and the active sources from them. At ~25 rows each call's fixed cost, not
-its arithmetic, is most of what it costs, so the worker makes as few as it can.
+and derives the applicability mask and the active sources from them. At ~25 rows each call's
+fixed cost, not its arithmetic, is most of what it costs, so the worker makes as few as it can.
 
 The draws: every choice point (an episode's start, and each step after which the active option
 may end) takes one row ``(u_β, u_ε, u_o)`` of uniforms from the worker's generator. The option

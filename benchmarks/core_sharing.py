@@ -7,11 +7,10 @@ costs a worker on this machine.
 A fixed piece of work like a worker's (small matrix products and Python-level loops) runs pinned
 to ``--cpu``, alone, then beside a busy loop pinned to ``--other``, then beside a loop of random
 reads from a 24 MB array (a replay buffer's pattern), ``--rounds`` times in turn; printed: each
-one's seconds and their medians as multiples of "alone". On a machine whose CPUs are whole
-cores the busy neighbours cost a few per cent (the shared cache and memory); where two virtual
-CPUs are one physical core's two threads, or share its clock, they cost far more, and a PTF run
-(the option learner busy on the other CPU) then pays it in every worker step that A3C's run,
-with that CPU idle, does not.
+one's seconds and their medians as multiples of "alone". Where the two CPUs share a physical
+core's resources, a busy neighbour slows the timed work (docs/BENCHMARKS.md: 1.30× and 1.37×
+on the 2-core dev machine), and a PTF run, its option learner busy on the other CPU, may pay
+that in worker steps that A3C's run, with that CPU idle, does not.
 """
 from __future__ import annotations
 

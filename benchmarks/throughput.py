@@ -14,8 +14,8 @@ from __future__ import annotations
 
 import argparse
 import ast
-import dataclasses
 import csv
+import dataclasses
 import os
 import statistics
 import sys

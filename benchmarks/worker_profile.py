@@ -83,6 +83,8 @@ def cache_parts(worker, parts) -> None:
 PARTS = {"apply_update": "the update (Alg. 1 l. 18–22)", "step_with_policy": "env step and π",
          "play_options": "options, sources, mask (one call)", "transfer_term": "Eq. (7)'s term",
          "push_transitions": "the push to the learner"}
+#: What ``--parts`` prints for each timed part: :data:`PARTS` and the transfer term's own.
+PART_LABELS = {**PARTS, "attach": "L_H's gradient at π's outputs"}
 
 
 def time_parts(worker, spent: dict) -> None:
@@ -128,7 +130,6 @@ class ProfiledWorker:
         self.counters = self.run.ctx.counters
         self.prof = cProfile.Profile() if profile else None
         self.warmup, self.spent, self.counted_from = warmup, 0.0, None
-        self.learner_spent = 0.0  # the learner's seconds, from the start (not profiled)
         self.parts: dict[str, float] = {}  # --parts: seconds per timed method, after warm-up
         if parts:
             time_parts(self.worker, self.parts)
@@ -156,9 +157,7 @@ class ProfiledWorker:
         if counting:
             self.spent += time.perf_counter() - t0
         if self.learner is not None:  # Alg. 2 on what was pushed, and a new version to pull
-            t1 = time.perf_counter()
             self.learner.step(max_updates=math.inf)
-            self.learner_spent += time.perf_counter() - t1
         while True:
             try:
                 self.run.ctx.metrics.get_nowait()
@@ -256,8 +255,7 @@ def main() -> int:
             per_step[algo] = spent / n
             report(algo, n, spent, None, ns.top)
             for name, seconds in sorted(parts.items(), key=lambda kv: -kv[1]):
-                what = PARTS.get(name, "L_H's gradient at π's outputs")
-                print(f"{seconds / n * 1e6:>10.2f} µs/step  {name} ({what})")
+                print(f"{seconds / n * 1e6:>10.2f} µs/step  {name} ({PART_LABELS[name]})")
             if parts:
                 print(f"{(spent - sum(parts.values())) / n * 1e6:>10.2f} µs/step  the rest")
     for algo in ns.algos if not ns.interleave else ():
