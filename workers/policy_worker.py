@@ -26,9 +26,18 @@ from workers.worker_kit import Worker, episode_message
 SATURATED_MEAN = math.tanh(2.5)
 
 
+#: Up to this many values, a mean is summed in Python: numpy's reduction costs ~3× as much there.
+_SMALL = 64
+
+
 def _mean(x: np.ndarray) -> float:
-    """A rollout statistic's mean, as a float."""
-    return float(x.sum(dtype=np.float64)) / x.size if x.size else float("nan")
+    """A rollout statistic's mean, as a float (summed in float64)."""
+    n = x.size
+    if not n:
+        return float("nan")
+    if n <= _SMALL:
+        return sum(x.ravel().tolist()) / n
+    return float(x.sum(dtype=np.float64)) / n
 
 
 class TransferTerm:
