@@ -175,14 +175,21 @@ class ParameterStore:
             self._tensors = [p.detach().clone().share_memory_() for p in module.parameters()]
         self._seq = torch.zeros(1, dtype=torch.int64).share_memory_()
         self._checked: dict[nn.Module, list[nn.Parameter]] = {}  # per process: not pickled
+        self._seq_view = None  # per process: the sequence number as numpy, for cheap reads
 
     def __getstate__(self) -> dict:
-        return {**self.__dict__, "_checked": {}}
+        return {**self.__dict__, "_checked": {}, "_seq_view": None}
+
+    def _seq_now(self) -> int:
+        """The raw sequence number (a numpy read of the shared int64: a tenth of ``.item()``)."""
+        if self._seq_view is None:
+            self._seq_view = self._seq.numpy()
+        return int(self._seq_view[0])
 
     @property
     def version(self) -> int:
         """Number of completed publications."""
-        return self._seq.item() // 2
+        return self._seq_now() // 2
 
     def _check(self, module: nn.Module) -> list[nn.Parameter]:
         # A reader pulls once per rollout: its parameter list is checked once and kept.
@@ -202,7 +209,7 @@ class ParameterStore:
         for dst, src in zip(self._tensors, params):
             dst.copy_(src)
         self._seq.add_(1)
-        return self._seq.item() // 2
+        return self._seq_now() // 2
 
     def recover(self) -> bool:
         """After the writer died: end a publication it left half-done; True if there was one.
@@ -213,7 +220,7 @@ class ParameterStore:
         publication, part new: each tensor is one or the other, or itself half-copied); they
         still form a network, and the next writer's first ``publish`` replaces them whole.
         """
-        if self._seq.item() % 2 == 0:
+        if self._seq_now() % 2 == 0:
             return False
         self._seq.add_(1)  # a new version, so readers re-pull whatever is there now
         return True
@@ -224,10 +231,10 @@ class ParameterStore:
         params = self._check(module)
         deadline = time.monotonic() + timeout_s
         while True:
-            before = self._seq.item()
+            before = self._seq_now()
             if before % 2 == 0:
                 torch._foreach_copy_(params, self._tensors)
-                if self._seq.item() == before:
+                if self._seq_now() == before:
                     return before // 2
             if time.monotonic() > deadline:
                 raise TimeoutError("ParameterStore: the writer has held the store for too long (did it die?)")
