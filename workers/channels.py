@@ -62,14 +62,12 @@ def _raw_layout(obj) -> tuple | None:
         return None
     words = [RAW_MAGIC, len(obj)]
     length = 0
-    for a in obj:
+    for a in obj:  # (once per rollout: _round8 inlined)
         code = _RAW_CODE.get(a.dtype) if type(a) is np.ndarray else None
         if code is None:
             return None
-        words.append(code)
-        words.append(a.ndim)
-        words.extend(a.shape)
-        length += _round8(a.nbytes)
+        words += (code, a.ndim, *a.shape)
+        length += (a.nbytes + 7) & -8
     header = np.array(words, np.int64)
     return header, obj, header.nbytes + length
 
@@ -81,7 +79,7 @@ def _write_raw(ring: np.ndarray, at: int, header: np.ndarray, arrays: tuple) -> 
         n = a.nbytes
         if n:
             out[at:at + n] = np.ascontiguousarray(a).data.cast("B")
-        at += _round8(n)
+        at += (n + 7) & -8
 
 
 def _read_raw(ring: np.ndarray, words: np.ndarray, at: int) -> tuple:
