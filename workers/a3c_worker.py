@@ -54,13 +54,15 @@ class A3CWorker(PolicyWorker):
         rewards = buf["rewards"]
         steps = len(rewards)
         finished = terminated or truncated
-        obs_np = np.asarray(buf["obs"], dtype=np.float32)
         act_np = np.asarray(buf["actions"])
         if self.ptf:  # the options of the rollout, played after it (they never steer π)
-            # s_1 … s_{T−1} are the rollout's own obs (each step's s′ is the next one's s)
-            states = np.concatenate([obs_np, np.asarray(next_obs, dtype=np.float32)[None]])
+            # s_0 … s_T: s_1 … s_{T−1} are the rollout's own obs (each step's s′ is the next s)
+            states = np.asarray(buf["obs"] + [next_obs], dtype=np.float32)
+            obs_np = states[:-1]
             executed = self.executed_actions(act_np)
             played = self.play_options(states, executed, finished)
+        else:
+            obs_np = np.asarray(buf["obs"], dtype=np.float32)
         if finished:
             self.finish_episode(info.get("is_success"))
         obs_t = torch.as_tensor(obs_np)
