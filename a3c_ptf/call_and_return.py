@@ -50,7 +50,8 @@ class CallAndReturn:
         self.rng = rng
         self.n = option_net.n_options
         self.version = -1
-        self.option = 0
+        self._option = 0  # -1: the episode's first choice is still to be made (begin_episode)
+        self._first_obs = None
         self.episode_switches = 0
         self.episode_option_steps = np.zeros(self.n, np.int64)
         #: Q(s_t, ·) of the last rollout played, [T, n] (its diagnostics and the value gate reuse it)
@@ -97,25 +98,45 @@ class CallAndReturn:
     def _choose(self, q: np.ndarray, draw: np.ndarray) -> int:
         return int(self._kernel.epsilon_greedy(q, self.epsilon, draw[1], draw[2]))
 
-    def begin_episode(self, obs: np.ndarray) -> int:
-        q, _ = self.q_beta(obs)
-        self.option = self._choose(q[0], self._draws(1)[0])
+    def _choice_points(self, steps: int, episode_ended: bool) -> int:
+        """A rollout's draws: one per step after which the option may end (none after the
+        episode's last), and one first for the episode's first choice if it is still due."""
+        return (steps - 1 if episode_ended else steps) + (self._option < 0)
+
+    @property
+    def option(self) -> int:
+        """The active option o (the episode's first one is chosen here if it is still due)."""
+        if self._option < 0:
+            q, _ = self.q_beta(self._first_obs)
+            self._option = self._choose(q[0], self._draws(1)[0])
+        return self._option
+
+    @option.setter
+    def option(self, value: int) -> None:
+        self._option = int(value)
+
+    def begin_episode(self, obs: np.ndarray) -> None:
+        """A new episode at ``obs``: its first option is chosen ε-greedily on Q(obs, ·) where it
+        is first needed, by :attr:`option` or, for PTF-A3C, inside the compiled call of the
+        rollout's :meth:`play_rollout` (Q(s_0, ·) is computed there anyway; one compiled call an
+        episode fewer). Same draws in the same order either way."""
+        self._option, self._first_obs = -1, obs
         self.episode_switches = 0
         self.episode_option_steps[:] = 0
-        return self.option
 
     def count_step(self) -> None:
         self.episode_option_steps[self.option] += 1
 
     def after_step(self, next_obs: np.ndarray) -> int:
         """Sample termination from β(s′, o); choose again at s′ if it terminated."""
+        option = self.option  # the episode's first choice, if still due, draws first
         q, beta = self.q_beta(next_obs)
         draw = self._draws(1)[0]
-        if draw[0] < beta[0, self.option]:
+        if draw[0] < beta[0, option]:
             new = self._choose(q[0], draw)
-            self.episode_switches += new != self.option
-            self.option = new
-        return self.option
+            self.episode_switches += new != option
+            self._option = new
+        return self._option
 
     def play_rollout(self, states: np.ndarray, episode_ended: bool) -> tuple[np.ndarray, np.ndarray]:
         """Call-and-return over a finished rollout ``states = s_0 … s_T`` of one episode.
@@ -128,9 +149,9 @@ class CallAndReturn:
         """
         q, beta = self.q_beta(states)
         steps = len(states) - 1
-        draws = self._draws(steps - 1 if episode_ended else steps)
-        options, active_beta, self.option, switches = self._kernel.play_options(
-            q, beta, draws, self.option, self.epsilon, steps, self.episode_option_steps)
+        draws = self._draws(self._choice_points(steps, episode_ended))
+        options, active_beta, self._option, switches = self._kernel.play_options(
+            q, beta, draws, self._option, self.epsilon, steps, self.episode_option_steps)
         self.episode_switches += switches
         self.rollout_q = q[:steps]
         return options, active_beta
@@ -153,11 +174,11 @@ class CallAndReturn:
                                   "option_value_spread": float((q.max(1) - q.min(1)).mean()),
                                   "beta": float(beta.mean()), "epsilon": epsilon})
         rows = np.ascontiguousarray(states, dtype=np.float32).reshape(-1, self._obs_dim)
-        draws = self._draws(steps - 1 if episode_ended else steps)
+        draws = self._draws(self._choice_points(steps, episode_ended))
         epsilon = self.epsilon
-        options, beta, self.option, switches, q, outs, mask, chosen, stats = \
+        options, beta, self._option, switches, q, outs, mask, chosen, stats = \
             self._kernel.play_with_sources(
-                rows, draws, self.option, epsilon, steps, self.episode_option_steps,
+                rows, draws, self._option, epsilon, steps, self.episode_option_steps,
                 *self._arrays, *stack._args, _kernel_actions(actions), float(k), active,
                 int(self_option), stack.memo, stack.memo_on)
         stack.check_memo()
@@ -255,10 +276,11 @@ class SourceStack:
 
     def check_memo(self) -> None:
         """Drop the memo if it is full and fewer than half the lookups found their state."""
-        if not self.memo_on:
+        counts = self.memo[-1]
+        if not self.memo_on or counts[0] < len(self.memo[2]):  # not full: one read a rollout
             return
-        entries, lookups, hits = self.memo[-1]
-        if entries >= len(self.memo[2]) and 2 * hits < lookups:
+        _, lookups, hits = counts
+        if 2 * hits < lookups:
             self.memo_on = False
             self.memo = new_memo(1, *self._memo_shape)  # the kernel's types, no memory
 
@@ -350,9 +372,12 @@ def transition_batch(obs, executed, rewards, next_obs, terminated, options, mask
 
     ``terminated`` is per step, so one batch may span several episodes (PPO rollouts, Deep-CAPS).
     """
-    def as_np(x, dtype=None):
-        x = x.numpy() if isinstance(x, torch.Tensor) else np.asarray(x)
-        return x if dtype is None else x.astype(dtype, copy=False)
+    batch = []
+    for x, dtype in zip((obs, executed, rewards, next_obs, terminated, options, mask),
+                        _FIELD_DTYPES):
+        x = x.numpy() if isinstance(x, torch.Tensor) else np.asarray(x, dtype)
+        batch.append(x if dtype is None else x.astype(dtype, copy=False))
+    return tuple(batch)
 
-    columns = (obs, executed, rewards, next_obs, terminated, options, mask)
-    return tuple(as_np(x, dtype) for x, (_, dtype, _) in zip(columns, TRANSITION_FIELDS))
+
+_FIELD_DTYPES = tuple(dtype for _, dtype, _ in TRANSITION_FIELDS)

@@ -125,16 +125,22 @@ def play_options(q, beta, draws, option, epsilon, steps, option_steps):
     """Call-and-return over ``steps`` steps, Q and β on ``s_0 … s_T``: (o_0 … o_{T−1},
     β(s_t, o_t), the option active after the last step, the switches). ``draws`` has a row per
     step after which the option may end (``steps``, or one fewer if the episode ended at s_T);
-    ``option_steps`` counts each option's steps, in place."""
+    ``option`` −1: the episode's first option is chosen on Q(s_0, ·) first, from one more row
+    before those. ``option_steps`` counts each option's steps, in place."""
     options = np.empty(steps, np.int64)
     active_beta = np.empty(steps, np.float32)
     switches = 0
+    first = 0
+    if option < 0:
+        option = epsilon_greedy(q[0], epsilon, draws[0, 1], draws[0, 2])
+        first = 1
     for t in range(steps):
         options[t] = option
         active_beta[t] = beta[t, option]
         option_steps[option] += 1
-        if t < draws.shape[0] and draws[t, 0] < beta[t + 1, option]:
-            new = epsilon_greedy(q[t + 1], epsilon, draws[t, 1], draws[t, 2])
+        d = t + first
+        if d < draws.shape[0] and draws[d, 0] < beta[t + 1, option]:
+            new = epsilon_greedy(q[t + 1], epsilon, draws[d, 1], draws[d, 2])
             if new != option:
                 switches += 1
             option = new

@@ -81,9 +81,9 @@ def test_an_option_that_never_terminates_stays_for_the_whole_rollout():
         options.net.beta_head.weight.zero_()
         options.net.beta_head.bias.fill_(-30.0)  # β ≈ 1e-13
     states = np.random.default_rng(1).random((11, OBS), dtype=np.float32)
-    first = options.begin_episode(states[0])
+    options.begin_episode(states[0])
     got, beta = options.play_rollout(states, episode_ended=False)
-    assert (got == first).all() and options.episode_switches == 0
+    assert (got == got[0]).all() and options.option == got[0] and options.episode_switches == 0
     assert (beta < 1e-12).all()
 
 
