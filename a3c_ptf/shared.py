@@ -9,6 +9,7 @@ import time
 from collections.abc import Iterable
 from typing import Any
 
+import numpy as np
 import torch
 from torch import Tensor, nn
 
@@ -174,41 +175,53 @@ class ParameterStore:
         with torch.no_grad():
             self._tensors = [p.detach().clone().share_memory_() for p in module.parameters()]
         self._seq = torch.zeros(1, dtype=torch.int64).share_memory_()
-        self._checked: dict[nn.Module, list[nn.Parameter]] = {}  # per process: not pickled
-        self._seq_view = None  # per process: the sequence number as numpy, for cheap reads
+        # Per process, not pickled: each module's (its parameter, the store's) numpy views, and
+        # the sequence number's. A pull copies ~3,000 floats a rollout: numpy's slice copies
+        # take a fifth of the time of torch's _foreach_copy_ and a tenth of .item() there.
+        self._checked: dict[nn.Module, tuple] = {}
+        self._seq_view = None
 
     def __getstate__(self) -> dict:
         return {**self.__dict__, "_checked": {}, "_seq_view": None}
 
-    def _seq_now(self) -> int:
-        """The raw sequence number (a numpy read of the shared int64: a tenth of ``.item()``)."""
+    def _seq_array(self) -> np.ndarray:
         if self._seq_view is None:
             self._seq_view = self._seq.numpy()
-        return int(self._seq_view[0])
+        return self._seq_view
+
+    def _seq_now(self) -> int:
+        """The raw sequence number."""
+        return int(self._seq_array()[0])
+
+    def _bump(self) -> None:
+        self._seq_array()[0] += 1  # one writer: no lock
 
     @property
     def version(self) -> int:
         """Number of completed publications."""
         return self._seq_now() // 2
 
-    def _check(self, module: nn.Module) -> list[nn.Parameter]:
-        # A reader pulls once per rollout: its parameter list is checked once and kept.
-        params = self._checked.get(module)
-        if params is None:
-            params = list(module.parameters())
-            if [p.shape for p in params] != [t.shape for t in self._tensors]:
-                raise ValueError("module's parameter shapes do not match this ParameterStore")
-            self._checked[module] = params
-        return params
+    def _check(self, module: nn.Module) -> list[tuple[np.ndarray, np.ndarray]]:
+        # A reader pulls once per rollout: its parameters are checked once and their views kept,
+        # made again if a parameter has moved to other storage since (the option learner's own
+        # network does: a3c_ptf/option_steps.py _linear_blocks).
+        kept = self._checked.get(module)
+        if kept is not None and [p.data_ptr() for p in kept[0]] == kept[1]:
+            return kept[2]
+        params = list(module.parameters())
+        if [p.shape for p in params] != [t.shape for t in self._tensors]:
+            raise ValueError("module's parameter shapes do not match this ParameterStore")
+        pairs = [(p.detach().numpy(), t.numpy()) for p, t in zip(params, self._tensors)]
+        self._checked[module] = (params, [p.data_ptr() for p in params], pairs)
+        return pairs
 
-    @torch.no_grad()
     def publish(self, module: nn.Module) -> int:
         """Copy the module's parameters in and bump the version; returns the new version."""
-        params = self._check(module)
-        self._seq.add_(1)  # odd: a write is in progress
-        for dst, src in zip(self._tensors, params):
-            dst.copy_(src)
-        self._seq.add_(1)
+        pairs = self._check(module)
+        self._bump()  # odd: a write is in progress
+        for local, shared in pairs:
+            shared[...] = local
+        self._bump()
         return self._seq_now() // 2
 
     def recover(self) -> bool:
@@ -222,18 +235,20 @@ class ParameterStore:
         """
         if self._seq_now() % 2 == 0:
             return False
-        self._seq.add_(1)  # a new version, so readers re-pull whatever is there now
+        self._bump()  # a new version, so readers re-pull whatever is there now
         return True
 
-    @torch.no_grad()
     def pull_into(self, module: nn.Module, timeout_s: float = 10.0) -> int:
-        """Copy the latest complete publication into the module; returns the version read."""
-        params = self._check(module)
+        """Copy the latest complete publication into the module; returns the version read.
+        The copy writes the parameters' storage through numpy, which autograd does not see:
+        pull before building a graph on them (the workers' copies take no gradient)."""
+        pairs = self._check(module)
         deadline = time.monotonic() + timeout_s
         while True:
             before = self._seq_now()
             if before % 2 == 0:
-                torch._foreach_copy_(params, self._tensors)
+                for local, shared in pairs:
+                    local[...] = shared
                 if self._seq_now() == before:
                     return before // 2
             if time.monotonic() > deadline:

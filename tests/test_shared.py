@@ -211,3 +211,21 @@ def test_parameter_store_initial_values_seqlock_and_shape_check():
     assert store.version == 1
     with pytest.raises(ValueError):
         store.pull_into(nn.Linear(3, 1))
+
+
+def test_parameter_store_follows_parameters_moved_to_other_storage():
+    # The option learner pulls into its network, then moves its parameters into one flat
+    # buffer (option_steps._linear_blocks): later publications must read the moved ones.
+    model = _linear([1.0, 2.0], 0.5)
+    store = ParameterStore(model)
+    store.pull_into(model)
+    with torch.no_grad():
+        model.weight.data = torch.tensor([[4.0, 5.0]])
+        model.bias.data = torch.tensor(6.0).reshape(1)
+    store.publish(model)
+    fresh = _linear([0.0, 0.0], 0.0)
+    store.pull_into(fresh)
+    assert fresh.weight.detach().tolist() == [[4.0, 5.0]] and fresh.bias.detach().tolist() == [6.0]
+    fresh.weight.data = torch.zeros(1, 2)  # and a reader's moved parameter is pulled into too
+    store.pull_into(fresh)
+    assert fresh.weight.detach().tolist() == [[4.0, 5.0]]
