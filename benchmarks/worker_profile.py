@@ -87,17 +87,22 @@ PARTS = {"apply_update": "the update (Alg. 1 l. 18–22)", "step_with_policy": "
 PART_LABELS = {**PARTS, "attach": "L_H's gradient at π's outputs"}
 
 
+def adding_seconds(spent: dict, key: str, f):
+    """``f``, adding the seconds of each call to ``spent[key]``."""
+    def run(*args, **kwargs):
+        t0 = time.perf_counter()
+        try:
+            return f(*args, **kwargs)
+        finally:
+            spent[key] = spent.get(key, 0.0) + time.perf_counter() - t0
+    return run
+
+
 def time_parts(worker, spent: dict) -> None:
     """Wrap ``worker``'s :data:`PARTS` methods (those it has) so that each adds its seconds to
     ``spent``; :class:`TransferTerm.attach` too, for a PTF worker."""
     def timed(key, f):
-        def run(*args, **kwargs):
-            t0 = time.perf_counter()
-            try:
-                return f(*args, **kwargs)
-            finally:
-                spent[key] = spent.get(key, 0.0) + time.perf_counter() - t0
-        return run
+        return adding_seconds(spent, key, f)
 
     for name in PARTS:
         if hasattr(worker, name) and (worker.ptf or name in ("apply_update", "step_with_policy")):
