@@ -184,11 +184,11 @@ class CallAndReturn:
         stack.check_memo()
         self.episode_switches += switches
         self.rollout_q = q[:steps]
-        return PlayedRollout(options, beta, stack._outputs(outs, np.asarray), mask,
-                             stack._outputs(chosen, np.asarray),
-                             {"option_value": float(stats[0]),
-                              "option_value_spread": float(stats[1]), "beta": float(stats[2]),
-                              "epsilon": epsilon})
+        width = 1 if stack.discrete else 2  # (probs,) or (μ, σ): the kernel's second is empty
+        mean_q, spread, mean_beta = stats.tolist()
+        return PlayedRollout(options, beta, outs[:width], mask, chosen[:width],
+                             {"option_value": mean_q, "option_value_spread": spread,
+                              "beta": mean_beta, "epsilon": epsilon})
 
     @torch.no_grad()
     def active_beta(self, obs: torch.Tensor, options: torch.Tensor) -> torch.Tensor:
