@@ -119,7 +119,8 @@ class CallAndReturn:
         """A new episode at ``obs``: its first option is chosen ε-greedily on Q(obs, ·) where it
         is first needed, by :attr:`option` or, for PTF-A3C, inside the compiled call of the
         rollout's :meth:`play_rollout` (Q(s_0, ·) is computed there anyway; one compiled call an
-        episode fewer). Same draws in the same order either way."""
+        episode fewer). Either way its uniforms are drawn before the rollout's termination
+        draws."""
         self._option, self._first_obs = -1, obs
         self.episode_switches = 0
         self.episode_option_steps[:] = 0

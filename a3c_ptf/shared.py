@@ -176,8 +176,8 @@ class ParameterStore:
             self._tensors = [p.detach().clone().share_memory_() for p in module.parameters()]
         self._seq = torch.zeros(1, dtype=torch.int64).share_memory_()
         # Per process, not pickled: each module's (its parameter, the store's) numpy views, and
-        # the sequence number's. A pull copies ~3,000 floats a rollout: numpy's slice copies
-        # take a fifth of the time of torch's _foreach_copy_ and a tenth of .item() there.
+        # the sequence number's. A worker pulls ~3,000 floats a rollout, where torch's per-call
+        # cost dominates: numpy's slice copies and reads took a pull from 16 to 4 µs.
         self._checked: dict[nn.Module, tuple] = {}
         self._seq_view = None
 
