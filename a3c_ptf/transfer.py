@@ -114,7 +114,8 @@ def transfer_output_gradients(actor_dist: Distribution, source_params: tuple, we
     μ)²)/σ³ (μ alone with ``mean_only``). G = coef · weight_t / B × those.
     ``source_params``, ``weights`` and the options: as :func:`transfer_loss` (tensors or arrays).
     """
-    rollout_kernel = _rollout_kernel()
+    from a3c_ptf import rollout_kernel  # numba: only the PTF processes import it
+
     weights = np.ascontiguousarray(as_numpy(weights), dtype=np.float32)
     scale = coef / max(len(weights), 1)
     if isinstance(actor_dist, Categorical):
@@ -138,19 +139,6 @@ def transfer_output_gradients(actor_dist: Distribution, source_params: tuple, we
         return ((actor_dist.loc, actor_dist.scale),
                 (torch.from_numpy(grad_mu), torch.from_numpy(grad_sigma)), float(l_transfer))
     raise TypeError(f"actor_dist of type {type(actor_dist).__name__} is unsupported; allowed: Categorical, Normal")
-
-
-_compiled = None
-
-
-def _rollout_kernel():
-    """a3c_ptf/rollout_kernel.py, imported on first use (numba: only the PTF processes load
-    it) and kept: an import statement in a function costs each call a few µs."""
-    global _compiled
-    if _compiled is None:
-        from a3c_ptf import rollout_kernel
-        _compiled = rollout_kernel
-    return _compiled
 
 
 def _rows(x) -> np.ndarray:

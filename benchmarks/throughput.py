@@ -232,6 +232,8 @@ def main() -> int:
     ns.set = dict(ns.set)
     if ns.parts and ns.repeat < 2:
         p.error("--parts goes with --repeat N (N ≥ 2): its figures are medians over the runs")
+    if ns.parts and set(ns.algos) - {"a3c", "ptf-a3c"}:
+        p.error("--parts times the A3C worker's parts: give --algos a3c ptf-a3c")
     if ns.repeat > 1:
         if "a3c" not in ns.algos:
             p.error("--repeat needs a3c among --algos (its ratios are to A3C's steps/s)")

@@ -89,8 +89,7 @@ class TransferTerm:
         outputs, grads, l_transfer = transfer_output_gradients(
             dist, source, weights, 1.0 if relative else cfg.imitation_coef, cfg.source_std_floor,
             cfg.imitate_std, cfg.imitate_mean_only, cfg.source_mean_limit)
-        self._grads = None if cfg.transfer_scale == "absolute" else \
-            transfer_gradients(actor_params, outputs, cfg.transfer_scale, grads)
+        self._grads = transfer_gradients(actor_params, outputs, cfg.transfer_scale, grads)
         self._weight_mean = self._weight_mean_all if idx is None else _mean(weights)
         report.update(transfer_loss=l_transfer, **self.summary)
         self._roots = (outputs, grads) if self._grads is None else None
