@@ -117,8 +117,9 @@ class Seams(Protocol):
     def push_gradients(self, actor, critic) -> None:
         """Alg. 1 l. 22: this update's local gradients onto the global parameters."""
 
-    def push_transitions(self, batch: tuple) -> bool:
-        """A rollout's :data:`TRANSITION_FIELDS` to the option learner; False: dropped."""
+    def push_transitions(self, batch: tuple, **counts: int) -> bool:
+        """A rollout's :data:`TRANSITION_FIELDS` to the option learner; False: dropped.
+        ``counts``: other counters to add with the push's own (as :meth:`add_counters`)."""
 
     def option_version(self) -> int:
         """The newest option-network version this worker can pull."""

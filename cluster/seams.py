@@ -112,19 +112,20 @@ class RaySeams:
         self._grads, self._unsent = None, Counter()
 
     # --- transitions ------------------------------------------------------------------
-    def push_transitions(self, batch: tuple) -> bool:
-        """Fire-and-forget to the learner; dropped (and counted) if too many are unanswered."""
+    def push_transitions(self, batch: tuple, **counts: int) -> bool:
+        """Fire-and-forget to the learner; dropped (and counted) if too many are unanswered.
+        ``counts``: the rollout's other counters, added with the push's."""
         if self.learner is None or self.learner_lost:
-            self.add_counters(batches_pushed=1, batches_dropped=1)
+            self.add_counters(batches_pushed=1, batches_dropped=1, **counts)
             return False
         if self._inflight:
             _, self._inflight = ray.wait(self._inflight, num_returns=len(self._inflight),
                                          timeout=0)
         if len(self._inflight) >= self.max_inflight:
-            self.add_counters(batches_pushed=1, batches_dropped=1)
+            self.add_counters(batches_pushed=1, batches_dropped=1, **counts)
             return False
         self._inflight.append(self.learner.push.remote(batch))
-        self.add_counters(batches_pushed=1)
+        self.add_counters(batches_pushed=1, **counts)
         return True
 
     def option_version(self) -> int:

@@ -92,15 +92,17 @@ class A3CWorker(PolicyWorker):
 
         if not self.apply_update(loss, report, transfer):
             return
-        seams.add_counters(env_steps=steps, episodes=int(finished), updates=1)
-        self.steps_seen += steps
-        if cfg.execute_options:
-            report["executed_share"] = self.executed_steps / self.steps_seen
-        if self.ptf:
+        counts = dict(env_steps=steps, episodes=int(finished), updates=1)
+        if self.ptf:  # the counters move with the push, in one increment
             term = np.zeros(steps, np.float32)
             term[-1] = float(terminated)  # an A3C rollout ends at the latest with its episode
             self.push_transitions(obs_np, executed, rewards, states[1:], term, played.options,
-                                  played.stacked, mask=played.mask)
+                                  played.stacked, mask=played.mask, counts=counts)
+        else:
+            seams.add_counters(**counts)
+        self.steps_seen += steps
+        if cfg.execute_options:
+            report["executed_share"] = self.executed_steps / self.steps_seen
         self.losses.add(report)
         self.losses.send_due(seams, self.rank)
         if finished:
@@ -150,10 +152,10 @@ class A3CWorker(PolicyWorker):
         stacked = self.evaluate_sources(torch.as_tensor(obs_np))
         self.push_transitions(obs_np, np.asarray(buf["actions"]), buf["rewards"],
                               np.asarray(buf["next_obs"], dtype=np.float32), term,
-                              np.asarray(buf["options"], np.int64), stacked, by_pi=False)
+                              np.asarray(buf["options"], np.int64), stacked, by_pi=False,
+                              counts=dict(env_steps=steps, episodes=int(finished)))
         if cfg.imitate_executed:
             self.imitate_options(obs_np, np.asarray(buf["options"], np.int64), stacked)
-        seams.add_counters(env_steps=steps, episodes=int(finished))
         self.steps_seen += steps
         self.executed_steps += steps
         if finished:

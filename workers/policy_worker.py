@@ -261,12 +261,14 @@ class PolicyWorker(Worker):
             self.options.begin_episode(self.obs)
 
     def push_transitions(self, obs, actions, rewards, next_obs, terminated, options, stacked,
-                         by_pi: bool = True, mask: np.ndarray | None = None):
+                         by_pi: bool = True, mask: np.ndarray | None = None,
+                         counts: dict | None = None):
         """One rollout's ``(s, a, r, s′, terminated, o, m)`` as one queue message; never blocks
         (``terminated`` per step, Alg. 1 l. 11). ``mask``: m where :meth:`play_options` gave
         it (``actions`` are then the executed ones), else computed here from ``stacked``.
         ``by_pi`` False: the sources acted (``--execute-options``), so the option "self"
-        selected only its own steps' actions."""
+        selected only its own steps' actions. ``counts``: the rollout's counters, added with
+        the push's."""
         if mask is None:
             executed = self.executed_actions(actions)
             mask = applicability_mask(stacked, executed, options, self.cfg.mask_k,
@@ -277,4 +279,4 @@ class PolicyWorker(Worker):
         if self.cfg.self_option and not by_pi:
             mask[:, -1] = as_numpy(options) == len(self.sources)
         self.seams.push_transitions(transition_batch(obs, executed, rewards, next_obs, terminated,
-                                                     options, mask))
+                                                     options, mask), **(counts or {}))

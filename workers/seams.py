@@ -48,14 +48,16 @@ class LocalSeams:
         self.ctx.optimizer.step()
 
     # --- transitions ------------------------------------------------------------------
-    def push_transitions(self, batch: tuple) -> bool:
-        """One rollout's transitions to the option learner; drops (and counts) if it is behind."""
+    def push_transitions(self, batch: tuple, **counts: int) -> bool:
+        """One rollout's transitions to the option learner; drops (and counts) if it is behind.
+        ``counts``: the rollout's other counters, added in the same increment (one lock a
+        rollout, not two)."""
         try:
             self.ctx.transitions.put_nowait(batch)
         except queue.Full:
-            self.ctx.counters.add(batches_pushed=1, batches_dropped=1)
+            self.add_counters(batches_pushed=1, batches_dropped=1, **counts)
             return False
-        self.ctx.counters.add(batches_pushed=1)
+        self.add_counters(batches_pushed=1, **counts)
         return True
 
     def option_version(self) -> int:
