@@ -28,6 +28,31 @@ class PlayedRollout(NamedTuple):
     mask: np.ndarray  #: the applicability mask m [T, K] (Alg. 2 l. 3)
     source: tuple  #: the active option's source at each step, numpy [T, ·]
     stats: dict  #: the means of Q(s_t, ·), of its spread and of β(s_t, o_t), and the ε used
+    #: Eq. (7)'s term where it was asked for (:class:`TransferInputs`), else None: (w_t, L_H's
+    #: gradient at π's outputs (two arrays, the second empty for discrete π), L_H, the means
+    #: of w_t, of the gate and of V(s_t))
+    transfer: tuple | None = None
+
+
+class TransferInputs(NamedTuple):
+    """What :meth:`CallAndReturn.play_with_sources` needs to compute Eq. (7)'s term in the same
+    call (a3c_ptf/rollout_kernel.py ``played_transfer``)."""
+
+    pi: tuple  #: π's outputs on s_0 … s_{T−1}: (log π, empty) or (μ, σ), float32 [T, ·]
+    values: np.ndarray  #: V(s_t) [T] float32 (``value_gate``, and the mean reported)
+    f: float  #: f(t) of Eq. (7) on the run's clock
+    mode: int  #: f(β_o, t) as a3c_ptf/transfer.py ``TRANSFER_WEIGHTS`` indexes it
+    coef: float  #: what L_H's gradient is scaled by (λ, or 1 where λ is applied later)
+    value_gate: bool  #: w_t = 0 where Q(s_t, o_t) ≤ V(s_t) (``--transfer-gate value``)
+    std_floor: float  #: a Gaussian source's σ taken as at least this (0: as it is)
+    imitate_std: bool  #: False: a Gaussian source's σ taken as at least π's
+    mean_limit: float  #: a Gaussian source's μ clamped into ± this where < 1
+
+
+_EMPTY_ROWS = np.zeros((0, 0), np.float32)
+#: No transfer term: the kernel then computes only the weights (of f = 0).
+_NO_TRANSFER = TransferInputs((_EMPTY_ROWS, _EMPTY_ROWS), np.zeros(0, np.float32), 0.0, 3, 0.0,
+                              False, 0.0, True, 1.0)
 
 
 class CallAndReturn:
@@ -159,10 +184,13 @@ class CallAndReturn:
 
     def play_with_sources(self, stack: SourceStack, states: np.ndarray, actions,
                           episode_ended: bool, k: float, active: bool = True,
-                          self_option: bool = False) -> PlayedRollout:
+                          self_option: bool = False,
+                          transfer: TransferInputs | None = None) -> PlayedRollout:
         """:meth:`play_rollout`, and the sources on ``s_0 … s_{T−1}`` with the mask and the
         active sources (:meth:`SourceStack.targets`, ``actions`` the executed ones), in one
-        compiled call where the sources are stacked."""
+        compiled call where the sources are stacked; with ``transfer``, Eq. (7)'s term on the
+        rollout in that call too (``PlayedRollout.transfer``; None where the sources are not
+        stacked)."""
         steps = len(states) - 1
         if not stack.stacked:
             epsilon = self.epsilon  # as play_rollout reads it
@@ -177,19 +205,27 @@ class CallAndReturn:
         rows = np.ascontiguousarray(states, dtype=np.float32).reshape(-1, self._obs_dim)
         draws = self._draws(self._choice_points(steps, episode_ended))
         epsilon = self.epsilon
-        options, beta, self._option, switches, q, outs, mask, chosen, stats = \
+        given = transfer is not None
+        if not given:
+            transfer = _NO_TRANSFER
+        options, beta, self._option, switches, q, outs, mask, chosen, term, stats = \
             self._kernel.play_with_sources(
                 rows, draws, self._option, epsilon, steps, self.episode_option_steps,
                 *self._arrays, *stack._args, _kernel_actions(actions), float(k), active,
-                int(self_option), stack.memo, stack.memo_on)
+                int(self_option), stack.memo, stack.memo_on, *transfer.pi, transfer.values,
+                *transfer[2:])
         stack.check_memo()
         self.episode_switches += switches
         self.rollout_q = q[:steps]
         width = 1 if stack.discrete else 2  # (probs,) or (μ, σ): the kernel's second is empty
-        mean_q, spread, mean_beta = stats.tolist()
+        mean_q, spread, mean_beta, mean_weight, mean_gate, mean_value = stats.tolist()
+        if given:
+            weights, grad_first, grad_second, l_transfer = term
+            term = (weights, (grad_first, grad_second), l_transfer, mean_weight, mean_gate,
+                    mean_value)
         return PlayedRollout(options, beta, outs[:width], mask, chosen[:width],
                              {"option_value": mean_q, "option_value_spread": spread,
-                              "beta": mean_beta, "epsilon": epsilon})
+                              "beta": mean_beta, "epsilon": epsilon}, term if given else None)
 
     @torch.no_grad()
     def active_beta(self, obs: torch.Tensor, options: torch.Tensor) -> torch.Tensor:

@@ -344,13 +344,15 @@ def play_with_sources(states, draws, option, epsilon, steps, option_steps,
                       weights, biases, act, q_weight, q_bias, beta_weight, beta_bias, q_tanh,
                       s_first_t, s_weights, s_biases, s_act, head_weights, head_biases, constant,
                       discrete, std_floor, std_max, std_ceiling, actions, k, active, extra,
-                      memo, use_memo):
+                      memo, use_memo, pi_first, pi_second, values, f, mode, coef, value_gate,
+                      imitate_floor, imitate_std, mean_limit):
     """A PTF-A3C rollout's whole option work in one call: :func:`option_forward` on
     ``s_0 … s_T``, :func:`play_options`, :func:`memo_sources_forward` and :func:`source_targets`
-    on ``s_0 … s_{T−1}``, and the means of Q(s_t, ·), of its spread (largest − smallest) and of
-    β(s_t, o_t) over the steps (the rollout's diagnostics). Returns (o_t, β(s_t, o_t), the option active after the last step,
-    the switches, Q, the sources' two outputs, m, the active sources' two,
-    [mean Q, mean spread, mean β])."""
+    on ``s_0 … s_{T−1}``, Eq. (7)'s term at π's outputs ``pi_first``, ``pi_second``
+    (:func:`played_transfer`; none where ``pi_first`` has no rows) and the rollout's means.
+    Returns (o_t, β(s_t, o_t), the option active after the last step, the switches, Q, the
+    sources' two outputs, m, the active sources' two, (w_t, G_1, G_2, L_H), [mean Q, mean
+    spread (largest − smallest), mean β(s_t, o_t), mean w_t, mean gate, mean V(s_t)])."""
     q, beta = option_forward(states, weights, biases, act, q_weight, q_bias, beta_weight,
                              beta_bias, q_tanh)
     options, active_beta, last, switches = play_options(q, beta, draws, option, epsilon, steps,
@@ -360,7 +362,11 @@ def play_with_sources(states, draws, option, epsilon, steps, option_steps,
                                 std_max, std_ceiling)
     mask, chosen, chosen_std = source_targets(outs[0], outs[1], discrete, actions, options, k,
                                               active, extra)
-    stats = np.zeros(3, np.float64)
+    n = head_weights[0].shape[0]
+    w, grad_first, grad_second, l_transfer, gate_sum = played_transfer(
+        options, active_beta, q, values, n, extra, chosen, chosen_std, pi_first, pi_second,
+        discrete, f, mode, coef, value_gate, imitate_floor, imitate_std, mean_limit)
+    stats = np.zeros(6, np.float64)
     for t in range(steps):
         top, bottom = q[t, 0], q[t, 0]
         for o in range(q.shape[1]):
@@ -368,10 +374,71 @@ def play_with_sources(states, draws, option, epsilon, steps, option_steps,
             top, bottom = max(top, q[t, o]), min(bottom, q[t, o])
         stats[1] += top - bottom
         stats[2] += active_beta[t]
+        stats[3] += w[t]
+    for t in range(values.shape[0]):
+        stats[5] += values[t]
     stats[0] /= max(steps * q.shape[1], 1)
     stats[1] /= max(steps, 1)
     stats[2] /= max(steps, 1)
-    return options, active_beta, last, switches, q, outs, mask, (chosen, chosen_std), stats
+    stats[3] /= max(steps, 1)
+    stats[4] = gate_sum / max(steps, 1)
+    stats[5] = stats[5] / values.shape[0] if values.shape[0] else np.nan
+    return (options, active_beta, last, switches, q, outs, mask, (chosen, chosen_std),
+            (w, grad_first, grad_second, l_transfer), stats)
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST, error_model="numpy")
+def played_transfer(options, active_beta, q, values, n, extra, chosen, chosen_std, pi_first,
+                    pi_second, discrete, f, mode, coef, value_gate, std_floor, imitate_std,
+                    mean_limit):
+    """Eq. (7)'s term on a played rollout: the weights w_t = f(β_o, t)·g_t, and coef ×
+    the gradient of mean_t w_t H(π_o‖π)_t at π's outputs (:func:`categorical_transfer` on
+    log π, ``pi_first``; :func:`gaussian_transfer` on μ, σ; none where ``pi_first`` has no rows).
+
+    f(β_o, t) by ``mode`` (a3c_ptf/transfer.py ``TRANSFER_WEIGHTS``): 0 f(1 − β(s_t, o_t)),
+    1 f, 2 one, 3 zero. The gate g_t is 0 where ``value_gate`` and Q(s_t, o_t) ≤ V(s_t)
+    (``values``), or where o_t ≥ n is π's own option (``extra``), else 1. A Gaussian source's
+    σ is taken as at least ``std_floor`` (0: as it is) and, unless ``imitate_std``, at least
+    π's; its μ clamped into ±``mean_limit`` where that is < 1. Returns (w, G_1, G_2 (discrete:
+    empty), L_H = Σ_t w_t H_t / T, Σ_t g_t)."""
+    steps = options.shape[0]
+    w = np.empty(steps, np.float32)
+    f32 = np.float32(f)
+    gate_sum = 0.0
+    for t in range(steps):
+        o = options[t]
+        if mode == 0:
+            w[t] = (np.float32(1.0) - active_beta[t]) * f32
+        elif mode == 1:
+            w[t] = f32
+        else:
+            w[t] = np.float32(1.0) if mode == 2 else np.float32(0.0)
+        gate = np.float32(1.0)
+        if (value_gate and not q[t, o] > values[t]) or (extra and o >= n):
+            gate = np.float32(0.0)
+        w[t] *= gate
+        gate_sum += gate
+    rows = pi_first.shape[0]
+    scale = coef / max(steps, 1)
+    if rows == 0:
+        return w, pi_first, pi_second, 0.0, gate_sum
+    if discrete:
+        grad, l_transfer = categorical_transfer(pi_first, chosen, w, scale)
+        return w, grad, np.empty((rows, 0), np.float32), l_transfer, gate_sum
+    mean, std = chosen, chosen_std
+    if std_floor > 0.0 or not imitate_std or mean_limit < 1.0:
+        mean, std = chosen.copy(), chosen_std.copy()
+        floor, limit = np.float32(std_floor), np.float32(mean_limit)
+        for t in range(rows):
+            for d in range(mean.shape[1]):
+                if std_floor > 0.0:
+                    std[t, d] = max(std[t, d], floor)
+                if not imitate_std:
+                    std[t, d] = max(std[t, d], pi_second[t, d])
+                if mean_limit < 1.0:
+                    mean[t, d] = min(max(mean[t, d], -limit), limit)
+    grad_mu, grad_sigma, l_transfer = gaussian_transfer(pi_first, pi_second, mean, std, w, scale)
+    return w, grad_mu, grad_sigma, l_transfer, gate_sum
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST, error_model="numpy")
@@ -419,7 +486,7 @@ def warm_up() -> None:
     """Compile (or load from the cache) the signatures the shipped sources' runs use: option
     trunks of one and two hidden layers, sources of two, discrete and Gaussian (other shapes
     compile on their first call)."""
-    zeros = np.zeros
+    zeros, ones = np.zeros, np.ones
     x = zeros((3, 2), np.float32)
     options = zeros(3, np.int64)
     head = zeros((2, 2), np.float32), zeros(2, np.float32)
@@ -441,10 +508,12 @@ def warm_up() -> None:
                 zeros(3, np.int64))
         for net in nets:
             for use_memo in (True, False):
+                pi = ones((3, 2), np.float32)
                 play_with_sources(zeros((4, 2), np.float32), zeros((3, 3)), 0, 0.5, 3,
                                   zeros(2, np.int64), *net, *stack, actions, 1.0, True, 0,
-                                  memo, use_memo)
+                                  memo, use_memo, pi, ones((3, 2 if heads == 2 else 0), np.float32),
+                                  ones(3, np.float32), 0.5, 0, 1.0, False, 0.0, True, 1.0)
     play_options(q, beta, zeros((2, 3)), 0, 0.5, 2, zeros(2, np.int64))
-    ones = np.ones((3, 2), np.float32)
-    categorical_transfer(ones, ones, np.ones(3, np.float32), 0.5)
-    gaussian_transfer(ones, ones, ones, ones, np.ones(3, np.float32), 0.5)
+    rows = ones((3, 2), np.float32)
+    categorical_transfer(rows, rows, ones(3, np.float32), 0.5)
+    gaussian_transfer(rows, rows, rows, rows, ones(3, np.float32), 0.5)

@@ -118,27 +118,45 @@ def transfer_output_gradients(actor_dist: Distribution, source_params: tuple, we
 
     weights = np.ascontiguousarray(as_numpy(weights), dtype=np.float32)
     scale = coef / max(len(weights), 1)
+    first, second = output_arrays(actor_dist)
     if isinstance(actor_dist, Categorical):
         (probs,) = source_params
-        grad, l_transfer = rollout_kernel.categorical_transfer(
-            actor_dist.logits.detach().numpy(), _rows(probs), weights, scale)  # logits: log π
-        return (actor_dist.logits,), (torch.from_numpy(grad),), float(l_transfer)
-    if isinstance(actor_dist, Normal):
+        grads = rollout_kernel.categorical_transfer(first, _rows(probs), weights, scale)
+    else:
         source_mean, source_std = (as_numpy(p) for p in source_params)
-        mu, sigma = actor_dist.loc.detach().numpy(), actor_dist.scale.detach().numpy()
         if std_floor:
             source_std = np.maximum(source_std, std_floor)
         if not imitate_std:
-            source_std = np.maximum(source_std, sigma)
+            source_std = np.maximum(source_std, second)
         if mean_limit < 1.0:
             source_mean = np.clip(source_mean, -mean_limit, mean_limit)
-        grad_mu, grad_sigma, l_transfer = rollout_kernel.gaussian_transfer(
-            _rows(mu), _rows(sigma), _rows(source_mean), _rows(source_std), weights, scale)
-        if mean_only:
-            return (actor_dist.loc,), (torch.from_numpy(grad_mu),), float(l_transfer)
-        return ((actor_dist.loc, actor_dist.scale),
-                (torch.from_numpy(grad_mu), torch.from_numpy(grad_sigma)), float(l_transfer))
+        grads = rollout_kernel.gaussian_transfer(first, second, _rows(source_mean),
+                                                 _rows(source_std), weights, scale)
+    outputs, roots = output_roots(actor_dist, grads[:-1], mean_only)
+    return outputs, roots, float(grads[-1])
+
+
+_NO_ROWS = np.zeros((0, 0), np.float32)
+
+
+def output_arrays(actor_dist: Distribution) -> tuple[np.ndarray, np.ndarray]:
+    """π's outputs as Eq. (7)'s compiled term takes them (a3c_ptf/rollout_kernel.py
+    ``categorical_transfer``, ``gaussian_transfer``): (log π, empty) or (μ, σ), float32 rows."""
+    if isinstance(actor_dist, Categorical):  # its logits are normalised: log π
+        return _rows(actor_dist.logits.detach()), _NO_ROWS
+    if isinstance(actor_dist, Normal):
+        return _rows(actor_dist.loc.detach()), _rows(actor_dist.scale.detach())
     raise TypeError(f"actor_dist of type {type(actor_dist).__name__} is unsupported; allowed: Categorical, Normal")
+
+
+def output_roots(actor_dist: Distribution, grads: tuple, mean_only: bool = False) -> tuple:
+    """(π's outputs, L_H's gradient at them as tensors) from the compiled term's arrays
+    (:func:`output_arrays`' order): the roots :meth:`TransferTerm.backward` adds to the loss's."""
+    if isinstance(actor_dist, Categorical):
+        return (actor_dist.logits,), (torch.from_numpy(grads[0]),)
+    if mean_only:
+        return (actor_dist.loc,), (torch.from_numpy(grads[0]),)
+    return (actor_dist.loc, actor_dist.scale), tuple(torch.from_numpy(g) for g in grads)
 
 
 def _rows(x) -> np.ndarray:

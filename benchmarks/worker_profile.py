@@ -71,9 +71,9 @@ def cache_parts(worker, parts) -> None:
     if "options" in parts:
         play, kept = worker.play_options, {}
 
-        def played(states, executed, ended):
+        def played(states, executed, ended, transfer=None):
             if len(states) not in kept:
-                kept[len(states)] = play(states, executed, ended)
+                kept[len(states)] = play(states, executed, ended, transfer)
             return kept[len(states)]
         worker.play_options = played
 
@@ -81,7 +81,8 @@ def cache_parts(worker, parts) -> None:
 #: The worker methods ``--parts`` times, by the label it prints: every algorithm's update and
 #: env step, and PTF-A3C's per-rollout parts.
 PARTS = {"apply_update": "the update (Alg. 1 l. 18–22)", "step_with_policy": "env step and π",
-         "play_options": "options, sources, mask (one call)", "transfer_term": "Eq. (7)'s term",
+         "play_options": "options, sources, mask, Eq. (7)'s term (one call)",
+         "transfer_term": "Eq. (7)'s term (sources not stacked)",
          "push_transitions": "the push to the learner"}
 #: What ``--parts`` prints for each timed part: :data:`PARTS` and the transfer term's own.
 PART_LABELS = {**PARTS, "attach": "L_H's gradient at π's outputs"}

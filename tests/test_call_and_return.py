@@ -271,3 +271,72 @@ def test_a_std_ceiling_caps_every_continuous_sources_sigma_and_nothing_else(tmp_
     obs = torch.randn(4, 53)
     torch.testing.assert_close(SourceStack(discrete, std_ceiling=0.1)(obs)[0],
                                SourceStack(discrete)(obs)[0])  # probabilities are left alone
+
+
+@pytest.mark.parametrize("domain,dim,flags", [
+    ("grid-G1", 53, {}),
+    ("grid-G1", 53, {"self_option": True}),
+    ("grid-G1", 53, {"transfer_gate": "value", "transfer_weight": "time"}),
+    ("grid-G1", 53, {"transfer_scale": "relative", "transfer_weight": "constant"}),
+    ("pinball-G1", 4, {"imitate_std": False, "source_mean_limit": 0.8}),
+    ("pinball-G1", 4, {"source_std_floor": 0.3, "imitate_mean_only": True}),
+])
+def test_eq7s_term_computed_in_the_rollouts_call_is_the_one_computed_apart(tmp_path, domain,
+                                                                           dim, flags):
+    # PolicyWorker.play_with_transfer: with stacked sources Eq. (7)'s weights, diagnostics, L_H
+    # and its gradient come from the rollout's compiled call; with sources that cannot be
+    # stacked, from TransferTerm in numpy. Both must leave the same gradient on π.
+    from a3c_ptf.config import Config
+    from torch.distributions import Categorical, Normal
+    from types import SimpleNamespace
+    from workers.policy_worker import PolicyWorker
+
+    cfg = Config(algo="ptf-a3c", task="grid-g" if dim == 53 else "pinball-g", imitation_coef=0.7,
+                 **flags)
+    sources = [load_source(p) for p in fake_sources(tmp_path, domain, n=N)]
+    states = np.random.default_rng(2).random((26, dim), dtype=np.float32)
+    rng = np.random.default_rng(3)
+    discrete = dim == 53
+    actions = (rng.integers(0, 4, 25) if discrete
+               else rng.uniform(-1, 1, (25, 2)).astype(np.float32))
+    torch.manual_seed(4)
+    net = torch.nn.Linear(dim, 4)  # four actions, or μ and σ of two
+    obs = torch.from_numpy(states[:25])
+    values = torch.linspace(-0.5, 0.5, 25).requires_grad_()
+    runs = []
+    for stacked in (True, False):
+        torch.manual_seed(0)
+        option_net = OptionNetwork(dim, N + cfg.self_option, hidden=(8, 8))
+        with torch.no_grad():
+            option_net.beta_head.weight.mul_(8.0)
+        options = CallAndReturn(option_net, Counters(episodes=700), EpsilonSchedule(0.3, 0.3, 0.0),
+                                np.random.default_rng(5))
+        options.begin_episode(states[0])
+        stack = SourceStack(sources)
+        stack.stacked = stacked
+        worker = PolicyWorker.__new__(PolicyWorker)
+        worker.cfg, worker.options, worker.evaluate_sources = cfg, options, stack
+        worker.sources, worker.seams = sources, SimpleNamespace(counter=options.seams.counter)
+        out = net(obs)
+        dist = (Categorical(logits=out, validate_args=False) if discrete else
+                Normal(torch.tanh(out[:, :2]), torch.nn.functional.softplus(out[:, 2:]) + 1e-5,
+                       validate_args=False))
+        played, term = worker.play_with_transfer(states, actions, False, dist, values, obs)
+        assert (played.transfer is not None) == stacked
+        params = list(net.parameters())
+        for p in params:
+            p.grad = None
+        report = {}
+        term.attach(dist, params, report)
+        term.backward(-(dist.log_prob(torch.as_tensor(actions)).sum()))
+        term.after_backward(params, report)
+        runs.append((term.weights, report, [p.grad.clone() for p in params]))
+    (weights, report, grads), (want_weights, want_report, want_grads) = runs
+    np.testing.assert_allclose(weights, want_weights, rtol=1e-6)
+    assert 0 < weights.max() and (cfg.transfer_gate == "none" and not cfg.self_option
+                                  or weights.min() == 0)
+    assert report.keys() == want_report.keys()
+    for key, want in want_report.items():
+        assert report[key] == pytest.approx(want, rel=1e-5, abs=1e-7), key
+    for g, w in zip(grads, want_grads):
+        torch.testing.assert_close(g, w, rtol=1e-5, atol=1e-6)

@@ -103,7 +103,8 @@ def test_the_worker_profile_ablation_runs_with_ptfs_parts_made_free():
     try:
         while w.steps < 100:
             w.rollout()
-        assert set(w.parts) == set(bench.PARTS) | {"attach"}
+        # (Eq. (7)'s term is computed in the options' call where the sources are stacked)
+        assert set(w.parts) == set(bench.PARTS) - {"transfer_term"} | {"attach"}
         assert 0 < sum(w.parts.values()) < w.spent
     finally:
         w.close()

@@ -55,16 +55,13 @@ class A3CWorker(PolicyWorker):
         steps = len(rewards)
         finished = terminated or truncated
         act_np = np.asarray(buf["actions"])
-        if self.ptf:  # the options of the rollout, played after it (they never steer π)
+        if self.ptf:
             # s_0 … s_T: s_1 … s_{T−1} are the rollout's own obs (each step's s′ is the next s)
             states = np.asarray(buf["obs"] + [next_obs], dtype=np.float32)
             obs_np = states[:-1]
             executed = self.executed_actions(act_np)
-            played = self.play_options(states, executed, finished)
         else:
             obs_np = np.asarray(buf["obs"], dtype=np.float32)
-        if finished:
-            self.finish_episode(info.get("is_success"))
         obs_t = torch.as_tensor(obs_np)
         act_t = torch.as_tensor(act_np)
         if terminated:
@@ -85,10 +82,12 @@ class A3CWorker(PolicyWorker):
         report = {"policy_loss": float(policy_loss.detach()), "value_loss": float(value_loss.detach()),
                   "entropy": float(entropy), **self.policy_report(dist)}
         transfer = None
-        if self.ptf:
-            transfer = self.transfer_term(played.source, played.options, played.beta, obs_t,
-                                          values, self.options.rollout_q, played.stats)
+        if self.ptf:  # the options of the rollout, played after it (they never steer π)
+            played, transfer = self.play_with_transfer(states, executed, finished, dist, values,
+                                                       obs_t)
             transfer.attach(dist, self.actor_params, report)
+        if finished:
+            self.finish_episode(info.get("is_success"))
 
         if not self.apply_update(loss, report, transfer):
             return

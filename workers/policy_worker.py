@@ -10,12 +10,14 @@ import torch
 from torch.distributions import Normal
 
 from a3c_ptf.a3c import clip_grad_norm
-from a3c_ptf.call_and_return import (SourceStack, active_source_params, applicability_mask,
+from a3c_ptf.call_and_return import (PlayedRollout, SourceStack, TransferInputs,
+                                     active_source_params, applicability_mask,
                                      build_call_and_return, transition_batch)
 from a3c_ptf.contract import Counter, Kind
 from a3c_ptf.options import as_numpy
 from a3c_ptf.sources import load_source
-from a3c_ptf.transfer import (apply_capped_transfer_gradient, apply_transfer_gradient, f_time,
+from a3c_ptf.transfer import (TRANSFER_WEIGHTS, apply_capped_transfer_gradient,
+                              apply_transfer_gradient, f_time, output_arrays, output_roots,
                               transfer_gradients, transfer_output_gradients, transfer_time,
                               transfer_weight)
 from workers.common import build_models
@@ -28,6 +30,12 @@ SATURATED_MEAN = math.tanh(2.5)
 
 #: Up to this many values, a mean is summed in Python: numpy's reduction costs ~3× as much there.
 _SMALL = 64
+
+
+def transfer_coef(cfg) -> float:
+    """What L_H's gradient is scaled by when it is computed: λ, or 1 under the ``relative``
+    scale, where λ is a share of the policy gradient applied afterwards."""
+    return 1.0 if cfg.transfer_scale == "relative" else cfg.imitation_coef
 
 
 def _mean(x: np.ndarray) -> float:
@@ -73,6 +81,26 @@ class TransferTerm:
         self._grads = None
         self._roots = None
         self._weight_mean = 0.0
+        self._computed = None
+
+    @classmethod
+    def played(cls, cfg, played: PlayedRollout, dist, f: float, gated: bool) -> TransferTerm:
+        """The term as the rollout's compiled call computed it (``PlayedRollout.transfer``, from
+        :class:`TransferInputs` of π's distribution ``dist`` and f = ``f``): :meth:`attach`
+        then uses its gradient for ``dist``. ``gated``: a gate was applied (its mean is
+        reported, as ``transfer_gate_open``)."""
+        weights, grads, l_transfer, mean_weight, mean_gate, mean_value = played.transfer
+        term = cls.__new__(cls)
+        term.cfg, term.weights, term.source = cfg, weights, played.source
+        term._weight_mean_all = mean_weight
+        term.summary = {"f": f, "transfer_weight": mean_weight, **played.stats,
+                        "value": mean_value}
+        if gated:
+            term.summary["transfer_gate_open"] = mean_gate
+        term._grads = term._roots = None
+        term._weight_mean = 0.0
+        term._computed = (dist, grads, l_transfer)
+        return term
 
     def attach(self, dist, actor_params: list, report: dict,
                idx: torch.Tensor | None = None) -> None:
@@ -81,14 +109,18 @@ class TransferTerm:
         ``relative`` and ``capped`` its gradient on ``actor_params``, for :meth:`after_backward`
         (a3c_ptf/transfer.py). Call before :meth:`backward`."""
         cfg = self.cfg
-        weights, source = self.weights, self.source
-        if idx is not None:
-            idx = as_numpy(idx)
-            weights, source = weights[idx], tuple(p[idx] for p in source)
-        relative = cfg.transfer_scale == "relative"  # λ is then a share, applied afterwards
-        outputs, grads, l_transfer = transfer_output_gradients(
-            dist, source, weights, 1.0 if relative else cfg.imitation_coef, cfg.source_std_floor,
-            cfg.imitate_std, cfg.imitate_mean_only, cfg.source_mean_limit)
+        computed = self._computed
+        if computed is not None and idx is None and dist is computed[0]:
+            outputs, grads = output_roots(dist, computed[1], cfg.imitate_mean_only)
+            l_transfer = computed[2]
+        else:
+            weights, source = self.weights, self.source
+            if idx is not None:
+                idx = as_numpy(idx)
+                weights, source = weights[idx], tuple(p[idx] for p in source)
+            outputs, grads, l_transfer = transfer_output_gradients(
+                dist, source, weights, transfer_coef(cfg), cfg.source_std_floor,
+                cfg.imitate_std, cfg.imitate_mean_only, cfg.source_mean_limit)
         self._grads = transfer_gradients(actor_params, outputs, cfg.transfer_scale, grads)
         self._weight_mean = self._weight_mean_all if idx is None else _mean(weights)
         report.update(transfer_loss=l_transfer, **self.summary)
@@ -155,14 +187,37 @@ class PolicyWorker(Worker):
         n − 1 (its steps' transfer weight is 0)."""
         return active_source_params(stacked, np.minimum(as_numpy(options), len(self.sources) - 1))
 
-    def play_options(self, states: np.ndarray, executed, episode_ended: bool):
+    def play_options(self, states: np.ndarray, executed, episode_ended: bool,
+                     transfer: TransferInputs | None = None) -> PlayedRollout:
         """A rollout's options played after it, with its sources, mask and active sources
-        (a3c_ptf/call_and_return.py ``CallAndReturn.play_with_sources``)."""
+        (a3c_ptf/call_and_return.py ``CallAndReturn.play_with_sources``), and with
+        ``transfer`` Eq. (7)'s term too where the sources are stacked."""
         cfg = self.cfg
         return self.options.play_with_sources(self.evaluate_sources, states, executed,
                                               episode_ended, cfg.mask_k,
                                               active=cfg.mask_active == "always",
-                                              self_option=cfg.self_option)
+                                              self_option=cfg.self_option, transfer=transfer)
+
+    def play_with_transfer(self, states: np.ndarray, executed, episode_ended: bool, dist,
+                           values: torch.Tensor, obs: torch.Tensor):
+        """(:meth:`play_options`, the rollout's :class:`TransferTerm` for π's distribution
+        ``dist`` on it): both from one compiled call where the sources are stacked."""
+        cfg = self.cfg
+        t = transfer_time(cfg.transfer_clock, self.seams.counter, cfg.total_steps)
+        f = f_time(t, cfg.f_decay)
+        inputs = None
+        if self.evaluate_sources.stacked:
+            inputs = TransferInputs(
+                output_arrays(dist), values.detach().numpy().reshape(-1), f,
+                TRANSFER_WEIGHTS.index(cfg.transfer_weight), transfer_coef(cfg),
+                cfg.transfer_gate == "value", cfg.source_std_floor, cfg.imitate_std,
+                cfg.source_mean_limit)
+        played = self.play_options(states, executed, episode_ended, inputs)
+        if played.transfer is None:
+            return played, self.transfer_term(played.source, played.options, played.beta, obs,
+                                              values, self.options.rollout_q, played.stats)
+        gated = cfg.transfer_gate == "value" or cfg.self_option
+        return played, TransferTerm.played(cfg, played, dist, f, gated)
 
     def executed_actions(self, actions):
         """The actions as the env got them (continuous: clipped into [-1, 1])."""
