@@ -194,9 +194,10 @@ class Config:
                                     "transition (Alg. 1 l. 19: one per step)", "ptf")
     option_queue_size: int = _f(256, "rollout batches the learner's queue holds; a full queue "
                                 "drops the batch (never blocks a worker)", "ptf")
-    option_kernel: str = _f("numba", "the option-value step (Alg. 2): numba, one compiled function "
-                            "for the paper's option network (others, and --double-max, take "
-                            "numpy's), or numpy", "ptf", choices=OPTION_KERNELS)
+    option_kernel: str = _f("numba", "the option-value (Alg. 2) and termination (Eq. (5)) steps: "
+                            "numba, one compiled function each for the paper's option network "
+                            "(others, and --double-max, take numpy's), or numpy", "ptf",
+                            choices=OPTION_KERNELS)
     learner_nice: int = _f(0, "niceness (0–19) of the option learner process; higher lets the "
                            "workers take the CPU first when there are no spare cores", "ptf")
     epsilon_start: float = _f(1.0, "ε of the policy over options at learning start", "ptf")

@@ -60,14 +60,16 @@ PHASES = {("a3c_worker.py", "rollout_and_update"), ("policy_worker.py", "step_wi
 
 #: PTF's per-rollout parts that ``--cache`` can make free: the options played with the sources,
 #: their mask and the active sources (one compiled call), which then return their first result
-#: for each rollout length, and the message to the learner, which then does nothing.
+#: for each rollout length, and the message to the learner, which then only adds the rollout's
+#: counters.
 CACHEABLE = ("push", "options")
 
 
 def cache_parts(worker, parts) -> None:
     """Replace PTF's ``parts`` (of :data:`CACHEABLE`) of ``worker`` by near-free stand-ins."""
-    if "push" in parts:
-        worker.push_transitions = lambda *args, **kwargs: None
+    if "push" in parts:  # the rollout's counters still move (they go with the push)
+        worker.push_transitions = lambda *args, counts=None, **kwargs: \
+            worker.seams.add_counters(**(counts or {}))
     if "options" in parts:
         play, kept = worker.play_options, {}
 
@@ -109,13 +111,19 @@ def time_parts(worker, spent: dict) -> None:
         if hasattr(worker, name) and (worker.ptf or name in ("apply_update", "step_with_policy")):
             setattr(worker, name, timed(name, getattr(worker, name)))
     if worker.ptf:
-        make_term = worker.transfer_term
+        make_term, play = worker.transfer_term, worker.play_with_transfer
 
         def transfer_term(*args, **kwargs):
             term = make_term(*args, **kwargs)
             term.attach = timed("attach", term.attach)
             return term
-        worker.transfer_term = transfer_term
+
+        def play_with_transfer(*args, **kwargs):
+            played, term = play(*args, **kwargs)
+            if "attach" not in vars(term):  # not already wrapped by transfer_term
+                term.attach = timed("attach", term.attach)
+            return played, term
+        worker.transfer_term, worker.play_with_transfer = transfer_term, play_with_transfer
 
 
 class ProfiledWorker:

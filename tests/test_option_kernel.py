@@ -111,3 +111,42 @@ def test_the_learner_takes_the_compiled_step_where_it_applies(overrides, compile
 def test_an_unknown_kernel_is_one_clear_error():
     with pytest.raises(ValueError, match="--option-kernel 'c' is unknown; allowed: numba, numpy"):
         Config(option_kernel="c").validate()
+
+
+@pytest.mark.parametrize("xi", [0.001, None, "relative", "spread"])
+@pytest.mark.parametrize("separate", [False, True])
+def test_the_compiled_termination_step_makes_the_numpy_steps_updates(xi, separate):
+    """Eq. (5) compiled (CompiledValueStep.termination) against OptionSteps.termination_step,
+    for every ξ rule, on batches of many sizes (rollouts end early) between value steps: the
+    parameters, the moments of both optimisers and the step counts stay the numpy step's, to
+    float32 rounding, and so do the surrogate losses."""
+    torch.manual_seed(3)
+    net = OptionNetwork(OBS, N)
+    with torch.no_grad():
+        for p in net.parameters():
+            p.mul_(3.0)
+    pair = [OptionSteps(copy.deepcopy(net), copy.deepcopy(net), lr=1e-3,
+                        separate_optimizers=separate) for _ in range(2)]
+    numpy_steps, compiled_steps = pair
+    compiled = kernel.CompiledValueStep(compiled_steps)
+    rng = np.random.default_rng(6)
+    start = compiled_steps.adam.flat.copy()
+    for i in range(200):
+        rows = int(rng.integers(1, 40))
+        next_obs = rng.random((rows, OBS), dtype=np.float32) * (rng.random((rows, OBS)) < 0.5)
+        options = rng.integers(0, N, rows)
+        want = numpy_steps.termination_step(next_obs, options, xi)
+        assert compiled.termination(next_obs, options, xi) == pytest.approx(want, rel=1e-4,
+                                                                            abs=1e-6)
+        if i % 4 == 3:
+            b = _batch(rng)
+            args = (b["obs"], b["rewards"], b["next_obs"], b["terminated"], b["masks"], 0.99)
+            numpy_steps.value_step(*args)
+            compiled(*args)
+    for a, c in ((numpy_steps.adam, compiled_steps.adam),
+                 (numpy_steps.beta_adam, compiled_steps.beta_adam)):
+        assert a.t == c.t
+        np.testing.assert_allclose(c.moments, a.moments, rtol=1e-2, atol=2e-6)
+    assert compiled_steps.beta_adam.t["beta"] == 200
+    assert np.abs(compiled_steps.adam.flat - numpy_steps.adam.flat).max() < 1e-5
+    assert np.abs(compiled_steps.adam.flat - start).max() > 1e-2  # it did learn

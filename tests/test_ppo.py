@@ -44,8 +44,9 @@ class FakeSeams:
         self.optimizer.step()
         self.pushes += 1
 
-    def push_transitions(self, batch):
+    def push_transitions(self, batch, **counts):
         self.transitions.append(batch)
+        self.add_counters(**counts)
         return True
 
     def option_version(self):

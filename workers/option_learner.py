@@ -9,9 +9,9 @@ with a version counter. It never blocks a worker: a full queue makes the worker 
 Per arriving batch: the termination update of Eq. (5) on its non-terminal transitions. Then
 option-value updates of Alg. 2 on uniform minibatches, at most ``option_update_ratio`` per
 transition received since learning started (Alg. 1 l. 19 does one per step). The steps are numpy
-(``a3c_ptf/option_steps.py``), the option-value step compiled by numba where the network is the
-paper's (``a3c_ptf/option_kernel.py``, ``--option-kernel``): on 2 cores the learner's CPU comes
-out of the workers' share.
+(``a3c_ptf/option_steps.py``), the option-value and termination steps compiled by numba where the
+network is the paper's (``a3c_ptf/option_kernel.py``, ``--option-kernel``): on 2 cores the
+learner's CPU comes out of the workers' share.
 """
 from __future__ import annotations
 
@@ -229,20 +229,28 @@ class OptionLearner:
     def drain(self, timeout: float = 0.0) -> int:
         """Move every waiting batch into the buffer (termination update on each); count them."""
         got = 0
+        received = self.received
         while True:
             try:
                 batch = self.ctx.transitions.get(timeout=timeout) if timeout and not got else \
                     self.ctx.transitions.get_nowait()
             except queue.Empty:
-                return got
-            self.receive(*batch)
+                break
+            self.receive(*batch, count=False)
             got += 1
+        if got:  # one locked add per drain, not per batch
+            self.ctx.counters.add(transitions_received=self.received - received)
+        return got
 
-    def receive(self, obs, actions, rewards, next_obs, terminated, options, masks) -> None:
+    def receive(self, obs, actions, rewards, next_obs, terminated, options, masks,
+                count: bool = True) -> None:
+        """One batch into the buffer, and Eq. (5) on it once learning has started; ``count``
+        False: :meth:`drain` adds it to ``transitions_received`` with the others."""
         self.buffer.add(obs, actions, rewards, next_obs, terminated, options, masks)
         n = len(rewards)
         self.received += n
-        self.ctx.counters.add(transitions_received=n)
+        if count:
+            self.ctx.counters.add(transitions_received=n)
         if not self.learning and self.buffer.size >= self.cfg.learning_starts:
             self.received_at_start = self.received - n  # the batch that starts learning counts
             start = Counter.LEARNING_START_EPISODE
@@ -277,9 +285,9 @@ class OptionLearner:
             batches = [(next_obs[i:i + 1], options[i:i + 1]) for i in range(len(options))]
         else:
             batches = [(next_obs, options)]
+        step = self.compiled.termination if self.compiled else self.steps.termination_step
         for obs_b, opt_b in batches:
-            self.stats["termination_loss"] += self.steps.termination_step(obs_b, opt_b,
-                                                                          self.cfg.xi_value)
+            self.stats["termination_loss"] += step(obs_b, opt_b, self.cfg.xi_value)
             self.stats["n_term"] += 1
         self.changed = True
 
