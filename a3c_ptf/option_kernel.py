@@ -63,6 +63,40 @@ def _adam(flat, grad, moments, lo, hi, t, lr, beta1, beta2, eps):
         flat[k] -= m / (np.sqrt(v) + floor) * step
 
 
+@njit(cache=True, error_model="numpy", inline="always")  # as if written out in the step
+def _blocks(flat, ends, n_in, w1, w2):
+    """The flat vector's ``[in + 1, out]`` blocks, as OptionSteps lays them out: Q head, layer 1,
+    layer 2, β head."""
+    n = (ends[1] - ends[0]) // (w2 + 1)
+    return (flat[ends[0]:ends[1]].reshape((w2 + 1, n)),
+            flat[ends[1]:ends[2]].reshape((n_in + 1, w1)),
+            flat[ends[2]:ends[3]].reshape((w1 + 1, w2)),
+            flat[ends[3]:ends[4]].reshape((w2 + 1, n)))
+
+
+@njit(cache=True, error_model="numpy", inline="always")  # as if written out in the step
+def _trunk(x, w_1, w_2, h1, h2):
+    """The two relu layers on rows x (with their ones column): the pre-activations (z1, z2), the
+    activations into h1 and h2."""
+    z1 = np.dot(x, w_1)
+    _relu_into(z1, h1)
+    z2 = np.dot(h1, w_2)
+    _relu_into(z2, h2)
+    return z1, z2
+
+
+@njit(cache=True, error_model="numpy", inline="always")  # as if written out in the step
+def _trunk_backward(d_head, w_head, w_2, x, h1, z1, z2, grad, ends):
+    """From d loss / d (a head's linear output) ``d_head`` on rows x: layer 2's and layer 1's
+    gradients into their parts of ``grad`` (h1, z1, z2: the forward's, on the same rows)."""
+    d2 = np.dot(d_head, w_head[:-1].T)
+    _relu_back(d2, z2)
+    grad[ends[2]:ends[3]] = np.dot(h1.T, d2).ravel()
+    d1 = np.dot(d2, w_2[:-1].T)
+    _relu_back(d1, z1)
+    grad[ends[1]:ends[2]] = np.dot(x.T, d1).ravel()
+
+
 @njit(cache=True, error_model="numpy")
 def value_step(flat, target, ends, x, tx, h1, h2, th1, th2, obs, next_obs, rewards, terminated,
                masks, gamma, grad, moments, t_q, t_trunk, lr, beta1, beta2, eps):
@@ -70,28 +104,17 @@ def value_step(flat, target, ends, x, tx, h1, h2, th1, th2, obs, next_obs, rewar
     β head, each ``[in + 1, out]``); returns Σ m (y − Q)² / B before the step."""
     b = obs.shape[0]
     n_in, w1, w2 = x.shape[1] - 1, h1.shape[1] - 1, h2.shape[1] - 1
-    n = (ends[1] - ends[0]) // (w2 + 1)
-    w_q = flat[ends[0]:ends[1]].reshape((w2 + 1, n))
-    w_1 = flat[ends[1]:ends[2]].reshape((n_in + 1, w1))
-    w_2 = flat[ends[2]:ends[3]].reshape((w1 + 1, w2))
-    w_b = flat[ends[3]:ends[4]].reshape((w2 + 1, n))
-    t_q_head = target[ends[0]:ends[1]].reshape((w2 + 1, n))
-    t_1 = target[ends[1]:ends[2]].reshape((n_in + 1, w1))
-    t_2 = target[ends[2]:ends[3]].reshape((w1 + 1, w2))
+    w_q, w_1, w_2, w_b = _blocks(flat, ends, n_in, w1, w2)
+    t_q_head, t_1, t_2, _ = _blocks(target, ends, n_in, w1, w2)
+    n = w_q.shape[1]
     x[:b, :-1] = obs
     x[b:, :-1] = next_obs
     tx[:, :-1] = next_obs
     # The online network on s and s′ at once, the target network on s′ (Eq. (3)'s Q′).
-    z1 = np.dot(x, w_1)
-    _relu_into(z1, h1)
-    z2 = np.dot(h1, w_2)
-    _relu_into(z2, h2)
+    z1, z2 = _trunk(x, w_1, w_2, h1, h2)
     q = np.dot(h2, w_q)
     logit_next = np.dot(h2[b:], w_b)
-    tz1 = np.dot(tx, t_1)
-    _relu_into(tz1, th1)
-    tz2 = np.dot(th1, t_2)
-    _relu_into(tz2, th2)
+    _trunk(tx, t_1, t_2, th1, th2)
     q_target = np.dot(th2, t_q_head)
     d_q = np.empty((b, n), np.float32)
     loss = 0.0
@@ -110,12 +133,7 @@ def value_step(flat, target, ends, x, tx, h1, h2, th1, th2, obs, next_obs, rewar
             loss += g * diff
             d_q[i, o] = g * two_over_b
     grad[ends[0]:ends[1]] = np.dot(h2[:b].T, d_q).ravel()
-    d2 = np.dot(d_q, w_q[:-1].T)
-    _relu_back(d2, z2[:b])
-    grad[ends[2]:ends[3]] = np.dot(h1[:b].T, d2).ravel()
-    d1 = np.dot(d2, w_2[:-1].T)
-    _relu_back(d1, z1[:b])
-    grad[ends[1]:ends[2]] = np.dot(x[:b].T, d1).ravel()
+    _trunk_backward(d_q, w_q, w_2, x[:b], h1[:b], z1[:b], z2[:b], grad, ends)
     # Adam on the Q head and on the trunk, each with its own step count, as torch keeps them.
     _adam(flat, grad, moments, ends[0], ends[1], t_q, lr, beta1, beta2, eps)
     _adam(flat, grad, moments, ends[1], ends[3], t_trunk, lr, beta1, beta2, eps)
@@ -137,18 +155,12 @@ def termination_step(flat, ends, x, h1, h2, next_obs, options, xi_code, xi, xi_s
     (largest − second-largest Q(s′_i, ·)), × mean_o |Q(s′_i, o)|, × (largest − smallest)."""
     b = next_obs.shape[0]
     n_in, w1, w2 = x.shape[1] - 1, h1.shape[1] - 1, h2.shape[1] - 1
-    n = (ends[1] - ends[0]) // (w2 + 1)
-    w_q = flat[ends[0]:ends[1]].reshape((w2 + 1, n))
-    w_1 = flat[ends[1]:ends[2]].reshape((n_in + 1, w1))
-    w_2 = flat[ends[2]:ends[3]].reshape((w1 + 1, w2))
-    w_b = flat[ends[3]:ends[4]].reshape((w2 + 1, n))
+    w_q, w_1, w_2, w_b = _blocks(flat, ends, n_in, w1, w2)
+    n = w_q.shape[1]
     x = x[:b]
     h1, h2 = h1[:b], h2[:b]
     x[:, :-1] = next_obs
-    z1 = np.dot(x, w_1)
-    _relu_into(z1, h1)
-    z2 = np.dot(h1, w_2)
-    _relu_into(z2, h2)
+    z1, z2 = _trunk(x, w_1, w_2, h1, h2)
     q = np.dot(h2, w_q)
     logit = np.dot(h2, w_b)
     d_logit = np.zeros((b, n), np.float32)
@@ -178,12 +190,7 @@ def termination_step(flat, ends, x, h1, h2, next_obs, options, xi_code, xi, xi_s
         loss += beta * weight
         d_logit[i, o] = weight * beta * (one - beta) * inv_b
     grad[ends[3]:ends[4]] = np.dot(h2.T, d_logit).ravel()
-    d2 = np.dot(d_logit, w_b[:-1].T)
-    _relu_back(d2, z2)
-    grad[ends[2]:ends[3]] = np.dot(h1.T, d2).ravel()
-    d1 = np.dot(d2, w_2[:-1].T)
-    _relu_back(d1, z1)
-    grad[ends[1]:ends[2]] = np.dot(x.T, d1).ravel()
+    _trunk_backward(d_logit, w_b, w_2, x, h1, z1, z2, grad, ends)
     # Adam on the trunk and on the β head, each with its own step count, as torch keeps them.
     _adam(flat, grad, moments, ends[1], ends[3], t_trunk, lr, beta1, beta2, eps)
     _adam(flat, grad, moments, ends[3], ends[4], t_beta, lr, beta1, beta2, eps)
