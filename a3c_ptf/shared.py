@@ -34,6 +34,10 @@ class SharedAdam(torch.optim.Adam):
     ±``MAX_NORMALISED_STEP``: for moments from one history it never exceeds (1 − β1)/√(1 − β2) ·
     (1 − β1²/β2)^−½ ≈ 7.3, so the clip changes nothing else. Same numbers as ``torch.optim.Adam``
     otherwise (tested).
+
+    Parameters laid out flat (:func:`flatten_parameters_`) get their moments and step counts
+    laid out flat too, and where the gradients are views of one buffer as well
+    (:class:`KeptGradients`) the step runs one op at a time on the whole group.
     """
 
     #: Above the largest normalised step a consistent Adam state can produce (≈ 7.3, see above).
@@ -54,36 +58,122 @@ class SharedAdam(torch.optim.Adam):
         """One Adam step from a snapshot of the shared moments (lock-free, Hogwild-safe)."""
         if closure is not None:
             raise ValueError("SharedAdam.step takes no closure")
-        for group in self.param_groups:
-            params = [p for p in group["params"] if p.grad is not None]
-            if not params:
-                continue
-            (beta1, beta2), lr, eps = group["betas"], group["lr"], group["eps"]
-            grads = [p.grad for p in params]
-            states = [self.state[p] for p in params]
-            shared_m = [st["exp_avg"] for st in states]
-            shared_v = [st["exp_avg_sq"] for st in states]
-            steps = [st["step"] for st in states]
+        self.apply([p.grad for group in self.param_groups for p in group["params"]])
+
+    @torch.no_grad()
+    def apply(self, grads: list[Tensor | None]) -> None:
+        """:meth:`step` with ``grads`` for the gradients, one per parameter in the groups' order
+        (None: that parameter takes no step): a worker's local gradients need no hand-over
+        to the shared parameters' ``.grad``. A group laid out flat, with its gradients views
+        of one buffer (:class:`KeptGradients`), takes the step one op at a time on the whole
+        group (:meth:`_flat_step`)."""
+        at = 0
+        for index, group in enumerate(self.param_groups):
+            count = len(group["params"])
+            mine, at = grads[at:at + count], at + count
+            flat = self._flat_group(index, group, mine)
+            counted = flat is not None
+            if counted:
+                *tensors, steps = flat
+                steps.add_(1.0)
+                t = steps.tolist()
+                if min(t) == max(t):
+                    self._flat_step(*tensors, t[0], *group["betas"], group["lr"], group["eps"])
+                    continue
+            self._foreach_step(group, mine, counted)
+
+    def _foreach_step(self, group: dict, grads: list[Tensor | None], counted: bool) -> None:
+        """The step of the parameters of ``group`` that have a gradient in ``grads``, one
+        ``torch._foreach`` op over them at a time (``counted``: their step counts already
+        moved)."""
+        pairs = [(p, g) for p, g in zip(group["params"], grads) if g is not None]
+        if not pairs:
+            return
+        (beta1, beta2), lr, eps = group["betas"], group["lr"], group["eps"]
+        params = [p for p, _ in pairs]
+        grads = [g for _, g in pairs]
+        states = [self.state[p] for p in params]
+        shared_m = [st["exp_avg"] for st in states]
+        shared_v = [st["exp_avg_sq"] for st in states]
+        steps = [st["step"] for st in states]
+        if not counted:
             torch._foreach_add_(steps, 1.0)
-            m = torch._foreach_lerp(shared_m, grads, 1 - beta1)  # out of place: our snapshot
-            v = torch._foreach_mul(shared_v, beta2)
-            torch._foreach_addcmul_(v, grads, grads, 1 - beta2)
-            torch._foreach_copy_(shared_m, m)
-            torch._foreach_copy_(shared_v, v)
-            t = [float(x) for x in steps]
-            denom = torch._foreach_sqrt(v)
-            torch._foreach_div_(denom, [(1 - beta2 ** k) ** 0.5 for k in t])
-            torch._foreach_add_(denom, eps)
-            ratio = torch._foreach_div(m, denom)
-            torch._foreach_mul_(ratio, [1 / (1 - beta1 ** k) for k in t])  # m̂/(√v̂ + eps)
-            torch._foreach_clamp_min_(ratio, -self.MAX_NORMALISED_STEP)
-            torch._foreach_clamp_max_(ratio, self.MAX_NORMALISED_STEP)
-            torch._foreach_add_(params, ratio, alpha=-lr)
-        return None
+        t = [float(x) for x in steps]
+        m = torch._foreach_lerp(shared_m, grads, 1 - beta1)  # out of place: our snapshot
+        v = torch._foreach_mul(shared_v, beta2)
+        torch._foreach_addcmul_(v, grads, grads, 1 - beta2)
+        torch._foreach_copy_(shared_m, m)
+        torch._foreach_copy_(shared_v, v)
+        denom = torch._foreach_sqrt(v)
+        torch._foreach_div_(denom, [(1 - beta2 ** k) ** 0.5 for k in t])
+        torch._foreach_add_(denom, eps)
+        ratio = torch._foreach_div(m, denom)
+        torch._foreach_mul_(ratio, [1 / (1 - beta1 ** k) for k in t])  # m̂/(√v̂ + eps)
+        torch._foreach_clamp_min_(ratio, -self.MAX_NORMALISED_STEP)
+        torch._foreach_clamp_max_(ratio, self.MAX_NORMALISED_STEP)
+        torch._foreach_add_(params, ratio, alpha=-lr)
+
+    def _flat_step(self, param: Tensor, exp_avg: Tensor, exp_avg_sq: Tensor, grad: Tensor,
+                   t: float, beta1: float, beta2: float, lr: float, eps: float) -> None:
+        """:meth:`_foreach_step`'s arithmetic on a group laid out flat, at one step count
+        ``t``: one op each, not one per parameter (the same numbers: every op is
+        elementwise)."""
+        m = torch.lerp(exp_avg, grad, 1 - beta1)
+        v = exp_avg_sq.mul(beta2)
+        v.addcmul_(grad, grad, value=1 - beta2)
+        exp_avg.copy_(m)
+        exp_avg_sq.copy_(v)
+        denom = v.sqrt_()
+        denom.div_((1 - beta2 ** t) ** 0.5).add_(eps)
+        ratio = m.div_(denom).mul_(1 / (1 - beta1 ** t))
+        ratio.clamp_(-self.MAX_NORMALISED_STEP, self.MAX_NORMALISED_STEP)
+        param.add_(ratio, alpha=-lr)
+
+    def _flat_group(self, index: int, group: dict, grads: list[Tensor | None]) -> tuple | None:
+        """(θ, m, v, g, step counts) of a parameter group as flat tensors, where the
+        parameters, their moments, their step counts and ``grads`` are each consecutive views
+        of one tensor (:func:`flatten_parameters_`, :class:`KeptGradients`); None where any
+        is not. The group's own layout is found once per process, the gradients' checked
+        each step by their addresses."""
+        cache = self.__dict__.setdefault("_flat_cache", {})  # not pickled: per process
+        kept = cache.get(index)
+        if kept is None:
+            params = group["params"]
+            kept = cache[index] = [flat_view([self.state[p][key] for p in params])
+                                   for key in ("exp_avg", "exp_avg_sq", "step")]
+            kept[:0] = [flat_view(params)]
+            kept += [None, None]  # the gradients' addresses, their flat view
+        if any(k is None for k in kept[:4]):  # not ``None in``: a tensor's == is an op
+            return None
+        first = grads[0]
+        if first is None or first._base is None:  # autograd's own gradients are no views
+            return None
+        try:
+            addresses = [g.data_ptr() for g in grads]
+        except AttributeError:  # a parameter without a gradient
+            return None
+        if addresses != kept[4]:
+            kept[4], kept[5] = addresses, flat_view(grads)
+        if kept[5] is None:
+            return None
+        return kept[0], kept[1], kept[2], kept[5], kept[3]
 
     def _share_state(self) -> None:
-        """Create any missing state and move every state tensor to shared memory."""
+        """Create any missing state and move every state tensor to shared memory. A group whose
+        parameters are laid out flat (:func:`flatten_parameters_`) gets its moments laid out
+        flat too, for :meth:`step`'s flat path."""
+        self.__dict__.pop("_flat_cache", None)
         for group in self.param_groups:
+            fresh = [p for p in group["params"] if "exp_avg" not in self.state[p]]
+            if fresh and len(fresh) == len(group["params"]) and flat_view(fresh) is not None:
+                steps = torch.zeros(len(fresh), dtype=torch.float32).share_memory_()
+                for i, p in enumerate(fresh):
+                    self.state[p].setdefault("step", steps[i])
+                for key in ("exp_avg", "exp_avg_sq"):
+                    moments = [torch.zeros_like(p) for p in fresh]
+                    flatten_parameters_(moments, shared=True)
+                    for p, moment in zip(fresh, moments, strict=True):
+                        self.state[p][key] = moment
             for p in group["params"]:
                 state = self.state[p]
                 if "step" not in state:
@@ -122,6 +212,93 @@ class SharedAdam(torch.optim.Adam):
                 else:
                     state[key] = value.clone()
         self._share_state()
+
+
+def flatten_parameters_(tensors: list[Tensor], shared: bool = False) -> Tensor:
+    """Lay ``tensors`` out as consecutive views of one flat tensor, which is returned (in shared
+    memory with ``shared``); their values are kept and each tensor's ``.data`` becomes its
+    view. Do it before anything keeps a view of them (a numpy sampler, an optimiser)."""
+    flat = torch.empty(sum(t.numel() for t in tensors), dtype=tensors[0].dtype)
+    if shared:
+        flat.share_memory_()
+    offset = 0
+    with torch.no_grad():
+        for t in tensors:
+            view = flat[offset:offset + t.numel()].view_as(t)
+            view.copy_(t)
+            t.data = view
+            offset += t.numel()
+    return flat
+
+
+def flat_view(tensors: list[Tensor]) -> Tensor | None:
+    """The flat tensor of which ``tensors`` are consecutive contiguous views, in order (as
+    :func:`flatten_parameters_` lays them out, in this process or another that was sent
+    them); None where they are not."""
+    if not tensors:
+        return None
+    first = tensors[0]
+    storage = first.untyped_storage()
+    address, dtype = storage.data_ptr(), first.dtype
+    start = offset = first.storage_offset()
+    for t in tensors:
+        if (t.dtype != dtype or not t.is_contiguous() or t.storage_offset() != offset
+                or t.untyped_storage().data_ptr() != address):
+            return None
+        offset += t.numel()
+    return torch.empty(0, dtype=dtype).set_(storage, start, (offset - start,))
+
+
+class KeptGradients:
+    """The gradients of ``params`` as views of one flat buffer, kept from update to update.
+
+    Before a backward :meth:`zero_` zeroes the buffer in place and autograd adds into it,
+    instead of handing each parameter a fresh tensor. The clipping and the shared Adam then
+    take one op each on the buffer (:meth:`clip_`, ``SharedAdam``'s flat path), not one per
+    parameter. Use it only where every parameter gets a gradient: one that gets none would
+    otherwise take an Adam step on a zero gradient, not none.
+    """
+
+    def __init__(self, params: list[Tensor], *groups: int):
+        self.params = list(params)
+        self.flat = torch.zeros(sum(p.numel() for p in self.params))
+        self.views, offset = [], 0
+        for p in self.params:
+            self.views.append(self.flat[offset:offset + p.numel()].view_as(p))
+            offset += p.numel()
+        #: The buffer cut after the first ``groups[0]`` parameters, then ``groups[1]`` …, each
+        #: a flat slice (the actor's and the critic's, clipped apart).
+        self.slices, offset, at = [], 0, 0
+        for count in groups:
+            size = sum(p.numel() for p in self.params[at:at + count])
+            self.slices.append(self.flat[offset:offset + size])
+            offset, at = offset + size, at + count
+
+    def zero_(self) -> None:
+        """Zero the gradients in place, each parameter's ``.grad`` its view of the buffer."""
+        for p, view in zip(self.params, self.views):
+            if p.grad is not view:  # unbound (``release``) or replaced since
+                p.grad = view
+        self.flat.zero_()
+
+    def release(self) -> None:
+        """Every ``.grad`` None again (an update in which some parameters get no gradient)."""
+        for p in self.params:
+            p.grad = None
+
+    def bound(self) -> bool:
+        """Whether every ``.grad`` is still its view of the buffer."""
+        return all(p.grad is view for p, view in zip(self.params, self.views))
+
+    def clip_(self, index: int, max_norm: float) -> float:
+        """Clip slice ``index`` to norm ``max_norm`` as ``torch.nn.utils.clip_grad_norm_``
+        does (× max_norm / (norm + 1e-6) where that is below 1); returns its pre-clip norm."""
+        grads = self.slices[index]
+        norm = float(torch.linalg.vector_norm(grads))
+        coef = max_norm / (norm + 1e-6)
+        if coef < 1.0:
+            grads.mul_(coef)
+        return norm
 
 
 def hand_over_gradients(local: Params, shared: Params) -> None:

@@ -109,6 +109,23 @@ def test_imitating_the_executed_options_moves_the_actor_toward_them_and_not_the_
     assert cross_entropy() < before  # π moved toward the source that acted
 
 
+def test_an_imitation_step_after_pis_own_updates_still_leaves_the_critic_alone(tmp_path):
+    worker, seams = _worker(fake_sources(tmp_path), execute_options=1.0, imitate_executed=True,
+                            transfer_weight="time")
+    for _ in range(2):  # π's own updates: from the second on, its gradients are kept in a buffer
+        worker.rollout_and_update()
+    assert worker.kept_gradients is not None and worker.kept_gradients.bound()
+    critic_before = copy.deepcopy(seams.critic.state_dict())
+    steps_before = seams.optimizer.state[next(seams.critic.parameters())]["step"].clone()
+    worker.executing = True
+    worker.rollout_and_update()
+    assert seams.pushes == 3
+    for name, value in seams.critic.state_dict().items():
+        torch.testing.assert_close(value, critic_before[name])
+    assert torch.equal(seams.optimizer.state[next(seams.critic.parameters())]["step"],
+                       steps_before)  # no Adam step on a zero gradient
+
+
 def test_imitate_executed_needs_the_absolute_scale_and_executed_episodes():
     with pytest.raises(ValueError, match="--imitate-executed needs --execute-options > 0"):
         Config(task="grid-g", imitate_executed=True).validate()

@@ -8,7 +8,8 @@ import torch.multiprocessing as mp
 from torch import nn
 
 from a3c_ptf.config import Config
-from a3c_ptf.shared import (ParameterStore, SharedAdam, copy_parameters_, hand_over_gradients,
+from a3c_ptf.shared import (KeptGradients, ParameterStore, SharedAdam, copy_parameters_,
+                             flat_view, flatten_parameters_, hand_over_gradients,
                              set_learning_rate)
 
 
@@ -51,6 +52,90 @@ def test_shared_adam_matches_torch_adam(foreach: bool):
             zip(a.parameters(), b.parameters()))[p]]["exp_avg_sq"], rtol=1e-6, atol=1e-12)
     assert float(opt_a.state[a[0].weight]["step"]) == 20.0
     assert all(t.is_shared() for st in opt_a.state.values() for t in st.values())  # updated in place
+
+
+def _mlp_pair():
+    torch.manual_seed(0)
+    a = nn.Sequential(nn.Linear(5, 7), nn.Tanh(), nn.Linear(7, 3))
+    b = copy.deepcopy(a)
+    flatten_parameters_(list(b.parameters()), shared=True)
+    return a, b
+
+
+def test_a_flat_group_takes_the_same_steps_as_the_per_parameter_one():
+    a, b = _mlp_pair()
+    assert all(torch.equal(p, q) for p, q in zip(a.parameters(), b.parameters()))  # values kept
+    opt_a, opt_b = SharedAdam(a.parameters(), lr=1e-2), SharedAdam(b.parameters(), lr=1e-2)
+    group = opt_b.param_groups[0]
+    for key in ("exp_avg", "exp_avg_sq", "step"):  # the moments and counts laid out flat too
+        assert flat_view([opt_b.state[p][key] for p in b.parameters()]) is not None
+    kept = KeptGradients(list(b.parameters()), 4)
+    for i in range(30):
+        x = torch.randn(9, 5)
+        for p in a.parameters():
+            p.grad = None
+        a(x).pow(2).sum().backward()
+        opt_a.step()
+        kept.zero_()
+        b(x).pow(2).sum().backward()
+        assert opt_b._flat_group(0, group, [p.grad for p in b.parameters()]) is not None
+        opt_b.step()
+    for p, q in zip(a.parameters(), b.parameters()):
+        assert torch.equal(p, q)  # elementwise ops: the very same numbers
+    for p, q in zip(a.parameters(), b.parameters()):
+        assert torch.equal(opt_a.state[p]["exp_avg_sq"], opt_b.state[q]["exp_avg_sq"])
+    # a checkpoint's state loads into the flat tensors, which keep their layout
+    buf = io.BytesIO()
+    torch.save(opt_b.state_dict(), buf)
+    buf.seek(0)
+    opt_b.load_state_dict(torch.load(buf))
+    assert opt_b._flat_group(0, group, [p.grad for p in b.parameters()]) is not None
+    assert float(opt_b.state[b[0].weight]["step"]) == 30.0
+
+
+def test_unequal_step_counts_or_a_missing_gradient_take_the_per_parameter_step():
+    a, b = _mlp_pair()
+    opt_a, opt_b = SharedAdam(a.parameters(), lr=1e-2), SharedAdam(b.parameters(), lr=1e-2)
+    kept = KeptGradients(list(b.parameters()), 4)
+    x = torch.randn(9, 5)
+    for net, opt, last_only in ((a, opt_a, True), (b, opt_b, True), (a, opt_a, False),
+                                (b, opt_b, False)):
+        if net is b:
+            kept.zero_()
+        else:
+            for p in net.parameters():
+                p.grad = None
+        net(x).pow(2).sum().backward()
+        if last_only:  # only the last layer steps: its counts run ahead of the first's
+            net[0].weight.grad = net[0].bias.grad = None
+        opt.step()
+    for p, q in zip(a.parameters(), b.parameters()):
+        assert torch.equal(p, q)
+    assert [float(opt_b.state[p]["step"]) for p in b.parameters()] == [1.0, 1.0, 2.0, 2.0]
+
+
+def test_kept_gradients_clip_as_torch_clips_and_rebind_after_a_release():
+    a, b = _mlp_pair()
+    kept = KeptGradients(list(b.parameters()), 2, 2)
+    x = torch.randn(9, 5) * 10
+    for max_norm in (0.5, 1e6):
+        for p in a.parameters():
+            p.grad = None
+        a(x).pow(2).sum().backward()
+        kept.zero_()
+        b(x).pow(2).sum().backward()
+        assert kept.bound()
+        norms = [float(torch.nn.utils.clip_grad_norm_(list(a[0].parameters()), max_norm)),
+                 float(torch.nn.utils.clip_grad_norm_(list(a[2].parameters()), max_norm))]
+        assert [kept.clip_(0, max_norm), kept.clip_(1, max_norm)] == pytest.approx(norms, rel=1e-5)
+        for p, q in zip(a.parameters(), b.parameters()):
+            torch.testing.assert_close(q.grad, p.grad, rtol=1e-5, atol=1e-7)
+    kept.release()
+    assert not kept.bound() and all(p.grad is None for p in b.parameters())
+    b(x).sum().backward()  # autograd's own tensors, until the next zero_
+    assert not kept.bound()
+    kept.zero_()
+    assert kept.bound() and float(kept.flat.abs().sum()) == 0.0
 
 
 def test_a_torn_hogwild_snapshot_cannot_make_a_huge_step():
@@ -167,6 +252,32 @@ def test_child_process_step_updates_parent_parameters_and_moments():
     assert float(state["step"]) == 1.0
     torch.testing.assert_close(state["exp_avg"], torch.full((1, 2), 0.1))
     torch.testing.assert_close(state["exp_avg_sq"], torch.full((1, 2), 0.001))
+
+
+def _flat_adam_child(model: nn.Linear, opt: SharedAdam) -> None:
+    """Child process: a flat local copy's kept gradients of all ones, applied in one flat step."""
+    torch.set_num_threads(1)
+    local = copy.deepcopy(model)
+    flatten_parameters_(list(local.parameters()))
+    kept = KeptGradients(list(local.parameters()), 2)
+    kept.zero_()
+    kept.flat.fill_(1.0)
+    grads = [p.grad for p in local.parameters()]
+    assert opt._flat_group(0, opt.param_groups[0], grads) is not None  # sent, still flat
+    opt.apply(grads)
+
+
+def test_a_child_takes_the_flat_step_on_the_parents_flat_parameters():
+    model = _linear([1.0, 2.0], 0.5)
+    flatten_parameters_(list(model.parameters()), shared=True)
+    opt = SharedAdam(model.parameters(), lr=0.1)
+    child = mp.get_context("spawn").Process(target=_flat_adam_child, args=(model, opt))
+    child.start()
+    child.join(timeout=30)
+    assert child.exitcode == 0
+    torch.testing.assert_close(model.weight.detach(), torch.tensor([[0.9, 1.9]]))
+    torch.testing.assert_close(model.bias.detach(), torch.tensor([0.4]))
+    assert [float(opt.state[p]["step"]) for p in model.parameters()] == [1.0, 1.0]
 
 
 def _store_child(store: ParameterStore) -> None:

@@ -15,6 +15,7 @@ from a3c_ptf.call_and_return import (PlayedRollout, SourceStack, TransferInputs,
                                      build_call_and_return, transition_batch)
 from a3c_ptf.contract import Counter, Kind
 from a3c_ptf.options import as_numpy
+from a3c_ptf.shared import KeptGradients, flatten_parameters_
 from a3c_ptf.sources import load_source
 from a3c_ptf.transfer import (TRANSFER_WEIGHTS, apply_capped_transfer_gradient,
                               apply_transfer_gradient, f_time, output_arrays, output_roots,
@@ -160,10 +161,15 @@ class PolicyWorker(Worker):
         self.actor, self.critic = build_models(self.cfg, self.env.observation_space,
                                                self.env.action_space)
         self.discrete = self.actor.discrete
-        self.sample = self.actor.numpy_sampler()  # reads the local actor's parameters live
         self.actor_params = list(self.actor.parameters())
         self.critic_params = list(self.critic.parameters())
         self.params = self.actor_params + self.critic_params
+        # θ′, θ′_v in one flat tensor, laid out as the shared θ, θ_v are: the pull is one copy
+        flatten_parameters_(self.params)
+        self.sample = self.actor.numpy_sampler()  # reads the local actor's parameters live
+        #: The gradients kept in one buffer (:class:`KeptGradients`), once an update has shown
+        #: that every parameter gets one; None before.
+        self.kept_gradients: KeptGradients | None = None
         self.ptf = self.cfg.algo in ("ptf-a3c", "ptf-ppo")
         if self.ptf:
             self.sources = [load_source(p, self.env) for p in source_paths]
@@ -270,13 +276,20 @@ class PolicyWorker(Worker):
         parameters; False if the loss or L_H is not finite (nothing applied)."""
         if self.stop_if_not_finite(loss, report):
             return False
-        for p in self.params:
-            p.grad = None
+        kept = self.kept_gradients
+        if kept is not None and loss.requires_grad:
+            kept.zero_()
+        else:  # an imitation step (L_H alone) leaves the critic without a gradient
+            for p in self.params:
+                p.grad = None
         if transfer is None:
             loss.backward()
         else:
             transfer.backward(loss)
             transfer.after_backward(self.actor_params, report)
+        if kept is None and all(p.grad is not None for p in self.params):
+            self.kept_gradients = KeptGradients(self.params, len(self.actor_params),
+                                                len(self.critic_params))
         report["grad_norm"] = self.clip_gradients()
         self.seams.push_gradients(self.actor, self.critic)
         return True
@@ -299,6 +312,11 @@ class PolicyWorker(Worker):
         would otherwise shrink the actor's step whenever the value error is large.
         Returns the actor's pre-clip norm.
         """
+        kept = self.kept_gradients
+        if kept is not None and kept.bound():  # one op a network, on the kept buffer
+            norm = kept.clip_(0, self.cfg.max_grad_norm)
+            kept.clip_(1, self.cfg.max_grad_norm)
+            return norm
         norm = clip_grad_norm(self.actor_params, self.cfg.max_grad_norm)
         clip_grad_norm(self.critic_params, self.cfg.max_grad_norm)
         return norm

@@ -10,10 +10,11 @@ from __future__ import annotations
 
 import queue
 
+import torch
 from torch import nn
 
 from a3c_ptf.contract import Counter, Kind
-from a3c_ptf.shared import copy_parameters_, hand_over_gradients, set_learning_rate
+from a3c_ptf.shared import copy_parameters_, flat_view, set_learning_rate
 from workers.common import RunContext, process_alive, supervisor_of
 
 
@@ -25,6 +26,7 @@ class LocalSeams:
         self.ctx = ctx
         self._supervisor = supervisor_of(ctx)
         self._param_lists: dict[nn.Module, list] = {}
+        self._flat_pairs: dict[tuple, tuple] = {}
 
     # --- parameters -------------------------------------------------------------------
     def _params(self, module: nn.Module) -> list:
@@ -34,18 +36,28 @@ class LocalSeams:
         return got
 
     def pull_parameters(self, actor: nn.Module, critic: nn.Module) -> None:
-        """Alg. 1 l. 4: θ′ = θ, θ′_v = θ_v (in place)."""
+        """Alg. 1 l. 4: θ′ = θ, θ′_v = θ_v (in place; one copy where both sides are laid out
+        flat, a3c_ptf/shared.py ``flatten_parameters_``)."""
         p = self._params
+        flat = self._flat_pairs.get((actor, critic))
+        if flat is None:
+            local = flat_view(p(actor) + p(critic))
+            shared = flat_view(p(self.ctx.actor) + p(self.ctx.critic))
+            flat = self._flat_pairs[actor, critic] = (
+                (local, shared) if local is not None and shared is not None
+                and local.shape == shared.shape else ())
+        if flat:
+            with torch.no_grad():
+                flat[0].copy_(flat[1])
+            return
         copy_parameters_(p(actor), p(self.ctx.actor))
         copy_parameters_(p(critic), p(self.ctx.critic))
 
     def push_gradients(self, actor: nn.Module, critic: nn.Module) -> None:
         """Alg. 1 l. 22: apply this update's local gradients to θ, θ_v without a lock."""
         p = self._params
-        hand_over_gradients(p(actor), p(self.ctx.actor))
-        hand_over_gradients(p(critic), p(self.ctx.critic))
         set_learning_rate(self.ctx.optimizer, self.ctx.config, self.counter)
-        self.ctx.optimizer.step()
+        self.ctx.optimizer.apply([q.grad for q in p(actor)] + [q.grad for q in p(critic)])
 
     # --- transitions ------------------------------------------------------------------
     def push_transitions(self, batch: tuple, **counts: int) -> bool:

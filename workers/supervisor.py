@@ -30,7 +30,7 @@ from a3c_ptf.checkpoint import load_checkpoint
 from a3c_ptf.config import Config
 from a3c_ptf.contract import Counter, Kind
 from a3c_ptf.networks import build_option_network
-from a3c_ptf.shared import ParameterStore, SharedAdam
+from a3c_ptf.shared import ParameterStore, SharedAdam, flatten_parameters_
 from workers.channels import LaneQueue, StopFlag, release_orphaned_lock, transition_lane_bytes
 from workers.common import RunContext, SharedCounters, build_models, obs_dim, space_shapes
 from workers.driver import RunBase, failures_in_a_row, n_options, option_names
@@ -150,6 +150,8 @@ class Supervisor(RunBase):
 
         torch.manual_seed(config.seed)  # the initial weights are the seed's too
         actor, critic = build_models(config, self.observation_space, self.action_space)
+        # θ, θ_v and then Adam's moments laid out flat: the Hogwild step is one op each
+        flatten_parameters_(list(actor.parameters()) + list(critic.parameters()), shared=True)
         actor.share_memory()
         critic.share_memory()
         optimizer = SharedAdam(list(actor.parameters()) + list(critic.parameters()), lr=config.lr)
