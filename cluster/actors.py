@@ -22,7 +22,7 @@ import torch
 from a3c_ptf import contract
 from a3c_ptf.config import Config
 from a3c_ptf.networks import OptionNetwork, build_option_network
-from a3c_ptf.shared import SharedAdam, set_learning_rate
+from a3c_ptf.shared import SharedAdam, flatten_parameters_, set_learning_rate
 from cluster.seams import flat_parameters, load_flat_
 from workers.common import SharedCounters, build_models
 
@@ -65,6 +65,7 @@ class ParameterServer:
         cfg = Config.from_dict(config)
         self.actor, self.critic = build_models(cfg, observation_space, action_space)
         self.params = list(self.actor.parameters()) + list(self.critic.parameters())
+        flatten_parameters_(self.params)  # a pushed gradient then takes Adam's flat step
         # SharedAdam in one process is plain Adam, with the same state-dict layout as the local
         # backend's, so a checkpoint resumes on either backend.
         self.optimizer = SharedAdam(self.params, lr=cfg.lr)
@@ -90,13 +91,13 @@ class ParameterServer:
         t0 = time.perf_counter()
         if grads is not None:
             flat = torch.from_numpy(np.require(grads, np.float32, "W"))
-            offset = 0
+            views, offset = [], 0
             for i, p in enumerate(self.params):
                 n = p.numel()
-                p.grad = None if i in missing else flat[offset:offset + n].view_as(p)
+                views.append(None if i in missing else flat[offset:offset + n].view_as(p))
                 offset += n
             set_learning_rate(self.optimizer, self.config, self.counters.__getitem__)
-            self.optimizer.step()
+            self.optimizer.apply(views)
             self.applied += 1
         for k, v in counts.items():
             self.counters[k] += int(v)
