@@ -159,6 +159,31 @@ def output_roots(actor_dist: Distribution, grads: tuple, mean_only: bool = False
     return (actor_dist.loc, actor_dist.scale), tuple(torch.from_numpy(g) for g in grads)
 
 
+try:  # the call torch.autograd.backward makes once it has checked each root's gradient
+    from torch.autograd.graph import _engine_run_backward
+except ImportError:  # another torch than requirements.txt's: the public call, checks and all
+    _engine_run_backward = None
+
+
+def backward_with_roots(loss: Tensor | None, outputs: tuple, grads: tuple) -> None:
+    """``loss``'s backward with ``grads`` entering at π's ``outputs`` in the same pass (Alg. 1
+    l. 18: the gradient of loss + λ·L_H); ``loss`` None: the outputs' alone.
+
+    Straight into autograd's engine, as ``torch.autograd.backward`` calls it, with the same
+    gradients (1 for the loss), so the same numbers. Its per-root check of a given gradient's
+    shape imports sympy on first use, ≈ 0.6 s at the start of every PTF worker process (in a
+    10 s run, 5 % of its wall time), and costs 4–8 µs an update after; the gradients here are
+    :func:`output_roots`' own for these outputs, so the check cannot fail.
+    """
+    roots, root_grads = (outputs, grads) if loss is None else \
+        ((loss, *outputs), (torch.ones_like(loss, memory_format=torch.preserve_format), *grads))
+    if _engine_run_backward is None:
+        torch.autograd.backward(roots, root_grads)
+    else:
+        _engine_run_backward(roots, root_grads, False, False, (), allow_unreachable=True,
+                             accumulate_grad=True)
+
+
 def _rows(x) -> np.ndarray:
     """A [B, ·] float32 array in C order, as the compiled term takes it."""
     return np.ascontiguousarray(as_numpy(x), dtype=np.float32)

@@ -1,5 +1,8 @@
 """f(t), f(β, t) and the cross-entropies of the transfer term (paper Eq. (7), Alg. 1 l. 18), by hand."""
 import math
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -329,3 +332,46 @@ def test_the_transfer_terms_backward_gives_the_gradient_of_loss_plus_lambda_l_h(
     assert report["transfer_loss"] == pytest.approx(
         float(transfer_loss(dist, (torch.from_numpy(source[0]),),
                             torch.from_numpy(term.weights)).detach()), rel=1e-5)
+
+
+@pytest.mark.parametrize("with_loss", [True, False])
+@pytest.mark.parametrize("gaussian", [False, True])
+def test_backward_with_roots_leaves_torchs_own_gradients_bit_for_bit(with_loss, gaussian):
+    # The straight call into autograd's engine must be torch.autograd.backward's, checks aside.
+    from a3c_ptf.transfer import backward_with_roots
+
+    torch.manual_seed(3)
+    net = torch.nn.Linear(5, 6)
+    obs = torch.randn(7, 5)
+
+    def grads_after(backward):
+        net.zero_grad(set_to_none=True)
+        out = net(obs)
+        outputs = (out[:, :3], out[:, 3:].exp()) if gaussian else (out.log_softmax(-1),)
+        loss = (out.tanh() * torch.linspace(-1, 1, 6)).sum() if with_loss else None
+        roots = tuple(torch.randn(o.shape, generator=torch.Generator().manual_seed(i))
+                      for i, o in enumerate(outputs))
+        backward(loss, outputs, roots)
+        return [p.grad.clone() for p in net.parameters()]
+
+    def torchs(loss, outputs, roots):
+        if loss is None:
+            torch.autograd.backward(outputs, roots)
+        else:
+            torch.autograd.backward((loss, *outputs), (None, *roots))
+
+    for got, want in zip(grads_after(backward_with_roots), grads_after(torchs)):
+        assert torch.equal(got, want)
+
+
+def test_backward_with_roots_imports_no_sympy():
+    # torch's check of a given root gradient imports sympy (≈ 0.6 s a PTF worker's start).
+    code = ("import sys, torch\n"
+            "from a3c_ptf.transfer import backward_with_roots\n"
+            "x = torch.randn(3, 2, requires_grad=True); y = x * 2\n"
+            "backward_with_roots(y.sum(), (y,), (torch.ones(3, 2),))\n"
+            "assert torch.equal(x.grad, torch.full((3, 2), 4.0)), x.grad\n"
+            "print('sympy' in sys.modules)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True, cwd=Path(__file__).parent.parent)
+    assert out.stdout.strip() == "False", out.stderr

@@ -18,9 +18,9 @@ from a3c_ptf.options import as_numpy
 from a3c_ptf.shared import KeptGradients, flatten_parameters_
 from a3c_ptf.sources import load_source
 from a3c_ptf.transfer import (TRANSFER_WEIGHTS, apply_capped_transfer_gradient,
-                              apply_transfer_gradient, f_time, output_arrays, output_roots,
-                              transfer_gradients, transfer_output_gradients, transfer_time,
-                              transfer_weight)
+                              apply_transfer_gradient, backward_with_roots, f_time,
+                              output_arrays, output_roots, transfer_gradients,
+                              transfer_output_gradients, transfer_time, transfer_weight)
 from workers.common import build_models
 from workers.driver import n_options
 from workers.worker_kit import Worker, episode_message
@@ -134,10 +134,8 @@ class TransferTerm:
         if roots is None:
             if loss.requires_grad:
                 loss.backward()
-        elif loss.requires_grad:
-            torch.autograd.backward((loss, *roots[0]), (None, *roots[1]))
-        else:  # an imitation step: L_H alone
-            torch.autograd.backward(roots[0], roots[1])
+        else:  # a loss without a graph: an imitation step, L_H alone
+            backward_with_roots(loss if loss.requires_grad else None, *roots)
 
     def after_backward(self, actor_params: list, report: dict) -> None:
         """``relative`` scale: the kept gradient, rescaled to a share of the policy gradient;
