@@ -219,3 +219,19 @@ def test_a_30000_step_ptf_a3c_run_logs_every_option_tag_and_drops_no_batch(tmp_p
     # The compiled option-value step, loaded in the learner's background thread (numba's cache
     # is warm by now: tests/test_option_kernel.py compiled it), took over from numpy's.
     assert tags["option/compiled_step"][-1][1] == 1.0
+
+
+def test_only_a_run_that_compiles_has_its_forkserver_set_up_numbas_jit():
+    # workers/jit_warmup.py goes first into the server's preload for PTF and Deep-CAPS runs
+    # (their children would each set the JIT up at once), and not into an A3C run's.
+    import multiprocessing.forkserver as forkserver
+
+    from workers.supervisor import start_context
+
+    if "forkserver" not in mp.get_all_start_methods():
+        return
+    start_context(compiles=True)
+    preload = list(forkserver._forkserver._preload_modules)
+    assert preload[0] == "workers.jit_warmup" and "workers.option_learner" in preload
+    start_context(compiles=False)
+    assert "workers.jit_warmup" not in forkserver._forkserver._preload_modules

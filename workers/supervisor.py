@@ -61,9 +61,10 @@ WORKERS = {"a3c": ("workers.a3c_worker", "A3CWorker", "run_a3c_worker"),
            "caps": ("workers.caps", "CapsWorker", "run_caps")}
 
 
-def start_context():
+def start_context(compiles: bool = False):
     """The multiprocessing context the children start in: forkserver where the OS has it, the
-    server preloaded with the children's modules, else spawn.
+    server preloaded with the children's modules (and, where the children run compiled code,
+    ``compiles``, with numba's JIT set up: workers/jit_warmup.py), else spawn.
 
     A spawned child imports torch on its own (~1 s of CPU); a run's children all do it at once,
     so on a small machine they wait for each other before the first env step (a PTF-A3C run with
@@ -74,8 +75,8 @@ def start_context():
     if "forkserver" not in mp.get_all_start_methods():
         return mp.get_context("spawn")
     ctx = mp.get_context("forkserver")
-    ctx.set_forkserver_preload(["workers.option_learner",
-                                *sorted({module for module, _, _ in WORKERS.values()})])
+    ctx.set_forkserver_preload(["workers.jit_warmup"] * compiles + [
+        "workers.option_learner", *sorted({module for module, _, _ in WORKERS.values()})])
     return ctx
 
 
@@ -137,7 +138,7 @@ class Child:
 class Supervisor(RunBase):
     def __init__(self, config: Config, resume: str | None = None, quiet: bool = False):
         self.quiet = quiet
-        self.mp = start_context()
+        self.mp = start_context(compiles=config.uses_options)
         checkpoint = None
         if resume is not None:
             checkpoint, path = load_checkpoint(
