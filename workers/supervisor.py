@@ -14,6 +14,7 @@ from __future__ import annotations
 import importlib
 import json
 import math
+import multiprocessing.forkserver as forkserver
 import os
 import signal
 import sys
@@ -78,6 +79,19 @@ def start_context(compiles: bool = False):
     ctx.set_forkserver_preload(["workers.jit_warmup"] * compiles + [
         "workers.option_learner", *sorted({module for module, _, _ in WORKERS.values()})])
     return ctx
+
+
+def start_server(ctx) -> None:
+    """Start ``ctx``'s forkserver now, where it is one (else its first child starts it), with
+    SIGINT blocked in it as in the children (:meth:`Supervisor._start`): its preload, torch and
+    the children's modules, takes 1–2 s of the other CPU while the supervisor sets the run up."""
+    if ctx.get_start_method() != "forkserver":
+        return
+    old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        forkserver.ensure_running()
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)
 
 
 def _worker_part(algo: str, part: int):
@@ -148,6 +162,7 @@ class Supervisor(RunBase):
         config.validate()
         self.config = config
         self._prepare_run(checkpoint, path if checkpoint is not None else None, resume)
+        start_server(self.mp)  # its imports overlap the set-up below (≈ 1 s), not follow it
 
         torch.manual_seed(config.seed)  # the initial weights are the seed's too
         actor, critic = build_models(config, self.observation_space, self.action_space)
@@ -231,8 +246,8 @@ class Supervisor(RunBase):
         # A terminal's Ctrl-C goes to the whole process group; the children must leave it to the
         # supervisor (which stops them in order), also while they are still importing, before
         # their own signal(SIGINT, SIG_IGN). A blocked signal stays blocked across fork + exec:
-        # in a spawned child, and in the forkserver (started by the first child's start, here)
-        # and so in every child forked from it.
+        # in a spawned child, and in the forkserver (started by start_server, or by the first
+        # child's start, here) and so in every child forked from it.
         old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
         try:
             child.process.start()
