@@ -134,7 +134,7 @@ class TransferTerm:
         if roots is None:
             if loss.requires_grad:
                 loss.backward()
-        else:  # a loss without a graph: an imitation step, L_H alone
+        else:  # a loss without a graph (an imitation step): L_H alone
             backward_with_roots(loss if loss.requires_grad else None, *roots)
 
     def after_backward(self, actor_params: list, report: dict) -> None:
