@@ -226,7 +226,7 @@ def test_only_a_run_that_compiles_has_its_forkserver_set_up_numbas_jit():
     # (their children would each set the JIT up at once), and not into an A3C run's.
     import multiprocessing.forkserver as forkserver
 
-    from workers.supervisor import start_context
+    from workers.process_start import start_context
 
     if "forkserver" not in mp.get_all_start_methods():
         return

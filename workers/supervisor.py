@@ -14,7 +14,6 @@ from __future__ import annotations
 import importlib
 import json
 import math
-import multiprocessing.forkserver as forkserver
 import os
 import signal
 import sys
@@ -36,6 +35,7 @@ from workers.channels import LaneQueue, StopFlag, release_orphaned_lock, transit
 from workers.common import RunContext, SharedCounters, build_models, obs_dim, space_shapes
 from workers.driver import RunBase, failures_in_a_row, n_options, option_names
 from workers.metrics import MetricsBoard
+from workers.process_start import WORKERS, start_context, start_server
 from workers.resources import check_memory, check_processes, memory_needed_bytes
 
 #: How long a child gets to finish after ``stop`` is set before it is terminated (SIGTERM), and
@@ -52,46 +52,6 @@ TRANSITIONS_MAX_BYTES = 64 << 20
 #: The file, in the run folder, naming the pid of the supervisor and of every child (kept current
 #: across restarts; removed when the run ends).
 CHILDREN_FILE = "children.json"
-
-
-#: Per algorithm: the module of its workers, their class and their process entry point.
-WORKERS = {"a3c": ("workers.a3c_worker", "A3CWorker", "run_a3c_worker"),
-           "ptf-a3c": ("workers.a3c_worker", "A3CWorker", "run_a3c_worker"),
-           "ppo": ("workers.ppo_worker", "PPOWorker", "run_ppo_worker"),
-           "ptf-ppo": ("workers.ppo_worker", "PPOWorker", "run_ppo_worker"),
-           "caps": ("workers.caps", "CapsWorker", "run_caps")}
-
-
-def start_context(compiles: bool = False):
-    """The multiprocessing context the children start in: forkserver where the OS has it, the
-    server preloaded with the children's modules (and, where the children run compiled code,
-    ``compiles``, with numba's JIT set up: workers/jit_warmup.py), else spawn.
-
-    A spawned child imports torch on its own (~1 s of CPU); a run's children all do it at once,
-    so on a small machine they wait for each other before the first env step (a PTF-A3C run with
-    2 workers: 3 children on 2 cores). Forked from the server, a child starts with everything
-    imported. The server runs no torch op before it forks (no thread pools to inherit) and,
-    like spawn, shares the tensors through file descriptors.
-    """
-    if "forkserver" not in mp.get_all_start_methods():
-        return mp.get_context("spawn")
-    ctx = mp.get_context("forkserver")
-    ctx.set_forkserver_preload(["workers.jit_warmup"] * compiles + [
-        "workers.option_learner", *sorted({module for module, _, _ in WORKERS.values()})])
-    return ctx
-
-
-def start_server(ctx) -> None:
-    """Start ``ctx``'s forkserver now, where it is one (else its first child starts it), with
-    SIGINT blocked in it as in the children (:meth:`Supervisor._start`): its preload, torch and
-    the children's modules, takes 1–2 s of the other CPU while the supervisor sets the run up."""
-    if ctx.get_start_method() != "forkserver":
-        return
-    old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
-    try:
-        forkserver.ensure_running()
-    finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)
 
 
 def _worker_part(algo: str, part: int):
@@ -162,7 +122,7 @@ class Supervisor(RunBase):
         config.validate()
         self.config = config
         self._prepare_run(checkpoint, path if checkpoint is not None else None, resume)
-        start_server(self.mp)  # its imports overlap the set-up below (≈ 1 s), not follow it
+        start_server(self.mp)  # (launch.py's already runs) its imports overlap the set-up below
 
         torch.manual_seed(config.seed)  # the initial weights are the seed's too
         actor, critic = build_models(config, self.observation_space, self.action_space)
