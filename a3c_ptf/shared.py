@@ -277,14 +277,9 @@ class KeptGradients:
     def zero_(self) -> None:
         """Zero the gradients in place, each parameter's ``.grad`` its view of the buffer."""
         for p, view in zip(self.params, self.views):
-            if p.grad is not view:  # unbound (``release``) or replaced since
+            if p.grad is not view:  # set to None (an imitation step) or replaced since
                 p.grad = view
         self.flat.zero_()
-
-    def release(self) -> None:
-        """Every ``.grad`` None again (an update in which some parameters get no gradient)."""
-        for p in self.params:
-            p.grad = None
 
     def bound(self) -> bool:
         """Whether every ``.grad`` is still its view of the buffer."""

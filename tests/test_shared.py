@@ -114,7 +114,7 @@ def test_unequal_step_counts_or_a_missing_gradient_take_the_per_parameter_step()
     assert [float(opt_b.state[p]["step"]) for p in b.parameters()] == [1.0, 1.0, 2.0, 2.0]
 
 
-def test_kept_gradients_clip_as_torch_clips_and_rebind_after_a_release():
+def test_kept_gradients_clip_as_torch_clips_and_rebind_once_unbound():
     a, b = _mlp_pair()
     kept = KeptGradients(list(b.parameters()), 2, 2)
     x = torch.randn(9, 5) * 10
@@ -130,7 +130,8 @@ def test_kept_gradients_clip_as_torch_clips_and_rebind_after_a_release():
         assert [kept.clip_(0, max_norm), kept.clip_(1, max_norm)] == pytest.approx(norms, rel=1e-5)
         for p, q in zip(a.parameters(), b.parameters()):
             torch.testing.assert_close(q.grad, p.grad, rtol=1e-5, atol=1e-7)
-    kept.release()
+    for p in b.parameters():  # as an update without every gradient unbinds them
+        p.grad = None
     assert not kept.bound() and all(p.grad is None for p in b.parameters())
     b(x).sum().backward()  # autograd's own tensors, until the next zero_
     assert not kept.bound()
@@ -237,14 +238,19 @@ def _adam_child(model: nn.Linear, opt: SharedAdam) -> None:
     opt.step()
 
 
+def _run_child(target, *args) -> None:
+    """``target(*args)`` in a spawned process, which must exit cleanly within 30 s."""
+    child = mp.get_context("spawn").Process(target=target, args=args)
+    child.start()
+    child.join(timeout=30)
+    assert child.exitcode == 0
+
+
 def test_child_process_step_updates_parent_parameters_and_moments():
     model = _linear([1.0, 2.0], 0.5)
     model.share_memory()
     opt = SharedAdam(model.parameters(), lr=0.1)
-    child = mp.get_context("spawn").Process(target=_adam_child, args=(model, opt))
-    child.start()
-    child.join(timeout=30)
-    assert child.exitcode == 0
+    _run_child(_adam_child, model, opt)
     # first Adam step with g = 1: m = 0.1, v = 0.001, m̂/(√v̂ + ε) = 1/(1 + 1e−8) → θ −= 0.1
     torch.testing.assert_close(model.weight.detach(), torch.tensor([[0.9, 1.9]]))
     torch.testing.assert_close(model.bias.detach(), torch.tensor([0.4]))
@@ -271,10 +277,7 @@ def test_a_child_takes_the_flat_step_on_the_parents_flat_parameters():
     model = _linear([1.0, 2.0], 0.5)
     flatten_parameters_(list(model.parameters()), shared=True)
     opt = SharedAdam(model.parameters(), lr=0.1)
-    child = mp.get_context("spawn").Process(target=_flat_adam_child, args=(model, opt))
-    child.start()
-    child.join(timeout=30)
-    assert child.exitcode == 0
+    _run_child(_flat_adam_child, model, opt)
     torch.testing.assert_close(model.weight.detach(), torch.tensor([[0.9, 1.9]]))
     torch.testing.assert_close(model.bias.detach(), torch.tensor([0.4]))
     assert [float(opt.state[p]["step"]) for p in model.parameters()] == [1.0, 1.0]

@@ -134,7 +134,7 @@ class TransferTerm:
         if roots is None:
             if loss.requires_grad:
                 loss.backward()
-        else:  # a loss without a graph (an imitation step): L_H alone
+        else:  # with the loss's, or (an imitation step: no graph) L_H's alone
             backward_with_roots(loss if loss.requires_grad else None, *roots)
 
     def after_backward(self, actor_params: list, report: dict) -> None:
@@ -277,7 +277,7 @@ class PolicyWorker(Worker):
         kept = self.kept_gradients
         if kept is not None and loss.requires_grad:
             kept.zero_()
-        else:  # an imitation step (L_H alone) leaves the critic without a gradient
+        else:  # before the buffer, or an imitation step (L_H alone: the critic gets none)
             for p in self.params:
                 p.grad = None
         if transfer is None:
