@@ -138,13 +138,17 @@ def _run(ns: argparse.Namespace) -> int:
     from workers.resources import check_processes
 
     check_processes(config)  # also in the supervisor; here it comes before torch's import
-    from workers.process_start import start_context, start_server
+    from workers.process_start import start_context, start_server, stop_server
 
     # The children's forkserver imports torch and their modules while this process does too.
     start_server(start_context(compiles=config.uses_options))
-    from workers.supervisor import train
+    try:
+        from workers.supervisor import train
 
-    return train(config, resume=ns.resume)
+        return train(config, resume=ns.resume)
+    except (ValueError, KeyboardInterrupt):  # refused before any child: do not wait for the
+        stop_server()                          # server's preload to end
+        raise
 
 
 if __name__ == "__main__":

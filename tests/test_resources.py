@@ -95,3 +95,31 @@ def test_a_run_too_big_for_the_machine_is_refused_in_one_line_within_5_s(argv, m
     # takes longer stretches the limit with it, while a run that started would take far longer.
     limit = max(5.0, 2 * import_s)
     assert took < limit, f"the refusal took {took:.1f} s (limit {limit:.1f} s)"
+
+
+def test_a_refused_run_stops_the_forkserver_it_started_rather_than_wait_for_its_preload():
+    # Left running, the server's preload (1-2 s) would hold the launcher's stdout and stderr
+    # open after the one-line refusal, and a caller reading them would wait for it.
+    child = """
+import multiprocessing as mp, os, sys
+if "forkserver" not in mp.get_all_start_methods():
+    print("no forkserver"); sys.exit()
+import multiprocessing.forkserver as forkserver
+from workers.process_start import start_context, start_server, stop_server
+stop_server()  # none running: nothing to do
+start_server(start_context())
+pid = forkserver._forkserver._forkserver_pid
+assert pid is not None
+stop_server()
+try:
+    os.kill(pid, 0)
+    print("still running")
+except ProcessLookupError:
+    print("stopped", forkserver._forkserver._forkserver_pid)
+"""
+    p = subprocess.run([sys.executable, "-c", child], cwd=ROOT, capture_output=True, text=True,
+                       timeout=60)
+    assert p.returncode == 0, p.stderr
+    if p.stdout.strip() == "no forkserver":
+        pytest.skip("this OS has no forkserver")
+    assert p.stdout.strip() == "stopped None", p.stdout

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import multiprocessing.forkserver as forkserver
+import os
 import signal
 
 #: Per algorithm: the module of its workers, their class and their process entry point.
@@ -50,3 +51,21 @@ def start_server(ctx) -> None:
         forkserver.ensure_running()
     finally:
         signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)
+
+
+def stop_server() -> None:
+    """Stop a forkserver that :func:`start_server` started for a run refused before its first
+    child (a replay buffer too big for the memory, a source that does not fit, ...).
+
+    Its preload would run on for up to 2 s after this process exits, holding this process's
+    stdout and stderr open, so whoever reads them (a pipe, ``| tee``, a test) would wait for it.
+    The server holds no state yet, so it is killed outright."""
+    server = forkserver._forkserver  # multiprocessing keeps one per process
+    pid = server._forkserver_pid
+    if pid is None:
+        return
+    try:
+        os.kill(pid, signal.SIGKILL)
+    except ProcessLookupError:
+        pass
+    server._stop()
