@@ -74,7 +74,7 @@ def _default_ptf(domain: str | None, algo: str) -> dict:
     """PTF's measured best per domain (docs/TRANSFER.md, "The default"): PTF-A3C on the three
     domains (grid: finding 47; pinball: 62; reacher: 42, 55), PTF-PPO on pinball (finding 54)."""
     if domain == "pinball" and algo in ("ptf-a3c", "ptf-ppo"):
-        from a3c_ptf.sources import default_source_paths, primitive_source_paths
+        from a3c_ptf.source_files import default_source_paths, primitive_source_paths
         return {"transfer_scale": "relative",
                 "sources": [str(p) for p in default_source_paths(domain)
                             + primitive_source_paths(domain)],

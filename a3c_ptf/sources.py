@@ -17,12 +17,10 @@ from a3c_ptf.checkpoint import (LoadError, check_fits, load_safe, save_atomic,
                                 tensor_dict_problem)
 from a3c_ptf.networks import ACTIVATIONS, Actor
 from a3c_ptf.sb3 import is_sb3_zip, load_sb3
+from a3c_ptf.source_files import (PRIMITIVE_NAMES, SOURCES_DIR, default_source_paths,  # noqa: F401
+                                  primitive_source_paths)
 
 FORMAT = "a3c_ptf.source/1"
-
-#: Where the project's own trained source policies live, one file per source task.
-SOURCES_DIR = Path(__file__).resolve().parent.parent / "sources"
-
 
 def describe_space(space: gym.Space) -> dict:
     """A plain-data description of a Discrete or Box space."""
@@ -195,26 +193,3 @@ def load_source(path, env: gym.Env | None = None) -> SourcePolicy:
 def _valid_std_bound(value) -> bool:
     return (isinstance(value, (int, float)) and not isinstance(value, bool)
             and math.isfinite(value) and value >= 0)
-
-
-#: Deep-CAPS's primitive policies as source files (``sources/primitives.py`` writes them to
-#: ``sources/primitive/<domain>-<name>.pt``): the pushes in ``primitive_actions``' order for
-#: Box(2,) (+e1, +e2, −e1, −e2, 0), and the grid's moves (envs/gridworld.py ACTIONS: 0: y−1,
-#: 1: x−1, 2: y+1, 3: x+1).
-PRIMITIVE_NAMES = {"pinball": ("x+", "y+", "x-", "y-", "null"),
-                   "reacher": ("d1+", "d2+", "d1-", "d2-", "null"),
-                   "grid": ("y-", "x-", "y+", "x+")}
-
-
-def primitive_source_paths(domain: str) -> list[Path]:
-    """A domain's primitive policies as source files (one fixed action each)."""
-    return [SOURCES_DIR / "primitive" / f"{domain}-{name}.pt" for name in PRIMITIVE_NAMES[domain]]
-
-
-def default_source_paths(domain: str) -> list[Path]:
-    """The shipped sources of a domain (grid G1–G4, pinball G1–G3, reacher R1–R4)."""
-    from envs.tasks import SOURCE_TASKS
-
-    if domain not in SOURCE_TASKS:
-        raise ValueError(f"no shipped sources for {domain!r}; pass --sources FILE [FILE ...]")
-    return [SOURCES_DIR / f"{name}.pt" for name in SOURCE_TASKS[domain]]

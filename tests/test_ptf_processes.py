@@ -235,3 +235,31 @@ def test_only_a_run_that_compiles_has_its_forkserver_set_up_numbas_jit():
     assert preload[0] == "workers.jit_warmup" and "workers.option_learner" in preload
     start_context(compiles=False)
     assert "workers.jit_warmup" not in forkserver._forkserver._preload_modules
+
+
+def test_the_launcher_starts_the_forkserver_before_it_imports_torch(tmp_path):
+    # The main job's default (PTF-A3C on pinball, its sources from the preset) and a grid run:
+    # the server's preload overlaps the launcher's own torch import only if that comes after.
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    child = """
+import sys
+import launch
+import workers.process_start as process_start
+
+def record(ctx):
+    print("torch imported" if "torch" in sys.modules else "torch not imported")
+    raise SystemExit(0)
+
+process_start.start_server = record
+launch.main(sys.argv[1:])
+"""
+    root = Path(__file__).resolve().parent.parent
+    for argv in (["--env", "pinball", "--workers", "2"], ["--task", "grid-gprime"]):
+        p = subprocess.run([sys.executable, "-c", child, *argv, "--logdir",
+                            str(tmp_path / "runs")], cwd=root, capture_output=True, text=True,
+                           timeout=60)
+        assert p.returncode == 0 and p.stdout.strip() == "torch not imported", (argv, p.stdout,
+                                                                                p.stderr)
