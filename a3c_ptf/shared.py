@@ -17,6 +17,11 @@ from torch import Tensor, nn
 Params = nn.Module | list[Tensor]
 
 
+def _without_dynamo(method):
+    """``method`` as written, without the ``torch._disable_dynamo`` wrapper torch gives it."""
+    return getattr(method, "__wrapped__", method)
+
+
 class SharedAdam(torch.optim.Adam):
     """Adam whose moments and step counts live in shared memory, the A3C paper's shared statistics.
 
@@ -42,6 +47,13 @@ class SharedAdam(torch.optim.Adam):
 
     #: Above the largest normalised step a consistent Adam state can produce (≈ 7.3, see above).
     MAX_NORMALISED_STEP = 10.0
+
+    # torch wraps these in torch._disable_dynamo, whose first call imports torch._dynamo (1.7 s,
+    # sympy with it): in the supervisor, before its first child started, and again at the first
+    # checkpoint of a resumed run. The wrapper only keeps torch.compile from tracing them, and
+    # nothing here is compiled, so the methods as written do the same (tests/test_shared.py).
+    add_param_group = _without_dynamo(torch.optim.Optimizer.add_param_group)
+    state_dict = _without_dynamo(torch.optim.Optimizer.state_dict)
 
     def __init__(
         self,
@@ -194,7 +206,7 @@ class SharedAdam(torch.optim.Adam):
         """
         previous = {p: dict(s) for p, s in self.state.items()}
         hyper = [{k: v for k, v in g.items() if k != "params"} for g in self.param_groups]
-        super().load_state_dict(state_dict)
+        _without_dynamo(torch.optim.Optimizer.load_state_dict)(self, state_dict)
         for group, own in zip(self.param_groups, hyper, strict=True):
             group.update(own)
         for p, state in self.state.items():
