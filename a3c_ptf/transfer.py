@@ -201,8 +201,13 @@ def transfer_gradients(params: list[Tensor], l_transfer, scale: str,
     outputs = l_transfer if isinstance(l_transfer, tuple) else (l_transfer,)
     if scale == "absolute" or not any(o.requires_grad for o in outputs):
         return None
-    return torch.autograd.grad(outputs, params, grad_outputs, retain_graph=True,
-                               allow_unused=True)
+    if grad_outputs is None or _engine_run_backward is None:
+        return torch.autograd.grad(outputs, params, grad_outputs, retain_graph=True,
+                                   allow_unused=True)
+    # As torch.autograd.grad calls the engine, without the per-root check that imports sympy
+    # (see backward_with_roots): the root gradients are transfer_output_gradients' own.
+    return _engine_run_backward(outputs, tuple(grad_outputs), True, False, tuple(params), True,
+                                accumulate_grad=False)
 
 
 def _add_scaled_transfer(params: list[Tensor], grads: tuple[Tensor, ...] | None,

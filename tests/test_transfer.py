@@ -364,6 +364,27 @@ def test_backward_with_roots_leaves_torchs_own_gradients_bit_for_bit(with_loss, 
         assert torch.equal(got, want)
 
 
+@pytest.mark.parametrize("gaussian", [False, True])
+def test_transfer_gradients_from_roots_are_torchs_own_bit_for_bit(gaussian):
+    # Under the relative scale ∇L_H comes from the engine straight, as torch.autograd.grad's.
+    from a3c_ptf.transfer import transfer_gradients
+
+    torch.manual_seed(4)
+    net = torch.nn.Linear(5, 6)
+    unused = torch.nn.Parameter(torch.ones(2))  # allow_unused: its gradient is None
+    params = [*net.parameters(), unused]
+    out = net(torch.randn(7, 5))
+    outputs = (out[:, :3], out[:, 3:].exp()) if gaussian else (out.log_softmax(-1),)
+    roots = tuple(torch.randn(o.shape, generator=torch.Generator().manual_seed(i))
+                  for i, o in enumerate(outputs))
+    got = transfer_gradients(params, outputs, "relative", roots)
+    want = torch.autograd.grad(outputs, params, roots, retain_graph=True, allow_unused=True)
+    assert got[-1] is None and want[-1] is None
+    for g, w in zip(got[:-1], want[:-1]):
+        assert torch.equal(g, w)
+    assert all(p.grad is None for p in params)  # returned, not accumulated
+
+
 def test_backward_with_roots_imports_no_sympy():
     # torch's check of a given root gradient imports sympy (≈ 0.6 s a PTF worker's start).
     code = ("import sys, torch\n"
@@ -371,6 +392,9 @@ def test_backward_with_roots_imports_no_sympy():
             "x = torch.randn(3, 2, requires_grad=True); y = x * 2\n"
             "backward_with_roots(y.sum(), (y,), (torch.ones(3, 2),))\n"
             "assert torch.equal(x.grad, torch.full((3, 2), 4.0)), x.grad\n"
+            "from a3c_ptf.transfer import transfer_gradients\n"
+            "g, = transfer_gradients([x], (x * 3,), 'relative', (torch.ones(3, 2),))\n"
+            "assert torch.equal(g, torch.full((3, 2), 3.0)), g\n"
             "print('sympy' in sys.modules)\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True, cwd=Path(__file__).parent.parent)
