@@ -49,9 +49,9 @@ class SharedAdam(torch.optim.Adam):
     MAX_NORMALISED_STEP = 10.0
 
     # torch wraps these in torch._disable_dynamo, whose first call imports torch._dynamo (1.7 s,
-    # sympy with it): in the supervisor, before its first child started, and again at the first
-    # checkpoint of a resumed run. The wrapper only keeps torch.compile from tracing them, and
-    # nothing here is compiled, so the methods as written do the same (tests/test_shared.py).
+    # sympy with it): the constructor's add_param_group did, in the supervisor before its first
+    # child started (else a run's first checkpoint would). The wrapper only keeps torch.compile
+    # from tracing them; nothing here is compiled, so the methods as written do the same.
     add_param_group = _without_dynamo(torch.optim.Optimizer.add_param_group)
     state_dict = _without_dynamo(torch.optim.Optimizer.state_dict)
 

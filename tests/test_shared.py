@@ -1,6 +1,9 @@
 """SharedAdam, gradient hand-over, parameter copy and ParameterStore (Alg. 1 l. 4, 22, Hogwild), across spawn'ed processes."""
 import copy
 import io
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 import torch
@@ -343,3 +346,19 @@ def test_parameter_store_follows_parameters_moved_to_other_storage():
     fresh.weight.data = torch.zeros(1, 2)  # and a reader's moved parameter is pulled into too
     store.pull_into(fresh)
     assert fresh.weight.detach().tolist() == [[4.0, 5.0]]
+
+
+def test_shared_adam_never_imports_torch_dynamo():
+    # torch._disable_dynamo imports torch._dynamo (1.7 s) on the first call of a method it wraps:
+    # SharedAdam calls Optimizer's as written, so a run's supervisor never pays for it.
+    code = ("import sys, torch\n"
+            "from a3c_ptf.shared import SharedAdam\n"
+            "net = torch.nn.Linear(2, 1)\n"
+            "opt = SharedAdam(net.parameters(), lr=0.1)\n"
+            "net(torch.ones(1, 2)).sum().backward(); opt.step()\n"
+            "state = opt.state_dict(); opt.load_state_dict(state)\n"
+            "assert float(opt.state_dict()['state'][0]['step']) == 1.0\n"
+            "print('torch._dynamo' in sys.modules)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         cwd=Path(__file__).resolve().parent.parent)
+    assert out.returncode == 0 and out.stdout.strip() == "False", (out.stdout, out.stderr)
