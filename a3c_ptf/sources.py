@@ -22,6 +22,7 @@ from a3c_ptf.source_files import (PRIMITIVE_NAMES, SOURCES_DIR, default_source_p
 
 FORMAT = "a3c_ptf.source/1"
 
+
 def describe_space(space: gym.Space) -> dict:
     """A plain-data description of a Discrete or Box space."""
     if isinstance(space, gym.spaces.Discrete):
