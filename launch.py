@@ -140,8 +140,10 @@ def _run(ns: argparse.Namespace) -> int:
     check_processes(config)  # also in the supervisor; here it comes before torch's import
     from workers.process_start import start_context, start_server, stop_server
 
-    # The children's forkserver imports torch and their modules while this process does too.
-    start_server(start_context(compiles=config.uses_options))
+    # The children's forkserver imports torch and their modules while this process does too
+    # (a --serial run has no children).
+    if not config.serial:
+        start_server(start_context(compiles=config.uses_options))
     try:
         from workers.supervisor import train
 

@@ -263,3 +263,8 @@ launch.main(sys.argv[1:])
                            timeout=60)
         assert p.returncode == 0 and p.stdout.strip() == "torch not imported", (argv, p.stdout,
                                                                                 p.stderr)
+    # A --serial run has no children, so no server (its preload would take the other core).
+    p = subprocess.run([sys.executable, "-c", child, "--task", "grid-G1", "--algo", "a3c",
+                        "--serial", "--total-steps", "64", "--logdir", str(tmp_path / "runs")],
+                       cwd=root, capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0 and "torch" not in p.stdout, (p.stdout, p.stderr)

@@ -122,7 +122,8 @@ class Supervisor(RunBase):
         config.validate()
         self.config = config
         self._prepare_run(checkpoint, path if checkpoint is not None else None, resume)
-        start_server(self.mp)  # (launch.py's already runs) its imports overlap the set-up below
+        if not config.serial:  # (launch.py's already runs) its imports overlap the set-up below
+            start_server(self.mp)
 
         torch.manual_seed(config.seed)  # the initial weights are the seed's too
         actor, critic = build_models(config, self.observation_space, self.action_space)
