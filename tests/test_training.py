@@ -103,6 +103,45 @@ def test_policy_snapshots_are_written_every_n_steps(tmp_path):
     load_source(snaps[0], make_env(config))
 
 
+def test_snapshots_due_at_once_are_all_written_also_in_the_turn_that_ends_the_run(tmp_path):
+    # A driver loop that fell behind (a busy machine) sees 1,000 → 3,000 steps in one turn, and
+    # that turn also spends the budget: policy_2000 and policy_3000 are both due, and written.
+    from a3c_ptf.contract import Counter
+    from workers.driver import RunBase
+
+    class Lagging(RunBase):
+        config = Config(algo="a3c", total_steps=3000, policy_snapshot_every=1000,
+                        checkpoint_every=1e9)
+        run_dir, fatal = tmp_path, None
+        seen = iter([0, 1000, 3000])
+
+        def __init__(self):
+            self.steps = 0
+            self.counters = self
+            self.written = []
+
+        def get(self, name):
+            assert name in (Counter.ENV_STEPS, Counter.EPISODES)
+            return self.steps if name == Counter.ENV_STEPS else 0
+
+        def _take_in(self):
+            self.steps = next(self.seen)
+
+        def _stopped(self):
+            return False
+
+        def _snapshot_is_finite(self):
+            return True
+
+        def save_policy(self, path):
+            self.written.append((path.name, self.steps))
+
+    run = Lagging()
+    run.drive()
+    assert run.written == [("policy_1000.pt", 1000), ("policy_2000.pt", 3000),
+                           ("policy_3000.pt", 3000)]
+
+
 def test_the_policy_report_gives_pis_std_and_the_share_of_saturated_means():
     from torch.distributions import Categorical, Normal
 

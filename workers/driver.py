@@ -230,19 +230,29 @@ class RunBase:
         next_snapshot = (steps // every + 1) * every if every else None
         while True:
             self._take_in()
-            if next_snapshot is not None and self.counters.get(Counter.ENV_STEPS) >= next_snapshot \
-                    and self._can_snapshot():
-                if self._snapshot_is_finite():
-                    self._periodic(self.save_policy,
-                                   self.run_dir / "snapshots" / f"policy_{next_snapshot}.pt")
-                next_snapshot += every
-            if self.fatal or self._stopped() or self.config.budget_spent(self.counters.get):
+            # Read before the snapshots: the steps that end the run are then the snapshots' too.
+            done = self.fatal or self._stopped() or self.config.budget_spent(self.counters.get)
+            if next_snapshot is not None and not self.fatal:
+                next_snapshot = self._write_due_snapshots(next_snapshot, every)
+            if done or self.fatal:
                 break
             self._restart_dead()
             if time.monotonic() - last_checkpoint >= self.config.checkpoint_every:
                 self._periodic(self.checkpoint)
                 last_checkpoint = time.monotonic()
             self._pause()
+
+    def _write_due_snapshots(self, next_snapshot: int, every: int) -> int:
+        """Every snapshot due by now, the first not yet due returned. Where this loop fell
+        behind (a busy machine) several are due at once: each gets the policy of now, its file
+        the env steps of now."""
+        while self.counters.get(Counter.ENV_STEPS) >= next_snapshot and self._can_snapshot():
+            if not self._snapshot_is_finite():  # a fatal now: the run ends
+                return next_snapshot + every
+            self._periodic(self.save_policy,
+                           self.run_dir / "snapshots" / f"policy_{next_snapshot}.pt")
+            next_snapshot += every
+        return next_snapshot
 
     def _take_in(self) -> None:
         """The children's messages (and, where the backend learns of them so, their ends)."""
