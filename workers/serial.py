@@ -33,6 +33,9 @@ class SerialRun(Supervisor):
         super().__init__(config, resume=resume, quiet=quiet)
         self.worker = self.learner = None
 
+    def _start_server(self) -> None:
+        """None: no children (the server's preload would take the other core for ~2 s)."""
+
     def worker_names(self) -> list[str]:
         return [self.LANE]
 

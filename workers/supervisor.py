@@ -122,8 +122,7 @@ class Supervisor(RunBase):
         config.validate()
         self.config = config
         self._prepare_run(checkpoint, path if checkpoint is not None else None, resume)
-        if not config.serial:  # (launch.py's already runs) its imports overlap the set-up below
-            start_server(self.mp)
+        self._start_server()  # (launch.py's already runs) its imports overlap the set-up below
 
         torch.manual_seed(config.seed)  # the initial weights are the seed's too
         actor, critic = build_models(config, self.observation_space, self.action_space)
@@ -192,6 +191,10 @@ class Supervisor(RunBase):
             size += 2 * sum(p.numel() * p.element_size() for p in net.parameters())
             size += TRANSITIONS_MAX_BYTES
         return size
+
+    def _start_server(self) -> None:
+        """The children's forkserver, started now (workers/process_start.py)."""
+        start_server(self.mp)
 
     # ------------------------------------------------------------------------------------
     def worker_names(self) -> list[str]:
